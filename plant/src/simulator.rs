@@ -1,0 +1,115 @@
+//! The integrator: RK4 at a fixed step with the quaternion renormalised after
+//! every step, and forces held constant within a call to `advance`.
+
+use crate::model::{derivative, output_accel};
+use crate::params::{ParamSchedule, PlantConfig};
+use crate::{Forces, Output6, State};
+
+/// What the vehicle's sensors and actuator read-back show at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorReading {
+    pub t: f64,
+    pub state: State,
+    /// Measured output acceleration y_ddot under the force being applied (nu0).
+    pub y_ddot: Output6,
+    /// The force being applied when the reading was taken.
+    pub applied: Forces,
+}
+
+/// The simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    schedule: ParamSchedule,
+    step_s: f64,
+    steps_taken: u64,
+    state: State,
+    applied: Forces,
+}
+
+impl Plant {
+    pub fn new(cfg: PlantConfig) -> Self {
+        Self {
+            schedule: ParamSchedule::new(&cfg),
+            step_s: cfg.step_s,
+            steps_taken: 0,
+            state: cfg.initial,
+            applied: Forces::zeros(),
+        }
+    }
+
+    /// Simulated time, s (derived from the integer step count: no drift).
+    pub fn time(&self) -> f64 {
+        self.steps_taken as f64 * self.step_s
+    }
+
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    pub fn step_s(&self) -> f64 {
+        self.step_s
+    }
+
+    /// Apply `f` for `duration` seconds (rounded to whole integrator steps).
+    pub fn advance(&mut self, f: &Forces, duration: f64) {
+        self.applied = *f;
+        let n = (duration / self.step_s).round() as u64;
+        for _ in 0..n {
+            self.rk4_step(f);
+        }
+    }
+
+    /// One RK4 step of `step_s`. The parameters jump at the perturbation onset;
+    /// a step never straddles that jump: when the onset lies on the step grid
+    /// the step takes the regime of the side it lies on, and when it falls
+    /// strictly inside a step the step is split there. Either way the
+    /// integrator stays fourth order across the onset.
+    fn rk4_step(&mut self, f: &Forces) {
+        let h = self.step_s;
+        let t = self.time();
+        let onset = self.schedule.onset();
+        let tol = 1e-9 * h;
+        let mut next = if onset > t + tol && onset < t + h - tol {
+            let before = self.rk4(&self.state, f, t, onset - t, false);
+            self.rk4(&before, f, onset, t + h - onset, true)
+        } else {
+            self.rk4(&self.state, f, t, h, t + 0.5 * h >= onset)
+        };
+        next.q /= next.q.norm();
+        self.state = next;
+        self.steps_taken += 1;
+    }
+
+    /// Classical RK4 from `x` at `t` over `h` within one parameter regime.
+    fn rk4(&self, x: &State, f: &Forces, t: f64, h: f64, after_onset: bool) -> State {
+        let p0 = self.schedule.at_regime(t, after_onset);
+        let ph = self.schedule.at_regime(t + 0.5 * h, after_onset);
+        let p1 = self.schedule.at_regime(t + h, after_onset);
+        let k1 = derivative(x, f, &p0);
+        let k2 = derivative(&x.add_scaled(&k1, 0.5 * h), f, &ph);
+        let k3 = derivative(&x.add_scaled(&k2, 0.5 * h), f, &ph);
+        let k4 = derivative(&x.add_scaled(&k3, h), f, &p1);
+        x.add_scaled(&k1, h / 6.0)
+            .add_scaled(&k2, h / 3.0)
+            .add_scaled(&k3, h / 3.0)
+            .add_scaled(&k4, h / 6.0)
+    }
+
+    /// The sensor registers now: state, and y_ddot under the force being applied.
+    pub fn sensor(&self) -> SensorReading {
+        let t = self.time();
+        let p = self.schedule.at(t);
+        SensorReading {
+            t,
+            state: self.state,
+            y_ddot: output_accel(&self.state, &self.applied, &p),
+            applied: self.applied,
+        }
+    }
+
+    /// Overwrite the force being applied without integrating (actuator command
+    /// arriving between integrator steps).
+    pub fn set_applied(&mut self, f: &Forces) {
+        self.applied = *f;
+    }
+}

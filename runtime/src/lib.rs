@@ -1,0 +1,40 @@
+//! The runtime: node logic, its drivers (in-process and, across processes,
+//! iceoryx2), scenarios, run records and summaries. The only crate that knows
+//! about transports, clocks and files; the math lives in `plant`,
+//! `controller` and `scheduler`.
+//!
+//! ```
+//! use selftrig_runtime::{inproc, policy::{PolicyOverrides, PolicySpec}, scenario::Scenario};
+//!
+//! let mut scenario = Scenario::load("paper-helix").unwrap();
+//! scenario.duration_s = 0.1;
+//! let policy = PolicySpec::resolve(&scenario, &PolicyOverrides::default()).unwrap();
+//! let run = inproc::simulate(&scenario, &policy).unwrap();
+//! assert_eq!(run.trajectory.len(), 50);
+//! assert!(run.summary.bounded);
+//! ```
+
+pub mod clock;
+pub mod inproc;
+pub mod messages;
+pub mod nodes;
+pub mod policy;
+pub mod record;
+pub mod rt;
+pub mod rundir;
+pub mod scenario;
+pub mod summary;
+
+/// A node could not be built or could not go on.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Policy(#[from] policy::PolicyError),
+    #[error("controller configuration: {0}")]
+    ControllerConfig(#[from] selftrig_controller::IndiConfigError),
+    #[error("controller refused at t = {t:.3} s: {source}")]
+    Control {
+        t: f64,
+        source: selftrig_controller::ControlError,
+    },
+}

@@ -1,0 +1,164 @@
+//! The payloads that cross process boundaries, as `#[repr(C)]` plain data so
+//! iceoryx2 can hand them over in shared memory without a copy.
+//!
+//! Every message carries a sequence number and CLOCK_MONOTONIC timestamps
+//! (ns) so each hop's latency can be measured by its receiver.
+
+use iceoryx2::prelude::ZeroCopySend;
+use selftrig_plant::{Forces, Output6, SensorReading, State};
+
+/// Longest open-loop interval a Command can carry, in ticks. Scenario
+/// validation refuses an M_max above it.
+pub const MAX_HORIZON: usize = selftrig_scheduler::MAX_HORIZON;
+
+/// Bumped whenever a payload layout changes; nodes refuse a peer with another.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// The sensor registers the plant exposes (the vehicle's own hardware: not
+/// counted as messaging).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Registers {
+    pub layout: u32,
+    pub _pad: u32,
+    pub tick: u64,
+    pub t: f64,
+    pub published_ns: u64,
+    pub state: [f64; 13],
+    pub y_ddot: [f64; 6],
+    pub applied: [f64; 6],
+}
+
+/// One sensor read, sent by the sampler to the controller.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Sample {
+    pub layout: u32,
+    pub _pad: u32,
+    pub seq: u64,
+    /// The tick the reading belongs to.
+    pub tick: u64,
+    pub t: f64,
+    /// Wall time the read was scheduled for (0 in sim clock).
+    pub scheduled_ns: u64,
+    /// Wall time of the sensor read.
+    pub read_ns: u64,
+    pub sent_ns: u64,
+    pub state: [f64; 13],
+    pub y_ddot: [f64; 6],
+    pub applied: [f64; 6],
+}
+
+/// The force schedule for the coming open-loop interval, controller to plant.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Command {
+    pub layout: u32,
+    /// Number of valid entries in `forces`.
+    pub ticks: u32,
+    pub seq: u64,
+    /// Sequence number of the Sample this answers.
+    pub sample_seq: u64,
+    /// Tick of `forces[0]` (the sampled tick).
+    pub first_tick: u64,
+    pub sample_read_ns: u64,
+    pub sent_ns: u64,
+    pub forces: [[f64; 6]; MAX_HORIZON],
+}
+
+/// When the sampler reads next, controller to sampler.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Schedule {
+    pub layout: u32,
+    pub _pad: u32,
+    pub seq: u64,
+    pub sample_seq: u64,
+    pub next_tick: u64,
+    pub sample_read_ns: u64,
+    pub sent_ns: u64,
+}
+
+impl Registers {
+    pub fn from_reading(tick: u64, r: &SensorReading) -> Self {
+        Self {
+            layout: LAYOUT_VERSION,
+            _pad: 0,
+            tick,
+            t: r.t,
+            published_ns: 0,
+            state: r.state.to_array(),
+            y_ddot: r.y_ddot.into(),
+            applied: r.applied.into(),
+        }
+    }
+}
+
+impl Sample {
+    /// The reading as the controller sees it.
+    pub fn reading(&self) -> SensorReading {
+        SensorReading {
+            t: self.t,
+            state: State::from_array(&self.state),
+            y_ddot: Output6::from(self.y_ddot),
+            applied: Forces::from(self.applied),
+        }
+    }
+
+    /// No NaN or infinity anywhere in the physical payload.
+    pub fn is_finite(&self) -> bool {
+        self.t.is_finite()
+            && self
+                .state
+                .iter()
+                .chain(&self.y_ddot)
+                .chain(&self.applied)
+                .all(|v| v.is_finite())
+    }
+}
+
+impl Default for Command {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT_VERSION,
+            ticks: 0,
+            seq: 0,
+            sample_seq: 0,
+            first_tick: 0,
+            sample_read_ns: 0,
+            sent_ns: 0,
+            forces: [[0.0; 6]; MAX_HORIZON],
+        }
+    }
+}
+
+impl Default for Schedule {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT_VERSION,
+            _pad: 0,
+            seq: 0,
+            sample_seq: 0,
+            next_tick: 0,
+            sample_read_ns: 0,
+            sent_ns: 0,
+        }
+    }
+}
+
+impl Command {
+    /// The force for absolute `tick`, holding the last one past the horizon;
+    /// None before the first tick or for an empty command.
+    pub fn force_at(&self, tick: u64) -> Option<Forces> {
+        if self.ticks == 0 || tick < self.first_tick {
+            return None;
+        }
+        let j = ((tick - self.first_tick) as usize).min(self.ticks as usize - 1);
+        Some(Forces::from(self.forces[j]))
+    }
+
+    /// First tick past the horizon: the next scheduled sample in lockstep.
+    pub fn end_tick(&self) -> u64 {
+        self.first_tick + self.ticks as u64
+    }
+}

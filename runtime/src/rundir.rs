@@ -1,0 +1,37 @@
+//! The run directory: trajectory.csv, samples.csv, summary.json, written
+//! atomically; summary.json last, so its presence marks a complete run.
+
+use crate::record::{samples_csv, trajectory_csv, write_atomic, SampleRow, TrajectoryRow};
+use std::io;
+use std::path::Path;
+
+pub const TRAJECTORY_FILE: &str = "trajectory.csv";
+pub const SAMPLES_FILE: &str = "samples.csv";
+pub const SUMMARY_FILE: &str = "summary.json";
+
+pub fn write_trajectory(dir: &Path, rows: &[TrajectoryRow]) -> io::Result<()> {
+    write_atomic(&dir.join(TRAJECTORY_FILE), trajectory_csv(rows).as_bytes())
+}
+
+pub fn write_samples(dir: &Path, rows: &[SampleRow]) -> io::Result<()> {
+    write_atomic(&dir.join(SAMPLES_FILE), samples_csv(rows).as_bytes())
+}
+
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> io::Result<()> {
+    let mut text = serde_json::to_string_pretty(value).map_err(io::Error::other)?;
+    text.push('\n');
+    write_atomic(path, text.as_bytes())
+}
+
+/// Write a finished in-process run: CSVs first, summary.json last.
+pub fn write_run(
+    dir: &Path,
+    trajectory: &[TrajectoryRow],
+    samples: &[SampleRow],
+    summary: &impl serde::Serialize,
+) -> io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    write_trajectory(dir, trajectory)?;
+    write_samples(dir, samples)?;
+    write_json(&dir.join(SUMMARY_FILE), summary)
+}

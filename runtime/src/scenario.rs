@@ -1,0 +1,696 @@
+//! Scenarios: the TOML description of a run (vehicle, perturbation, trajectory,
+//! control and trigger settings), two embedded scenarios, and validation whose
+//! errors name the file, the line and the key.
+//!
+//! ```
+//! let s = selftrig_runtime::scenario::Scenario::load("paper-helix").unwrap();
+//! assert_eq!(s.trigger.m_max, 10);
+//! ```
+
+use crate::messages::MAX_HORIZON;
+use nalgebra::{Matrix3, Vector3};
+use selftrig_controller::{Actuation, AttitudeMotion, AxisMotion, IndiConfig, Trajectory};
+use selftrig_plant::{
+    params::{Gust, MassSchedule, Sinusoid},
+    BodyParams, Perturbation, PlantConfig, State,
+};
+use selftrig_scheduler::Rule;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The scenarios shipped inside the binary: usable by name with no file on disk.
+pub const EMBEDDED: &[(&str, &str)] = &[
+    ("paper-helix", include_str!("../../scenarios/paper-helix.toml")),
+    ("paper-printed", include_str!("../../scenarios/paper-printed.toml")),
+];
+
+/// The default scenario.
+pub const DEFAULT_SCENARIO: &str = "paper-helix";
+
+/// A scenario that failed to load: where, and what is wrong, in one line.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{source_name}: cannot read: {reason}")]
+    Unreadable { source_name: String, reason: String },
+    #[error("unknown scenario `{0}`: not a file, and not one of the embedded scenarios ({embedded})", embedded = embedded_names())]
+    Unknown(String),
+    #[error("{source_name}:{line}: key `{key}`: {message}")]
+    Invalid {
+        source_name: String,
+        line: usize,
+        key: String,
+        message: String,
+    },
+}
+
+fn embedded_names() -> String {
+    EMBEDDED.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+}
+
+/// Which trigger policy drives the sampler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// The paper's Lyapunov self-trigger.
+    SelfTriggered,
+    /// Sample every `periodic_interval_ticks`.
+    Periodic,
+}
+
+impl PolicyKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::SelfTriggered => "self-triggered",
+            PolicyKind::Periodic => "periodic",
+        }
+    }
+}
+
+/// The design reference V_b of the self-trigger.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceKind {
+    Exp,
+    Cl,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RuleKind {
+    First,
+    Literal,
+}
+
+impl From<RuleKind> for Rule {
+    fn from(r: RuleKind) -> Rule {
+        match r {
+            RuleKind::First => Rule::First,
+            RuleKind::Literal => Rule::Literal,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActuationKind {
+    Hold,
+    Horizon,
+}
+
+impl From<ActuationKind> for Actuation {
+    fn from(a: ActuationKind) -> Actuation {
+        match a {
+            ActuationKind::Hold => Actuation::Hold,
+            ActuationKind::Horizon => Actuation::Horizon,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlSection {
+    pub dt_s: f64,
+    pub gains: [f64; 2],
+    pub actuation: ActuationKind,
+    #[serde(default = "default_min_abs_q0")]
+    pub min_abs_q0: f64,
+}
+
+fn default_min_abs_q0() -> f64 {
+    0.05
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TriggerSection {
+    pub policy: PolicyKind,
+    pub reference: ReferenceKind,
+    /// Decay rate of V for the `exp` reference, 1/s.
+    #[serde(default)]
+    pub lambda: Option<f64>,
+    pub m_max: usize,
+    pub rule: RuleKind,
+    #[serde(default = "one")]
+    pub periodic_interval_ticks: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NominalSection {
+    pub mass: f64,
+    pub inertia_diag: [f64; 3],
+    pub arm: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    pub step_s: f64,
+    pub mass: f64,
+    pub inertia_diag: [f64; 3],
+    pub arm: f64,
+    #[serde(default)]
+    pub drag_force_diag: [f64; 3],
+    #[serde(default)]
+    pub drag_torque_diag: [f64; 3],
+    #[serde(default)]
+    pub offset_torque: [f64; 3],
+    /// Start position; the reference's p_d(0) when absent.
+    #[serde(default)]
+    pub initial_position: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MassSection {
+    pub offset: f64,
+    pub amplitude: f64,
+    pub frequency: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SinusoidSection {
+    pub amplitude: f64,
+    pub frequency: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbationSection {
+    pub onset_s: f64,
+    #[serde(default)]
+    pub mass: Option<MassSection>,
+    #[serde(default)]
+    pub inertia_diag: Option<[f64; 3]>,
+    #[serde(default)]
+    pub disturbance: Option<SinusoidSection>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GustSection {
+    pub start_s: f64,
+    pub duration_s: f64,
+    #[serde(default)]
+    pub angular: [f64; 3],
+    #[serde(default)]
+    pub linear: [f64; 3],
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisSection {
+    #[serde(default)]
+    pub offset: f64,
+    #[serde(default)]
+    pub rate: f64,
+    #[serde(default)]
+    pub amplitude: f64,
+    #[serde(default)]
+    pub frequency: f64,
+    #[serde(default)]
+    pub phase: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeSection {
+    pub axis: [f64; 3],
+    #[serde(default)]
+    pub offset: f64,
+    #[serde(default)]
+    pub amplitude: f64,
+    #[serde(default)]
+    pub frequency: f64,
+    #[serde(default)]
+    pub phase: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectorySection {
+    #[serde(default)]
+    pub x: AxisSection,
+    #[serde(default)]
+    pub y: AxisSection,
+    #[serde(default)]
+    pub z: AxisSection,
+    pub attitude: AttitudeSection,
+}
+
+/// A whole scenario, as written in TOML.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub duration_s: f64,
+    pub settle_s: f64,
+    pub control: ControlSection,
+    pub trigger: TriggerSection,
+    pub nominal: NominalSection,
+    pub plant: PlantSection,
+    pub perturbation: PerturbationSection,
+    #[serde(default, rename = "gust")]
+    pub gusts: Vec<GustSection>,
+    pub trajectory: TrajectorySection,
+    /// Where it came from, for error messages (a path or `<embedded NAME>`).
+    #[serde(skip)]
+    pub source_name: String,
+    #[serde(skip)]
+    source_text: String,
+}
+
+impl Scenario {
+    /// `name_or_path`: an embedded scenario's name, or a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
+        let path = Path::new(name_or_path);
+        if path.exists() {
+            let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Unreadable {
+                source_name: name_or_path.to_string(),
+                reason: e.to_string(),
+            })?;
+            return Self::parse(&text, name_or_path);
+        }
+        match embedded_text(name_or_path) {
+            Some(text) => Self::parse(text, &format!("<embedded {name_or_path}>")),
+            None => Err(ScenarioError::Unknown(name_or_path.to_string())),
+        }
+    }
+
+    /// Parse and validate TOML text; `source_name` labels errors.
+    pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ScenarioError> {
+        let mut s: Scenario = toml::from_str(text).map_err(|e| {
+            let (line, key) = match e.span() {
+                Some(span) => locate_span(text, span.start),
+                None => (0, String::from("?")),
+            };
+            ScenarioError::Invalid {
+                source_name: source_name.to_string(),
+                line,
+                key,
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        s.source_name = source_name.to_string();
+        s.source_text = text.to_string();
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The scenario as TOML (what `selftrig scenario show` prints for a file).
+    pub fn source_text(&self) -> &str {
+        &self.source_text
+    }
+
+    fn invalid(&self, key: &str, message: impl Into<String>) -> ScenarioError {
+        ScenarioError::Invalid {
+            source_name: self.source_name.clone(),
+            line: find_key_line(&self.source_text, key),
+            key: key.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// Range checks serde cannot express. Each names the offending key.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let pos = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(self.invalid(key, format!("must be a positive finite number, got {v}")))
+            }
+        };
+        let finite = |key: &str, vs: &[f64]| -> Result<(), ScenarioError> {
+            match vs.iter().find(|v| !v.is_finite()) {
+                None => Ok(()),
+                Some(v) => Err(self.invalid(key, format!("must be finite, got {v}"))),
+            }
+        };
+        pos("duration_s", self.duration_s)?;
+        finite("settle_s", &[self.settle_s])?;
+        if self.settle_s < 0.0 || self.settle_s >= self.duration_s {
+            return Err(self.invalid(
+                "settle_s",
+                format!(
+                    "must lie in [0, duration_s = {}), got {}",
+                    self.duration_s, self.settle_s
+                ),
+            ));
+        }
+        let c = &self.control;
+        pos("control.dt_s", c.dt_s)?;
+        finite("control.gains", &c.gains)?;
+        // Per channel s^2 - k1 s - k0: Hurwitz iff both coefficients are positive.
+        if !(c.gains[0] < 0.0 && c.gains[1] < 0.0) {
+            return Err(self.invalid(
+                "control.gains",
+                format!("K = {:?} is not Hurwitz: A + BK needs both gains negative", c.gains),
+            ));
+        }
+        if !(c.min_abs_q0.is_finite() && (0.0..1.0).contains(&c.min_abs_q0)) {
+            return Err(self.invalid(
+                "control.min_abs_q0",
+                format!("must lie in [0, 1), got {}", c.min_abs_q0),
+            ));
+        }
+        let t = &self.trigger;
+        if t.m_max == 0 || t.m_max > MAX_HORIZON {
+            return Err(self.invalid(
+                "trigger.m_max",
+                format!(
+                    "must lie in 1..={MAX_HORIZON} (the Command message holds at most {MAX_HORIZON} ticks), got {}",
+                    t.m_max
+                ),
+            ));
+        }
+        if t.periodic_interval_ticks == 0 || t.periodic_interval_ticks > MAX_HORIZON {
+            return Err(self.invalid(
+                "trigger.periodic_interval_ticks",
+                format!("must lie in 1..={MAX_HORIZON}, got {}", t.periodic_interval_ticks),
+            ));
+        }
+        if let Some(l) = t.lambda {
+            pos("trigger.lambda", l)?;
+        } else if t.reference == ReferenceKind::Exp {
+            return Err(self.invalid(
+                "trigger.lambda",
+                "reference = \"exp\" needs lambda (a decay rate of V, 1/s)",
+            ));
+        }
+        let n = &self.nominal;
+        pos("nominal.mass", n.mass)?;
+        pos("nominal.arm", n.arm)?;
+        for (i, v) in n.inertia_diag.iter().enumerate() {
+            pos(&format!("nominal.inertia_diag[{i}]"), *v)?;
+        }
+        let p = &self.plant;
+        pos("plant.step_s", p.step_s)?;
+        let substeps = c.dt_s / p.step_s;
+        if (substeps - substeps.round()).abs() > 1e-9 || substeps.round() < 1.0 {
+            return Err(self.invalid(
+                "plant.step_s",
+                format!(
+                    "must divide control.dt_s = {} into whole steps, got {}",
+                    c.dt_s, p.step_s
+                ),
+            ));
+        }
+        pos("plant.mass", p.mass)?;
+        pos("plant.arm", p.arm)?;
+        for (i, v) in p.inertia_diag.iter().enumerate() {
+            pos(&format!("plant.inertia_diag[{i}]"), *v)?;
+        }
+        finite("plant.drag_force_diag", &p.drag_force_diag)?;
+        finite("plant.drag_torque_diag", &p.drag_torque_diag)?;
+        finite("plant.offset_torque", &p.offset_torque)?;
+        if let Some(ip) = p.initial_position {
+            finite("plant.initial_position", &ip)?;
+        }
+        let pe = &self.perturbation;
+        finite("perturbation.onset_s", &[pe.onset_s])?;
+        if pe.onset_s < 0.0 || pe.onset_s > self.duration_s {
+            return Err(self.invalid(
+                "perturbation.onset_s",
+                format!(
+                    "must lie inside the run [0, duration_s = {}], got {}",
+                    self.duration_s, pe.onset_s
+                ),
+            ));
+        }
+        if let Some(m) = &pe.mass {
+            finite("perturbation.mass", &[m.offset, m.amplitude, m.frequency])?;
+            if m.offset - m.amplitude.abs() <= 0.0 {
+                return Err(self.invalid(
+                    "perturbation.mass",
+                    format!(
+                        "mass offset - |amplitude| = {} must stay positive",
+                        m.offset - m.amplitude.abs()
+                    ),
+                ));
+            }
+        }
+        if let Some(d) = pe.inertia_diag {
+            for (i, v) in d.iter().enumerate() {
+                pos(&format!("perturbation.inertia_diag[{i}]"), *v)?;
+            }
+        }
+        if let Some(d) = &pe.disturbance {
+            finite("perturbation.disturbance", &[d.amplitude, d.frequency])?;
+        }
+        for g in &self.gusts {
+            finite("gust.start_s", &[g.start_s])?;
+            pos("gust.duration_s", g.duration_s)?;
+            finite("gust.angular", &g.angular)?;
+            finite("gust.linear", &g.linear)?;
+        }
+        let tr = &self.trajectory;
+        for (name, a) in [("x", &tr.x), ("y", &tr.y), ("z", &tr.z)] {
+            finite(
+                &format!("trajectory.{name}"),
+                &[a.offset, a.rate, a.amplitude, a.frequency, a.phase],
+            )?;
+        }
+        let at = &tr.attitude;
+        finite(
+            "trajectory.attitude",
+            &[at.offset, at.amplitude, at.frequency, at.phase],
+        )?;
+        finite("trajectory.attitude.axis", &at.axis)?;
+        if Vector3::from(at.axis).norm() < 1e-9 {
+            return Err(self.invalid("trajectory.attitude.axis", "must be a nonzero vector"));
+        }
+        if at.offset.abs() + at.amplitude.abs() >= std::f64::consts::PI * (1.0 - c.min_abs_q0) {
+            return Err(self.invalid(
+                "trajectory.attitude",
+                "the reference turns too close to a half turn (q0 = 0), where B(x) is singular",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Number of 2 ms ticks in the run.
+    pub fn ticks(&self) -> u64 {
+        (self.duration_s / self.control.dt_s).round() as u64
+    }
+
+    pub fn trajectory(&self) -> Trajectory {
+        let axis = |a: &AxisSection| AxisMotion {
+            offset: a.offset,
+            rate: a.rate,
+            amplitude: a.amplitude,
+            frequency: a.frequency,
+            phase: a.phase,
+        };
+        let at = &self.trajectory.attitude;
+        let attitude = AttitudeMotion::new(Vector3::from(at.axis), at.offset, at.amplitude, at.frequency, at.phase)
+            .expect("validated: nonzero finite axis");
+        Trajectory {
+            position: [
+                axis(&self.trajectory.x),
+                axis(&self.trajectory.y),
+                axis(&self.trajectory.z),
+            ],
+            attitude,
+        }
+    }
+
+    pub fn nominal_body(&self) -> BodyParams {
+        let n = &self.nominal;
+        BodyParams {
+            mass: n.mass,
+            inertia: Matrix3::from_diagonal(&Vector3::from(n.inertia_diag)),
+            arm: n.arm,
+            ..BodyParams::paper_nominal()
+        }
+    }
+
+    pub fn plant_config(&self) -> PlantConfig {
+        let p = &self.plant;
+        let pe = &self.perturbation;
+        let initial_p = match p.initial_position {
+            Some(ip) => Vector3::from(ip),
+            None => {
+                let y = self.trajectory().eval(0.0).y;
+                Vector3::new(y[3], y[4], y[5])
+            }
+        };
+        PlantConfig {
+            body: BodyParams {
+                mass: p.mass,
+                inertia: Matrix3::from_diagonal(&Vector3::from(p.inertia_diag)),
+                arm: p.arm,
+                drag_force: Matrix3::from_diagonal(&Vector3::from(p.drag_force_diag)),
+                velocity_torque: Matrix3::zeros(),
+                drag_torque: Matrix3::from_diagonal(&Vector3::from(p.drag_torque_diag)),
+                offset_torque: Vector3::from(p.offset_torque),
+            },
+            perturbation: Perturbation {
+                onset_s: pe.onset_s,
+                mass: pe.mass.as_ref().map(|m| MassSchedule {
+                    offset: m.offset,
+                    amplitude: m.amplitude,
+                    frequency: m.frequency,
+                }),
+                inertia_diag: pe.inertia_diag.map(Vector3::from),
+                disturbance: pe.disturbance.as_ref().map(|d| Sinusoid {
+                    amplitude: d.amplitude,
+                    frequency: d.frequency,
+                }),
+            },
+            gusts: self
+                .gusts
+                .iter()
+                .map(|g| Gust {
+                    start_s: g.start_s,
+                    duration_s: g.duration_s,
+                    angular: Vector3::from(g.angular),
+                    linear: Vector3::from(g.linear),
+                })
+                .collect(),
+            step_s: p.step_s,
+            initial: State::at_rest(initial_p),
+        }
+    }
+
+    pub fn indi_config(&self) -> IndiConfig {
+        IndiConfig {
+            gains: self.control.gains,
+            dt: self.control.dt_s,
+            nominal: self.nominal_body(),
+            actuation: self.control.actuation.into(),
+            min_abs_q0: self.control.min_abs_q0,
+        }
+    }
+}
+
+/// The text of an embedded scenario.
+pub fn embedded_text(name: &str) -> Option<&'static str> {
+    EMBEDDED.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+/// 1-based line and the dotted key of the `key = value` line holding byte `offset`.
+fn locate_span(text: &str, offset: usize) -> (usize, String) {
+    let offset = offset.min(text.len());
+    let line_no = text[..offset].matches('\n').count() + 1;
+    let mut table = String::new();
+    let mut key = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.starts_with('[') {
+            table = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        } else if let Some((k, _)) = l.split_once('=') {
+            if !l.starts_with('#') {
+                key = k.trim().to_string();
+            }
+        }
+        if i + 1 == line_no {
+            if l.starts_with('[') {
+                return (line_no, table);
+            }
+            break;
+        }
+    }
+    let full = match (table.is_empty(), key.is_empty()) {
+        (true, _) => key,
+        (false, true) => table,
+        (false, false) => format!("{table}.{key}"),
+    };
+    (line_no, if full.is_empty() { "?".into() } else { full })
+}
+
+/// 1-based line where dotted `path` (e.g. `control.gains`, `trajectory.attitude.axis`)
+/// is set; 0 when not written in the file (a default value).
+fn find_key_line(text: &str, path: &str) -> usize {
+    let path = path.split('[').next().unwrap_or(path);
+    let mut table = String::new();
+    let mut best = 0;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim();
+        if l.starts_with('#') {
+            continue;
+        }
+        if l.starts_with('[') {
+            table = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            if table == path && best == 0 {
+                best = i + 1;
+            }
+            continue;
+        }
+        if let Some((k, _)) = l.split_once('=') {
+            let full = if table.is_empty() {
+                k.trim().to_string()
+            } else {
+                format!("{table}.{}", k.trim())
+            };
+            if full == path {
+                return i + 1;
+            }
+            if path.starts_with(&format!("{full}.")) {
+                best = i + 1;
+            }
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_scenarios_load() {
+        for (name, _) in EMBEDDED {
+            let s = Scenario::load(name).unwrap();
+            assert_eq!(&s.name, name);
+            assert_eq!(s.ticks(), 10_000);
+        }
+    }
+
+    #[test]
+    fn unknown_key_names_line_and_key() {
+        let text = embedded_text("paper-helix")
+            .unwrap()
+            .replace("m_max = 10", "m_max = 10\nbogus = 1");
+        let e = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.starts_with("x.toml:"), "{e}");
+        assert!(e.contains("bogus"), "{e}");
+        let line: usize = e.split(':').nth(1).unwrap().parse().unwrap();
+        assert_eq!(text.lines().nth(line - 1).unwrap(), "bogus = 1");
+    }
+
+    #[test]
+    fn wrong_type_names_key() {
+        let text = embedded_text("paper-helix")
+            .unwrap()
+            .replace("dt_s = 0.002", "dt_s = \"fast\"");
+        let e = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("control.dt_s"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_names_key_and_line() {
+        let text = embedded_text("paper-helix")
+            .unwrap()
+            .replace("m_max = 10", "m_max = 1000");
+        let e = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("trigger.m_max"), "{e}");
+        let line: usize = e.split(':').nth(1).unwrap().parse().unwrap();
+        assert_eq!(text.lines().nth(line - 1).unwrap(), "m_max = 1000");
+    }
+
+    #[test]
+    fn non_hurwitz_gains_rejected() {
+        let text = embedded_text("paper-helix")
+            .unwrap()
+            .replace("gains = [-6.3, -5.0]", "gains = [6.3, -5.0]");
+        let e = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("control.gains") && e.contains("Hurwitz"), "{e}");
+    }
+}

@@ -1,0 +1,171 @@
+//! Options shared by several subcommands, and the CLI's error type.
+
+use clap::{Args, ValueEnum};
+use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
+use selftrig_runtime::scenario::{
+    ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO,
+};
+
+/// Every failure the CLI reports: one line, and an exit code (2 for bad input).
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    #[error("{0}")]
+    Usage(String),
+    #[error("{0}")]
+    Run(String),
+    #[error("{context}: {source}")]
+    Io { context: String, source: std::io::Error },
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Scenario(_) | CliError::Policy(_) | CliError::Usage(_) => 2,
+            CliError::Run(_) | CliError::Io { .. } => 1,
+        }
+    }
+
+    pub fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> CliError {
+        let context = context.into();
+        move |source| CliError::Io { context, source }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum PolicyArg {
+    /// The paper's Lyapunov self-trigger.
+    SelfTriggered,
+    /// Sample every --interval ticks.
+    Periodic,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ReferenceArg {
+    /// V_b(i) = V(xi_k) exp(-lambda i dT); needs --lambda.
+    Exp,
+    /// V_b along the continuous closed loop (eq. 25).
+    Cl,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum RuleArg {
+    /// Largest i with sigma_j <= 0 for every j <= i.
+    First,
+    /// Eq. 27 as printed: max{i : sigma_i <= 0}.
+    Literal,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ActuationArg {
+    /// Hold one force for the whole open-loop interval (the paper).
+    Hold,
+    /// One force per tick, feedforward along the reference (default).
+    Horizon,
+}
+
+/// `--scenario`: an embedded name or a TOML file.
+#[derive(Debug, Clone, Args)]
+pub struct ScenarioArg {
+    /// Embedded scenario name (paper-helix, paper-printed) or a TOML file.
+    #[arg(long, short = 's', default_value = DEFAULT_SCENARIO, value_name = "NAME|FILE")]
+    pub scenario: String,
+}
+
+/// The trigger-design options.
+#[derive(Debug, Clone, Default, Args)]
+pub struct DesignOpts {
+    /// Design reference V_b [default: the scenario's, cl].
+    #[arg(long, value_enum)]
+    pub reference: Option<ReferenceArg>,
+    /// Decay rate of V for --reference exp, 1/s (lambda_o = 0.8826 for the paper's K).
+    #[arg(long)]
+    pub lambda: Option<f64>,
+    /// Longest open-loop interval in ticks [default: the scenario's, 10].
+    #[arg(long)]
+    pub m_max: Option<usize>,
+}
+
+/// Policy selection on top of the design options.
+#[derive(Debug, Clone, Default, Args)]
+pub struct PolicyOpts {
+    /// Trigger policy [default: the scenario's, self-triggered].
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyArg>,
+    #[command(flatten)]
+    pub design: DesignOpts,
+    /// How m_k is read off the sigma sequence [default: first].
+    #[arg(long, value_enum)]
+    pub rule: Option<RuleArg>,
+    /// Interval of --policy periodic, in ticks [default: 1, i.e. 2 ms].
+    #[arg(long, value_name = "TICKS")]
+    pub interval: Option<usize>,
+}
+
+impl From<ReferenceArg> for ReferenceKind {
+    fn from(r: ReferenceArg) -> Self {
+        match r {
+            ReferenceArg::Exp => ReferenceKind::Exp,
+            ReferenceArg::Cl => ReferenceKind::Cl,
+        }
+    }
+}
+
+impl From<ActuationArg> for ActuationKind {
+    fn from(a: ActuationArg) -> Self {
+        match a {
+            ActuationArg::Hold => ActuationKind::Hold,
+            ActuationArg::Horizon => ActuationKind::Horizon,
+        }
+    }
+}
+
+impl PolicyOpts {
+    pub fn overrides(&self) -> PolicyOverrides {
+        PolicyOverrides {
+            kind: self.policy.map(|p| match p {
+                PolicyArg::SelfTriggered => PolicyKind::SelfTriggered,
+                PolicyArg::Periodic => PolicyKind::Periodic,
+            }),
+            reference: self.design.reference.map(Into::into),
+            lambda: self.design.lambda,
+            m_max: self.design.m_max,
+            rule: self.rule.map(|r| match r {
+                RuleArg::First => RuleKind::First,
+                RuleArg::Literal => RuleKind::Literal,
+            }),
+            interval_ticks: self.interval,
+        }
+    }
+
+    pub fn resolve(&self, scenario: &Scenario) -> Result<PolicySpec, CliError> {
+        Ok(PolicySpec::resolve(scenario, &self.overrides())?)
+    }
+}
+
+/// Apply `--actuation` and `--duration` to a loaded scenario, re-validating.
+pub fn apply_run_overrides(
+    scenario: &mut Scenario,
+    actuation: Option<ActuationArg>,
+    duration: Option<f64>,
+) -> Result<(), CliError> {
+    if let Some(a) = actuation {
+        scenario.control.actuation = a.into();
+    }
+    if let Some(d) = duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(CliError::Usage(format!(
+                "invalid --duration {d}: must be a positive number of seconds"
+            )));
+        }
+        scenario.duration_s = d;
+        // Keep the error windows inside a shortened run.
+        scenario.settle_s = scenario.settle_s.min(0.5 * d);
+        scenario.perturbation.onset_s = scenario.perturbation.onset_s.min(d);
+    }
+    scenario.validate()?;
+    Ok(())
+}

@@ -1,0 +1,58 @@
+//! Command-line interface: argument definitions and dispatch. Each subcommand
+//! lives in its own module; shared options live in `common`.
+
+mod common;
+mod design;
+mod scenario_cmd;
+mod sim;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+pub use common::CliError;
+
+const ABOUT: &str = "Self-triggered INDI control of a fully actuated multirotor, \
+as plant, sensor-sampler and controller processes over iceoryx2 shared memory.";
+
+const LONG_ABOUT: &str = "\
+Self-triggered INDI control of a fully actuated multirotor.
+
+The controller decides at every sensor sample how many 2 ms ticks it may run
+open-loop (the paper's Lyapunov self-trigger) and tells the sampler when to
+read next; between samples nothing is sent.
+
+Start here:
+  selftrig sim                      closed loop in one process, default scenario
+  selftrig sim --policy periodic    the 2 ms periodic baseline
+  selftrig design                   the trigger's linear design and Zeno bound
+  selftrig scenario show paper-helix > my.toml   a scenario to edit";
+
+#[derive(Debug, Parser)]
+#[command(name = "selftrig", version, about = ABOUT, long_about = LONG_ABOUT)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the closed loop in one process, deterministically (sim clock).
+    Sim(sim::SimArgs),
+    /// Print the self-trigger's linear design: P2, lambda_o, poles, tau_min*.
+    Design(design::DesignArgs),
+    /// Decide m_k for error vectors read as JSON from stdin.
+    Decide(design::DecideArgs),
+    /// List, show or check scenarios.
+    #[command(subcommand)]
+    Scenario(scenario_cmd::ScenarioCommand),
+}
+
+pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
+    match cli.command {
+        Some(Command::Sim(a)) => sim::run(a),
+        Some(Command::Design(a)) => design::run_design(a),
+        Some(Command::Decide(a)) => design::run_decide(a),
+        Some(Command::Scenario(c)) => scenario_cmd::run(c),
+        None => sim::run(sim::SimArgs::default_main_job()),
+    }
+}
