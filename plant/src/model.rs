@@ -56,7 +56,12 @@ pub fn derivative(x: &State, f: &Forces, p: &ActiveParams) -> State {
     let v_dot = (r * force_b - r * body.drag_force * r.transpose() * x.v) / body.mass
         + Vector3::new(0.0, 0.0, GRAVITY)
         + Vector3::new(p.disturbance[3], p.disturbance[4], p.disturbance[5]);
-    State { q: kinematics(&x.q, &x.omega), omega: omega_dot, p: x.v, v: v_dot }
+    State {
+        q: kinematics(&x.q, &x.omega),
+        omega: omega_dot,
+        p: x.v,
+        v: v_dot,
+    }
 }
 
 /// A(x) and B(x) of y_ddot = A(x) + B(x) f (no disturbance), with
@@ -70,7 +75,7 @@ pub fn output_affine(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -
     let eps_dot = Vector3::new(qd[1], qd[2], qd[3]);
     // eps_ddot = 1/2 (q0_dot Omega + eps_dot x Omega + G Omega_dot)
     let a_q = (x.omega * qd[0] + eps_dot.cross(&x.omega) + g * (inertia_inv * torque_drift(body, x, &r))) * 0.5;
-    let a_p = Vector3::new(0.0, 0.0, GRAVITY) - r.transpose() * body.drag_force * r * x.v / body.mass;
+    let a_p = Vector3::new(0.0, 0.0, GRAVITY) - r * body.drag_force * r.transpose() * x.v / body.mass;
     let b_q = g * inertia_inv * alloc.torque * 0.5;
     let b_p = r * alloc.force / body.mass;
     let mut a = Output6::zeros();

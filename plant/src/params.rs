@@ -71,16 +71,28 @@ pub struct Perturbation {
 
 impl Perturbation {
     pub fn none() -> Self {
-        Self { onset_s: f64::INFINITY, mass: None, inertia_diag: None, disturbance: None }
+        Self {
+            onset_s: f64::INFINITY,
+            mass: None,
+            inertia_diag: None,
+            disturbance: None,
+        }
     }
 
     /// The paper's: m = 5 + 2 sin(9t/4), I = diag(2, 5, 7), d = 0.08 sin(10 t) from 6 s.
     pub fn paper() -> Self {
         Self {
             onset_s: 6.0,
-            mass: Some(MassSchedule { offset: 5.0, amplitude: 2.0, frequency: 2.25 }),
+            mass: Some(MassSchedule {
+                offset: 5.0,
+                amplitude: 2.0,
+                frequency: 2.25,
+            }),
             inertia_diag: Some(Vector3::new(2.0, 5.0, 7.0)),
-            disturbance: Some(Sinusoid { amplitude: 0.08, frequency: 10.0 }),
+            disturbance: Some(Sinusoid {
+                amplitude: 0.08,
+                frequency: 10.0,
+            }),
         }
     }
 }
@@ -207,6 +219,10 @@ impl ParamSchedule {
                 }
             }
         }
-        ActiveParams { body, inertia_inv, disturbance }
+        ActiveParams {
+            body,
+            inertia_inv,
+            disturbance,
+        }
     }
 }

@@ -32,7 +32,13 @@ fn initial() -> State {
 }
 
 fn config(step_s: f64, perturbation: Perturbation, gusts: Vec<Gust>) -> PlantConfig {
-    PlantConfig { body: BodyParams::paper_nominal(), perturbation, gusts, step_s, initial: initial() }
+    PlantConfig {
+        body: BodyParams::paper_nominal(),
+        perturbation,
+        gusts,
+        step_s,
+        initial: initial(),
+    }
 }
 
 /// States at the end of every control tick over `duration`.
@@ -54,7 +60,10 @@ fn max_traj_diff(a: &[State], b: &[State]) -> f64 {
 /// The paper's perturbation with the onset moved to 0.4 s so that a 1 s run
 /// crosses it (mass 5 + 2 sin(9t/4), I = diag(2,5,7), d = 0.08 sin(10t)).
 fn early_paper() -> Perturbation {
-    Perturbation { onset_s: 0.4, ..Perturbation::paper() }
+    Perturbation {
+        onset_s: 0.4,
+        ..Perturbation::paper()
+    }
 }
 
 #[test]
@@ -72,7 +81,10 @@ fn rk4_half_ms_agrees_with_eighth_ms_on_perturbed_forced_run() {
 #[test]
 fn rk4_half_ms_agrees_with_eighth_ms_with_onset_inside_a_step() {
     // 0.40037 s is on neither step grid: the step containing it must be split.
-    let pert = Perturbation { onset_s: 0.40037, ..Perturbation::paper() };
+    let pert = Perturbation {
+        onset_s: 0.40037,
+        ..Perturbation::paper()
+    };
     let coarse = trajectory(config(0.0005, pert, Vec::new()), 0.002, 1.0);
     let fine = trajectory(config(0.000125, pert, Vec::new()), 0.002, 1.0);
     let d = max_traj_diff(&coarse, &fine);
@@ -85,9 +97,21 @@ fn rk4_error_is_fourth_order_across_the_onset() {
     // Coarse steps so that truncation error dominates round-off; forces held
     // for 8 ms so that every step size sees the same input.
     let cases = [
-        ("no onset in run", Perturbation { onset_s: 0.0, ..Perturbation::paper() }),
+        (
+            "no onset in run",
+            Perturbation {
+                onset_s: 0.0,
+                ..Perturbation::paper()
+            },
+        ),
         ("onset at 0.4 s", early_paper()),
-        ("onset at 0.40037 s", Perturbation { onset_s: 0.40037, ..Perturbation::paper() }),
+        (
+            "onset at 0.40037 s",
+            Perturbation {
+                onset_s: 0.40037,
+                ..Perturbation::paper()
+            },
+        ),
     ];
     for (name, pert) in cases {
         let run = |h: f64| trajectory(config(h, pert, Vec::new()), 0.008, 1.0);
@@ -96,7 +120,10 @@ fn rk4_error_is_fourth_order_across_the_onset() {
         let e2 = max_traj_diff(&b, &c);
         let ratio = e1 / e2;
         println!("{name}: |x(8ms)-x(4ms)| = {e1:.3e}, |x(4ms)-x(2ms)| = {e2:.3e}, ratio {ratio:.2} (16 for RK4)");
-        assert!(ratio > 10.0 && ratio < 24.0, "{name}: convergence ratio {ratio}, not fourth order");
+        assert!(
+            ratio > 10.0 && ratio < 24.0,
+            "{name}: convergence ratio {ratio}, not fourth order"
+        );
     }
 }
 
@@ -130,7 +157,10 @@ fn gusts_keep_the_integrator_accurate() {
 
 #[test]
 fn free_fall_is_exact_and_time_counts_steps() {
-    let cfg = PlantConfig { initial: State::at_rest(Vector3::new(1.0, 2.0, -3.0)), ..PlantConfig::default() };
+    let cfg = PlantConfig {
+        initial: State::at_rest(Vector3::new(1.0, 2.0, -3.0)),
+        ..PlantConfig::default()
+    };
     let mut plant = Plant::new(cfg);
     for k in 1..=20 {
         plant.advance(&Forces::zeros(), 0.05);
@@ -151,7 +181,12 @@ fn free_fall_is_exact_and_time_counts_steps() {
 
 #[test]
 fn identical_runs_are_bit_identical() {
-    let gusts = vec![Gust { start_s: 0.1, duration_s: 0.2, angular: Vector3::new(0.3, 0.1, -0.2), linear: Vector3::new(0.1, -0.4, 0.2) }];
+    let gusts = vec![Gust {
+        start_s: 0.1,
+        duration_s: 0.2,
+        angular: Vector3::new(0.3, 0.1, -0.2),
+        linear: Vector3::new(0.1, -0.4, 0.2),
+    }];
     let mut a = Plant::new(config(0.0005, early_paper(), gusts.clone()));
     let mut b = Plant::new(config(0.0005, early_paper(), gusts));
     let mut c: Option<Plant> = None;

@@ -8,7 +8,9 @@ use nalgebra::{Matrix3, Matrix6, SVector, Vector3, Vector4};
 use selftrig_plant::model::derivative;
 use selftrig_plant::params::ActiveParams;
 use selftrig_plant::quaternion::kinematics;
-use selftrig_plant::{output_accel, output_affine, BodyParams, Forces, Output6, Perturbation, Plant, PlantConfig, State, GRAVITY};
+use selftrig_plant::{
+    output_accel, output_affine, BodyParams, Forces, Output6, Perturbation, Plant, PlantConfig, State, GRAVITY,
+};
 
 fn zero6() -> SVector<f64, 6> {
     SVector::zeros()
@@ -50,9 +52,14 @@ fn reference_derivative(x: &State, f: &Forces, p: &ActiveParams) -> State {
     let i_inv = b.inertia.try_inverse().unwrap();
     let w = x.omega;
     let omega_dot = i_inv
-        * (tb - w.cross(&(b.inertia * w)) - b.offset_torque - b.velocity_torque * r.transpose() * x.v - b.drag_torque * w)
+        * (tb
+            - w.cross(&(b.inertia * w))
+            - b.offset_torque
+            - b.velocity_torque * r.transpose() * x.v
+            - b.drag_torque * w)
         + d_ang;
-    let v_dot = (r * fb + Vector3::new(0.0, 0.0, b.mass * GRAVITY) - r * b.drag_force * r.transpose() * x.v) / b.mass + d_lin;
+    let v_dot =
+        (r * fb + Vector3::new(0.0, 0.0, b.mass * GRAVITY) - r * b.drag_force * r.transpose() * x.v) / b.mass + d_lin;
     let q = x.q;
     let qdot = 0.5
         * Vector4::new(
@@ -61,7 +68,12 @@ fn reference_derivative(x: &State, f: &Forces, p: &ActiveParams) -> State {
             q[0] * w[1] + q[3] * w[0] - q[1] * w[2],
             q[0] * w[2] + q[1] * w[1] - q[2] * w[0],
         );
-    State { q: qdot, omega: omega_dot, p: x.v, v: v_dot }
+    State {
+        q: qdot,
+        omega: omega_dot,
+        p: x.v,
+        v: v_dot,
+    }
 }
 
 /// (random state, random force, parameters) cases: half nominal without
@@ -116,7 +128,14 @@ fn b_matches_finite_difference_jacobian_and_a_is_zero_force_accel() {
         let g = Matrix3::identity() * x.q[0] + common_skew(&eps);
         let d_ang = Vector3::new(p.disturbance[0], p.disturbance[1], p.disturbance[2]);
         let dq = g * d_ang * 0.5;
-        let dy = Output6::new(dq[0], dq[1], dq[2], p.disturbance[3], p.disturbance[4], p.disturbance[5]);
+        let dy = Output6::new(
+            dq[0],
+            dq[1],
+            dq[2],
+            p.disturbance[3],
+            p.disturbance[4],
+            p.disturbance[5],
+        );
         let y0 = output_accel(&x, &Forces::zeros(), &p);
         assert!((y0 - dy - a).amax() < 1e-12, "A(x) != output_accel(x, 0) - d");
         assert!((output_accel(&x, &f, &p) - (a + b * f + dy)).amax() < 1e-11);
@@ -173,7 +192,11 @@ fn det_b_is_q0_n1_n2_n3_over_m_cubed() {
         let expected = x.q[0] * (l / ixx) * (l / iyy) * (l / izz) / body.mass.powi(3);
         let err = (b.determinant() - expected).abs() / expected.abs().max(1e-300);
         worst = worst.max(err);
-        assert!(err < 1e-9, "det B = {:e}, +q0 n1 n2 n3 / m^3 = {expected:e}", b.determinant());
+        assert!(
+            err < 1e-9,
+            "det B = {:e}, +q0 n1 n2 n3 / m^3 = {expected:e}",
+            b.determinant()
+        );
     }
     // Non-diagonal inertia: det B = q0 l^3 / (det I m^3).
     for _ in 0..50 {
@@ -199,7 +222,11 @@ fn b_is_singular_at_half_turn() {
         };
         let body = BodyParams::paper_nominal();
         let (_, b) = output_affine(&x, &body, &body.inertia.try_inverse().unwrap());
-        assert!(b.determinant().abs() < 1e-15 * b.amax().powi(6), "det B = {:e}", b.determinant());
+        assert!(
+            b.determinant().abs() < 1e-15 * b.amax().powi(6),
+            "det B = {:e}",
+            b.determinant()
+        );
         let mut sv: Vec<f64> = b.svd(false, false).singular_values.iter().copied().collect();
         sv.sort_by(f64::total_cmp);
         assert!(sv[0] < 1e-12 * sv[5], "B not singular at q0 = 0: {sv:?}");
@@ -214,14 +241,22 @@ fn b_is_singular_at_half_turn() {
 #[test]
 fn hover_stays_put() {
     for mass in [6.0, 2.5, 11.0] {
-        let body = BodyParams { mass, ..BodyParams::paper_nominal() };
+        let body = BodyParams {
+            mass,
+            ..BodyParams::paper_nominal()
+        };
         let half = mass * GRAVITY / 2.0;
         let f = Forces::from([0.0, 0.0, half, 0.0, 0.0, half]);
         let x0 = State::at_rest(Vector3::new(1.0, -2.0, -3.0));
         let p = active(body, zero6());
         let y = output_accel(&x0, &f, &p);
         assert!(y.amax() < 1e-12, "hover y_ddot = {y:?}");
-        let cfg = PlantConfig { body, perturbation: Perturbation::none(), initial: x0, ..PlantConfig::default() };
+        let cfg = PlantConfig {
+            body,
+            perturbation: Perturbation::none(),
+            initial: x0,
+            ..PlantConfig::default()
+        };
         let mut plant = Plant::new(cfg);
         plant.advance(&f, 2.0);
         let x = plant.state();

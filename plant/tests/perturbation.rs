@@ -23,7 +23,11 @@ fn expected_paper(t: f64) -> ActiveParams {
     if t < 6.0 {
         active(nominal, SVector::zeros())
     } else {
-        let body = BodyParams { mass: 5.0 + 2.0 * (9.0 * t / 4.0).sin(), inertia: diag_inertia(2.0, 5.0, 7.0), ..nominal };
+        let body = BodyParams {
+            mass: 5.0 + 2.0 * (9.0 * t / 4.0).sin(),
+            inertia: diag_inertia(2.0, 5.0, 7.0),
+            ..nominal
+        };
         active(body, SVector::repeat(0.08 * (10.0 * t).sin()))
     }
 }
@@ -80,7 +84,10 @@ fn identify(plant: &mut Plant, base: &Forces) -> (f64, Vector3<f64>, SVector<f64
 
 #[test]
 fn paper_schedule_before_and_after_onset() {
-    let cfg = PlantConfig { perturbation: Perturbation::paper(), ..PlantConfig::default() };
+    let cfg = PlantConfig {
+        perturbation: Perturbation::paper(),
+        ..PlantConfig::default()
+    };
     let mut plant = Plant::new(cfg);
     let mut rng = Rng::new(41);
     let f = hover(6.0);
@@ -95,7 +102,10 @@ fn paper_schedule_before_and_after_onset() {
         let x = plant.sensor().state;
         if t < 6.0 {
             // Hovering at the nominal mass with no disturbance: nothing moves.
-            assert!(common::state_diff(&x, &State::at_rest(Vector3::zeros())) < 1e-12, "moved before onset at {t}");
+            assert!(
+                common::state_diff(&x, &State::at_rest(Vector3::zeros())) < 1e-12,
+                "moved before onset at {t}"
+            );
         } else if t > 6.0 {
             after_state_moved |= x.omega.norm() > 1e-6;
         }
@@ -110,13 +120,24 @@ fn paper_schedule_before_and_after_onset() {
         // The same parameters identified from readings alone.
         let (m, i, d) = identify(&mut plant, &f);
         println!("t = {t}: m = {m:.12}, I = {:?}, d = {:?}", i.as_slice(), d.as_slice());
-        assert!((m - exp.body.mass).abs() < 1e-9, "t = {t}: mass {m}, expected {}", exp.body.mass);
+        assert!(
+            (m - exp.body.mass).abs() < 1e-9,
+            "t = {t}: mass {m}, expected {}",
+            exp.body.mass
+        );
         let i_exp = exp.body.inertia.diagonal();
         assert!((i - i_exp).amax() < 1e-9, "t = {t}: inertia {i:?}, expected {i_exp:?}");
-        assert!((d - exp.disturbance).amax() < 1e-9, "t = {t}: disturbance {d:?}, expected {:?}", exp.disturbance);
+        assert!(
+            (d - exp.disturbance).amax() < 1e-9,
+            "t = {t}: disturbance {d:?}, expected {:?}",
+            exp.disturbance
+        );
         plant.set_applied(&f);
     }
-    assert!(after_state_moved, "the disturbance after the onset should move the vehicle");
+    assert!(
+        after_state_moved,
+        "the disturbance after the onset should move the vehicle"
+    );
 }
 
 /// The integrator evaluates the schedule at the RK4 stage times, with the
@@ -124,8 +145,15 @@ fn paper_schedule_before_and_after_onset() {
 #[test]
 fn plant_steps_use_schedule_at_stage_times() {
     let cfg = PlantConfig {
-        perturbation: Perturbation { onset_s: 0.05, ..Perturbation::paper() },
-        initial: State { omega: Vector3::new(0.3, -0.2, 0.5), v: Vector3::new(0.1, 0.2, -0.3), ..State::at_rest(Vector3::zeros()) },
+        perturbation: Perturbation {
+            onset_s: 0.05,
+            ..Perturbation::paper()
+        },
+        initial: State {
+            omega: Vector3::new(0.3, -0.2, 0.5),
+            v: Vector3::new(0.1, 0.2, -0.3),
+            ..State::at_rest(Vector3::zeros())
+        },
         ..PlantConfig::default()
     };
     let onset = cfg.perturbation.onset_s;
@@ -134,7 +162,11 @@ fn plant_steps_use_schedule_at_stage_times() {
         if !after {
             return active(nominal, SVector::zeros());
         }
-        let body = BodyParams { mass: 5.0 + 2.0 * (2.25 * t).sin(), inertia: diag_inertia(2.0, 5.0, 7.0), ..nominal };
+        let body = BodyParams {
+            mass: 5.0 + 2.0 * (2.25 * t).sin(),
+            inertia: diag_inertia(2.0, 5.0, 7.0),
+            ..nominal
+        };
         active(body, SVector::repeat(0.08 * (10.0 * t).sin()))
     };
     let mut plant = Plant::new(cfg);
@@ -145,12 +177,19 @@ fn plant_steps_use_schedule_at_stage_times() {
         let t = plant.time();
         let after = t + 0.5 * STEP >= onset;
         checked_after += after as usize;
-        let (p0, ph, p1) = (expected(t, after), expected(t + 0.5 * STEP, after), expected(t + STEP, after));
+        let (p0, ph, p1) = (
+            expected(t, after),
+            expected(t + 0.5 * STEP, after),
+            expected(t + STEP, after),
+        );
         let mut want = rk4_timed(&x, &f, &p0, &ph, &p1, STEP);
         want.q /= want.q.norm();
         plant.advance(&f, STEP);
         let err = common::state_diff(plant.state(), &want);
-        assert!(err < 1e-14, "step from t = {t}: plant differs from reference RK4 by {err:e}");
+        assert!(
+            err < 1e-14,
+            "step from t = {t}: plant differs from reference RK4 by {err:e}"
+        );
     }
     assert!(checked_after > 40);
 }
@@ -167,11 +206,30 @@ fn gust_value(g: &Gust, t: f64) -> f64 {
 fn gusts_are_half_sines_on_their_window() {
     // Given out of order, the third overlapping the second.
     let gusts = vec![
-        Gust { start_s: 0.2, duration_s: 0.1, angular: Vector3::new(0.5, -0.3, 0.2), linear: Vector3::new(1.0, -2.0, 0.5) },
-        Gust { start_s: 0.05, duration_s: 0.04, angular: Vector3::new(-0.4, 0.1, 0.3), linear: Vector3::new(-0.5, 0.7, 1.5) },
-        Gust { start_s: 0.22, duration_s: 0.05, angular: Vector3::new(0.1, 0.2, -0.6), linear: Vector3::new(0.3, 0.3, -0.8) },
+        Gust {
+            start_s: 0.2,
+            duration_s: 0.1,
+            angular: Vector3::new(0.5, -0.3, 0.2),
+            linear: Vector3::new(1.0, -2.0, 0.5),
+        },
+        Gust {
+            start_s: 0.05,
+            duration_s: 0.04,
+            angular: Vector3::new(-0.4, 0.1, 0.3),
+            linear: Vector3::new(-0.5, 0.7, 1.5),
+        },
+        Gust {
+            start_s: 0.22,
+            duration_s: 0.05,
+            angular: Vector3::new(0.1, 0.2, -0.6),
+            linear: Vector3::new(0.3, 0.3, -0.8),
+        },
     ];
-    let cfg = PlantConfig { perturbation: Perturbation::none(), gusts: gusts.clone(), ..PlantConfig::default() };
+    let cfg = PlantConfig {
+        perturbation: Perturbation::none(),
+        gusts: gusts.clone(),
+        ..PlantConfig::default()
+    };
     let mut plant = Plant::new(cfg);
     let (mut peak_seen, mut zero_seen, mut overlap_seen, mut edges_seen) = (false, 0, false, 0);
     for _ in 0..700 {
@@ -207,11 +265,22 @@ fn gusts_are_half_sines_on_their_window() {
         }
         // Linear channel directly: with no force and no drag, v_dot = g e_z + d.
         let d_lin = reading.y_ddot.fixed_rows::<3>(3) - Vector3::new(0.0, 0.0, GRAVITY);
-        assert!((d_lin - d.fixed_rows::<3>(3)).amax() < 1e-12, "t = {t}: linear gust {d_lin:?}, expected {:?}", d.fixed_rows::<3>(3));
+        assert!(
+            (d_lin - d.fixed_rows::<3>(3)).amax() < 1e-12,
+            "t = {t}: linear gust {d_lin:?}, expected {:?}",
+            d.fixed_rows::<3>(3)
+        );
         // Everything, angular included, against the model with the expected d.
-        let want = output_accel(&reading.state, &Forces::zeros(), &active(BodyParams::paper_nominal(), d));
+        let want = output_accel(
+            &reading.state,
+            &Forces::zeros(),
+            &active(BodyParams::paper_nominal(), d),
+        );
         assert!((reading.y_ddot - want).amax() < 1e-12, "t = {t}");
     }
     assert!(peak_seen && overlap_seen && zero_seen > 100);
-    assert_eq!(edges_seen, 4, "expected four gust-free window edges (0.05, 0.09, 0.2, 0.3)");
+    assert_eq!(
+        edges_seen, 4,
+        "expected four gust-free window edges (0.05, 0.09, 0.2, 0.3)"
+    );
 }

@@ -25,11 +25,25 @@ fn quat_dist(a: &Vector4<f64>, b: &Vector4<f64>) -> f64 {
 fn hamilton_product_matches_component_formula() {
     let mut rng = Rng::new(1);
     for _ in 0..200 {
-        let a = Vector4::new(rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0));
-        let b = Vector4::new(rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0));
+        let a = Vector4::new(
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+        );
+        let b = Vector4::new(
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+            rng.range(-2.0, 2.0),
+        );
         assert!((mul(&a, &b) - ham(&a, &b)).amax() < 1e-14);
         // i (x) j = k for Hamilton (it is -k for the JPL convention).
-        let (i, j, k) = (Vector4::new(0.0, 1.0, 0.0, 0.0), Vector4::new(0.0, 0.0, 1.0, 0.0), Vector4::new(0.0, 0.0, 0.0, 1.0));
+        let (i, j, k) = (
+            Vector4::new(0.0, 1.0, 0.0, 0.0),
+            Vector4::new(0.0, 0.0, 1.0, 0.0),
+            Vector4::new(0.0, 0.0, 0.0, 1.0),
+        );
         assert_eq!(mul(&i, &j), k);
         let prod = mul(&a, &conj(&a));
         assert!((prod - Vector4::new(a.norm_squared(), 0.0, 0.0, 0.0)).amax() < 1e-13);
@@ -67,7 +81,10 @@ fn rotation_is_body_to_world_and_consistent_with_kinematics() {
     for _ in 0..200 {
         let q = rng.unit_quat(0.0);
         let r = rotation(&q);
-        assert!((r - rot_ref(&q)).amax() < 1e-14, "R(q) differs from the sandwich product");
+        assert!(
+            (r - rot_ref(&q)).amax() < 1e-14,
+            "R(q) differs from the sandwich product"
+        );
         assert!((r.transpose() * r - Matrix3::identity()).amax() < 1e-14);
         assert!((r.determinant() - 1.0).abs() < 1e-14);
         // Body rates: R_dot = R [Omega]x, with q_dot from `kinematics`.
@@ -142,11 +159,18 @@ fn plant_constant_rate_rotation_matches_closed_form() {
     for _ in 0..3 {
         let q0 = rng.unit_quat(0.0);
         let w = rng.vec3(-2.5, 2.5);
-        let body = BodyParams { inertia: diag_inertia(3.0, 3.0, 3.0), ..BodyParams::paper_nominal() };
+        let body = BodyParams {
+            inertia: diag_inertia(3.0, 3.0, 3.0),
+            ..BodyParams::paper_nominal()
+        };
         let cfg = PlantConfig {
             body,
             perturbation: Perturbation::none(),
-            initial: State { q: q0, omega: w, ..State::at_rest(Vector3::zeros()) },
+            initial: State {
+                q: q0,
+                omega: w,
+                ..State::at_rest(Vector3::zeros())
+            },
             ..PlantConfig::default()
         };
         let mut plant = Plant::new(cfg);

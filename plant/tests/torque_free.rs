@@ -10,13 +10,20 @@ use selftrig_plant::{BodyParams, Forces, Perturbation, Plant, PlantConfig, State
 
 fn run(omega0: Vector3<f64>) -> (f64, f64, f64) {
     let inertia = diag_inertia(2.0, 5.0, 7.0);
-    let body = BodyParams { inertia, ..BodyParams::paper_nominal() };
+    let body = BodyParams {
+        inertia,
+        ..BodyParams::paper_nominal()
+    };
     let q0 = selftrig_plant::quaternion::from_axis_angle(&Vector3::new(1.0, -2.0, 0.5).normalize(), 0.7);
     let cfg = PlantConfig {
         body,
         perturbation: Perturbation::none(),
         step_s: 0.0005,
-        initial: State { q: q0, omega: omega0, ..State::at_rest(Vector3::zeros()) },
+        initial: State {
+            q: q0,
+            omega: omega0,
+            ..State::at_rest(Vector3::zeros())
+        },
         ..PlantConfig::default()
     };
     let mut plant = Plant::new(cfg);
@@ -43,7 +50,10 @@ fn energy_and_world_momentum_conserved_torque_free() {
     // Dzhanibekov effect), where the integrator is stressed most.
     for omega0 in [Vector3::new(0.8, -0.6, 1.1), Vector3::new(0.02, 1.5, 0.05)] {
         let (de, dl, moved) = run(omega0);
-        println!("omega0 {:?}: rel energy drift {de:.3e}, rel |L| drift {dl:.3e}", omega0.as_slice());
+        println!(
+            "omega0 {:?}: rel energy drift {de:.3e}, rel |L| drift {dl:.3e}",
+            omega0.as_slice()
+        );
         // The body must actually tumble, or the test would be vacuous.
         assert!(moved > 0.1, "body rates hardly changed ({moved})");
         assert!(de < 1e-9, "energy drift {de:e}");

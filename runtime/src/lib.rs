@@ -15,7 +15,11 @@
 //! ```
 
 pub mod clock;
+pub mod histlog;
 pub mod inproc;
+pub mod ipc;
+pub mod latency;
+pub mod launch;
 pub mod messages;
 pub mod nodes;
 pub mod policy;

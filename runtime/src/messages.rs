@@ -16,7 +16,7 @@ pub const LAYOUT_VERSION: u32 = 1;
 
 /// The sensor registers the plant exposes (the vehicle's own hardware: not
 /// counted as messaging).
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct Registers {
     pub layout: u32,
@@ -30,7 +30,7 @@ pub struct Registers {
 }
 
 /// One sensor read, sent by the sampler to the controller.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct Sample {
     pub layout: u32,

@@ -3,10 +3,10 @@
 
 use crate::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
 use selftrig_scheduler::{LinearDesign, Periodic, Reference, SelfTriggered, TriggerPolicy, TriggerTable};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A fully resolved policy choice.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PolicySpec {
     pub kind: PolicyKind,
     pub reference: ReferenceKind,

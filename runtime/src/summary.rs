@@ -2,10 +2,10 @@
 
 use crate::record::{SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// RMS and maximum of the position and attitude errors over one window.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct WindowStats {
     pub pos_rms_m: f64,
     pub pos_max_m: f64,
@@ -40,7 +40,7 @@ pub const BOUND_POS_M: f64 = 2.0;
 pub const BOUND_ATT_RAD: f64 = 1.5;
 
 /// The tracking part of summary.json, computed by whoever holds the trajectory.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Tracking {
     pub bounded: bool,
     pub all: WindowStats,
@@ -69,7 +69,7 @@ impl Tracking {
 }
 
 /// Sampling statistics, computed by whoever holds the sample log.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sampling {
     pub samples: u64,
     pub mean_interval_ms: f64,

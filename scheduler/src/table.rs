@@ -116,7 +116,10 @@ fn coeffs(q: &Matrix2<f64>) -> [f64; 3] {
 /// Precomputed `Q_1..Q_M_max` for one design and reference.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TriggerTable {
-    q: [[f64; 3]; MAX_HORIZON],
+    /// `[q11, 2 q12, q22]` of `Q_1..Q_MAX_HORIZON`, one array per
+    /// coefficient (structure of arrays) so that `decide` computes several
+    /// `sigma_i` per instruction.
+    q: Coeffs,
     p2: [f64; 3],
     m_max: usize,
     reference: Reference,
@@ -146,8 +149,18 @@ impl TriggerTable {
             m_pow *= m_a;
             e_pow *= e_cl;
         }
+        let mut cols = Coeffs {
+            ee: [0.0; MAX_HORIZON],
+            ed: [0.0; MAX_HORIZON],
+            dd: [0.0; MAX_HORIZON],
+        };
+        for (k, c) in q.iter().enumerate() {
+            cols.ee[k] = c[0];
+            cols.ed[k] = c[1];
+            cols.dd[k] = c[2];
+        }
         Ok(Self {
-            q,
+            q: cols,
             p2: coeffs(&p2),
             m_max,
             reference,
@@ -173,7 +186,7 @@ impl TriggerTable {
     /// `Q_i` as a 2x2 matrix, `1 <= i <= m_max`.
     pub fn q(&self, i: usize) -> Matrix2<f64> {
         assert!((1..=self.m_max).contains(&i), "i = {i} outside 1..=m_max");
-        let c = self.q[i - 1];
+        let c = self.q.at(i - 1);
         Matrix2::new(c[0], 0.5 * c[1], 0.5 * c[1], c[2])
     }
 
@@ -190,7 +203,7 @@ impl TriggerTable {
             return 0.0;
         }
         assert!(i <= self.m_max, "i = {i} > m_max = {}", self.m_max);
-        sums.quad(&self.q[i - 1])
+        sums.quad(&self.q.at(i - 1))
     }
 
     /// The hold for error `xi` (`[e1, e1_dot, ..., e6, e6_dot]`) under `rule`.
@@ -198,7 +211,122 @@ impl TriggerTable {
     pub fn decide(&self, xi: &[f64; 12], rule: Rule) -> Decision {
         let sums = ErrorSums::from_xi(xi);
         let v = self.v(&sums);
-        let q = &self.q[..self.m_max];
-        apply_rule(self.m_max, rule, v, |i| sums.quad(&q[i - 1]))
+        match rule {
+            Rule::First => self.decide_first(&sums, v),
+            Rule::Literal => apply_rule(self.m_max, rule, v, |i| sums.quad(&self.q.at(i - 1))),
+        }
+    }
+
+    /// [`Rule::First`] without the serial dependency of a running maximum
+    /// through every step: `sigma` four steps at a time, a block that passes
+    /// entirely only updates four independent maxima; the block that fails,
+    /// and the tail, go one step at a time as in [`apply_rule`]. Same `m`,
+    /// same `margin` bits (each `sigma_i` is the same expression; the
+    /// maximum of the passed prefix is exact in any order: every value in
+    /// it is finite and `<= 0`; only a tie between `+0` and `-0` could
+    /// pick the other zero, as `f64::max` itself may).
+    fn decide_first(&self, sums: &ErrorSums, v: f64) -> Decision {
+        const W: usize = 4;
+        let n = self.m_max;
+        let (ee, ed, dd) = (&self.q.ee[..n], &self.q.ed[..n], &self.q.dd[..n]);
+        let sigma = |k: usize| ee[k] * sums.s_ee + ed[k] * sums.s_ed + dd[k] * sums.s_dd;
+        let mut lanes = [f64::NEG_INFINITY; W];
+        let mut i = 0;
+        while i + W <= n {
+            let s: [f64; W] = std::array::from_fn(|l| sigma(i + l));
+            // Non-short-circuit: one branch per block. NaN fails `<=`.
+            if !s.iter().fold(true, |all, &x| all & (x <= 0.0)) {
+                break;
+            }
+            for (m, x) in lanes.iter_mut().zip(s) {
+                *m = m.max(x);
+            }
+            i += W;
+        }
+        let mut worst = lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]));
+        let mut m = i;
+        while i < n {
+            let s = sigma(i);
+            if !(s <= 0.0) {
+                break;
+            }
+            worst = worst.max(s);
+            i += 1;
+            m = i;
+        }
+        if m == 0 {
+            // Nothing passed: the minimum hold, reporting its own violation.
+            m = 1;
+            worst = sigma(0);
+        }
+        let margin = if v == 0.0 { 0.0 } else { -worst / v };
+        Decision { m: m as u32, v, margin }
+    }
+}
+
+/// `Q_i` coefficients `[q11, 2 q12, q22]` as three arrays (index `i - 1`).
+#[derive(Debug, Clone, PartialEq)]
+struct Coeffs {
+    ee: [f64; MAX_HORIZON],
+    ed: [f64; MAX_HORIZON],
+    dd: [f64; MAX_HORIZON],
+}
+
+impl Coeffs {
+    #[inline]
+    fn at(&self, k: usize) -> [f64; 3] {
+        [self.ee[k], self.ed[k], self.dd[k]]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocked First rule against the one-step-at-a-time definition,
+    /// bit for bit, on every horizon (block boundaries and tails) and on
+    /// errors that fail at every position, pass entirely, or are NaN/zero.
+    #[test]
+    fn blocked_first_rule_is_the_definition() {
+        let design = LinearDesign::default();
+        let mut s: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut uniform = move || {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            (s.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        };
+        let mut xis: Vec<[f64; 12]> = vec![[0.0; 12], [f64::NAN; 12], [1e-300; 12]];
+        for _ in 0..3000 {
+            let r = 1.5 * (uniform() + 1.0);
+            let scale = 10f64.powf(3.0 * uniform());
+            let noise = 0.2 * (uniform() + 1.0);
+            let mut xi = [0.0; 12];
+            for c in xi.chunks_exact_mut(2) {
+                c[0] = scale * uniform();
+                c[1] = -r * c[0] + noise * scale * uniform();
+            }
+            xis.push(xi);
+        }
+        let mut m_seen = std::collections::BTreeSet::new();
+        for reference in [Reference::ClosedLoop, Reference::Exp { lambda: 3.0 }, Reference::Exp { lambda: 40.0 }] {
+            for m_max in 1..=MAX_HORIZON {
+                let table = TriggerTable::new(&design, reference, m_max).unwrap();
+                for xi in &xis {
+                    let sums = ErrorSums::from_xi(xi);
+                    let v = table.v(&sums);
+                    let want = apply_rule(m_max, Rule::First, v, |i| table.sigma(&sums, i));
+                    let got = table.decide(xi, Rule::First);
+                    assert_eq!(got.m, want.m, "{reference} m_max {m_max} {xi:?}");
+                    assert_eq!(got.v.to_bits(), want.v.to_bits());
+                    assert_eq!(got.margin.to_bits(), want.margin.to_bits(), "{reference} m_max {m_max} {xi:?}");
+                    if m_max == MAX_HORIZON {
+                        m_seen.insert(got.m);
+                    }
+                }
+            }
+        }
+        // Failures at many positions were exercised, not just 1 and M_max.
+        assert!(m_seen.len() > 10, "{m_seen:?}");
     }
 }

@@ -1,8 +1,11 @@
 //! Command-line interface: argument definitions and dispatch. Each subcommand
 //! lives in its own module; shared options live in `common`.
 
+mod bench;
 mod common;
 mod design;
+mod node;
+mod run;
 mod scenario_cmd;
 mod sim;
 
@@ -22,6 +25,8 @@ open-loop (the paper's Lyapunov self-trigger) and tells the sampler when to
 read next; between samples nothing is sent.
 
 Start here:
+  selftrig                          the main job: the process graph in real time,
+                                    self-triggered vs periodic, with a comparison
   selftrig sim                      closed loop in one process, default scenario
   selftrig sim --policy periodic    the 2 ms periodic baseline
   selftrig design                   the trigger's linear design and Zeno bound
@@ -36,6 +41,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Launch plant, sampler and controller as three processes over iceoryx2.
+    Run(run::RunArgs),
     /// Run the closed loop in one process, deterministically (sim clock).
     Sim(sim::SimArgs),
     /// Print the self-trigger's linear design: P2, lambda_o, poles, tau_min*.
@@ -45,14 +52,23 @@ pub enum Command {
     /// List, show or check scenarios.
     #[command(subcommand)]
     Scenario(scenario_cmd::ScenarioCommand),
+    /// Measure the hot paths: trigger decision, whole simulated run.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// One node of the graph (started by `selftrig run`).
+    #[command(hide = true)]
+    Node(node::NodeArgs),
 }
 
 pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
+        Some(Command::Run(a)) => run::run(a),
+        Some(Command::Node(a)) => node::run(a),
         Some(Command::Sim(a)) => sim::run(a),
         Some(Command::Design(a)) => design::run_design(a),
         Some(Command::Decide(a)) => design::run_decide(a),
         Some(Command::Scenario(c)) => scenario_cmd::run(c),
-        None => sim::run(sim::SimArgs::default_main_job()),
+        Some(Command::Bench(c)) => bench::run(c),
+        None => run::run(run::RunArgs::main_job()),
     }
 }

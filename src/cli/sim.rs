@@ -27,22 +27,6 @@ pub struct SimArgs {
     pub json: bool,
 }
 
-impl SimArgs {
-    /// What `selftrig` with no arguments runs until the process graph lands.
-    pub fn default_main_job() -> Self {
-        SimArgs {
-            scenario: ScenarioArg {
-                scenario: selftrig_runtime::scenario::DEFAULT_SCENARIO.into(),
-            },
-            policy: PolicyOpts::default(),
-            actuation: None,
-            duration: None,
-            out: None,
-            json: false,
-        }
-    }
-}
-
 pub fn run(a: SimArgs) -> Result<ExitCode, CliError> {
     let mut scenario = Scenario::load(&a.scenario.scenario)?;
     apply_run_overrides(&mut scenario, a.actuation, a.duration)?;

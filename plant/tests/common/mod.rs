@@ -99,7 +99,11 @@ impl Rng {
 
 /// ActiveParams built by the test from explicit values.
 pub fn active(body: BodyParams, disturbance: SVector<f64, 6>) -> ActiveParams {
-    ActiveParams { inertia_inv: body.inertia.try_inverse().expect("invertible inertia"), body, disturbance }
+    ActiveParams {
+        inertia_inv: body.inertia.try_inverse().expect("invertible inertia"),
+        body,
+        disturbance,
+    }
 }
 
 pub fn diag_inertia(a: f64, b: f64, c: f64) -> Matrix3<f64> {
@@ -107,7 +111,12 @@ pub fn diag_inertia(a: f64, b: f64, c: f64) -> Matrix3<f64> {
 }
 
 pub fn add_scaled(x: &State, d: &State, h: f64) -> State {
-    State { q: x.q + d.q * h, omega: x.omega + d.omega * h, p: x.p + d.p * h, v: x.v + d.v * h }
+    State {
+        q: x.q + d.q * h,
+        omega: x.omega + d.omega * h,
+        p: x.p + d.p * h,
+        v: x.v + d.v * h,
+    }
 }
 
 /// One classical RK4 step of `model::derivative` with fixed parameters and
@@ -147,7 +156,11 @@ pub fn rotate(q: &Vector4<f64>, v: &Vector3<f64>) -> Vector3<f64> {
 
 /// Rotation matrix built column by column from the sandwich product.
 pub fn rot_ref(q: &Vector4<f64>) -> Matrix3<f64> {
-    Matrix3::from_columns(&[rotate(q, &Vector3::x()), rotate(q, &Vector3::y()), rotate(q, &Vector3::z())])
+    Matrix3::from_columns(&[
+        rotate(q, &Vector3::x()),
+        rotate(q, &Vector3::y()),
+        rotate(q, &Vector3::z()),
+    ])
 }
 
 /// The printed g(x): F_B = -[f2+f5, f1+f4, f3+f6], tau_B = l [f4-f1, f6-f3, f5-f2].

@@ -1,0 +1,178 @@
+//! The per-tick and per-sample costs of the closed loop, and a whole 20 s
+//! in-process run (`inproc::simulate`, nothing written to disk) with its
+//! real-time factor.
+//!
+//! `cargo bench --bench nodes`. Every state comes from the embedded
+//! paper-helix scenario run closed-loop to t = 7 s (past the 6 s onset, so the
+//! time-varying mass and the disturbance are live).
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use selftrig_controller::{Actuation, IndiController};
+use selftrig_plant::{Forces, Plant, SensorReading};
+use selftrig_runtime::inproc;
+use selftrig_runtime::messages::{Command, Schedule};
+use selftrig_runtime::nodes::{ControllerNode, PlantNode, SamplerNode};
+use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_scheduler::{DecisionInput, LinearDesign, Reference, Rule, SelfTriggered, TriggerPolicy, TriggerTable};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const WARM_TICKS: u64 = 3500; // 7 s at 2 ms
+
+fn scenario() -> Scenario {
+    Scenario::load("paper-helix").expect("embedded scenario")
+}
+
+fn policy(scenario: &Scenario, kind: PolicyKind) -> PolicySpec {
+    let o = PolicyOverrides {
+        kind: Some(kind),
+        interval_ticks: Some(1),
+        ..Default::default()
+    };
+    PolicySpec::resolve(scenario, &o).expect("policy")
+}
+
+/// Plant and controller after a 2 ms periodic closed loop to `WARM_TICKS`,
+/// with the reading at that tick and the force the controller commanded.
+fn warmed_up() -> (Plant, IndiController, SensorReading, Forces) {
+    let sc = scenario();
+    let mut cfg = sc.indi_config();
+    cfg.actuation = Actuation::Horizon;
+    let mut ctrl = IndiController::new(cfg, sc.trajectory()).unwrap();
+    let mut plant = Plant::new(sc.plant_config());
+    let mut out = [Forces::zeros(); 1];
+    for _ in 0..WARM_TICKS {
+        let r = plant.sensor();
+        let xi = ctrl.tracking_error(&r);
+        ctrl.activate(&r, &xi, 1, &mut out).unwrap();
+        plant.advance(&out[0], sc.control.dt_s);
+    }
+    (plant.clone(), ctrl, plant.sensor(), out[0])
+}
+
+fn controller(c: &mut Criterion) {
+    let (_, mut ctrl, reading, _) = warmed_up();
+    let table = TriggerTable::new(&LinearDesign::default(), Reference::ClosedLoop, 10).unwrap();
+    let mut policy = SelfTriggered::new(table, Rule::First);
+    let mut horizon = [Forces::zeros(); 10];
+    let mut g = c.benchmark_group("controller");
+    g.measurement_time(Duration::from_secs(3));
+    // One activation as the controller node does it: error, trigger
+    // decision, INDI with the per-tick feedforward over a 10-tick horizon.
+    g.bench_function("activation/horizon-10-ticks", |b| {
+        b.iter(|| {
+            let r = black_box(&reading);
+            let xi = ctrl.tracking_error(r);
+            let input = DecisionInput {
+                t: r.t,
+                xi,
+                unmodelled_accel: ctrl.unmodelled_accel(r),
+            };
+            let d = policy.decide(&input);
+            black_box(d);
+            ctrl.activate(r, &xi, 10, &mut horizon).unwrap()
+        })
+    });
+    g.finish();
+
+    // The same through the runtime's ControllerNode (message in, messages out).
+    let sc = scenario();
+    let spec = policy_spec_st(&sc);
+    let (pn, mut sn, mut cn) = nodes_at(&sc, &spec, WARM_TICKS);
+    let sample = sn.read(&pn.registers(), 0, 0);
+    let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+    let mut g = c.benchmark_group("node");
+    g.measurement_time(Duration::from_secs(3));
+    g.bench_function("controller-on-sample/self-triggered-m10", |b| {
+        b.iter(|| cn.on_sample(black_box(&sample), &mut cmd, &mut sched).unwrap())
+    });
+    g.bench_function("sampler-read", |b| b.iter(|| sn.read(black_box(&pn.registers()), 0, 0)));
+    g.bench_function("plant-registers", |b| b.iter(|| black_box(&pn).registers()));
+    g.finish();
+}
+
+fn policy_spec_st(sc: &Scenario) -> PolicySpec {
+    policy(sc, PolicyKind::SelfTriggered)
+}
+
+/// The three nodes run in lockstep (as `inproc::simulate` does) to `tick`.
+fn nodes_at(sc: &Scenario, spec: &PolicySpec, tick: u64) -> (PlantNode, SamplerNode, ControllerNode) {
+    let ticks = sc.ticks();
+    let mut plant = PlantNode::new(sc, ticks);
+    let mut sampler = SamplerNode::new();
+    let mut ctrl = ControllerNode::new(sc, spec, ticks as usize).unwrap();
+    let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+    while plant.tick() < tick {
+        if sampler.due(plant.tick()) {
+            let s = sampler.read(&plant.registers(), 0, 0);
+            ctrl.on_sample(&s, &mut cmd, &mut sched).unwrap();
+            plant.apply_command(&cmd);
+            sampler.apply_schedule(&sched);
+        }
+        plant.step();
+    }
+    (plant, sampler, ctrl)
+}
+
+fn plant(c: &mut Criterion) {
+    let (plant, _, _, f) = warmed_up();
+    let mut g = c.benchmark_group("plant");
+    g.measurement_time(Duration::from_secs(3));
+    // A fresh clone per iteration (clone time excluded): the same physical
+    // tick every time, so the state cannot drift over millions of iterations.
+    g.bench_function("advance-2ms/4-rk4-steps", |b| {
+        b.iter_batched_ref(
+            || plant.clone(),
+            |p| p.advance(black_box(&f), 0.002),
+            BatchSize::SmallInput,
+        )
+    });
+    g.bench_function("advance-0.5ms/1-rk4-step", |b| {
+        b.iter_batched_ref(
+            || plant.clone(),
+            |p| p.advance(black_box(&f), 0.0005),
+            BatchSize::SmallInput,
+        )
+    });
+    g.bench_function("sensor", |b| b.iter(|| black_box(&plant).sensor()));
+    g.finish();
+}
+
+fn simulation(c: &mut Criterion) {
+    let sc = scenario();
+    let specs = [
+        ("periodic-1", policy(&sc, PolicyKind::Periodic)),
+        ("self-triggered", policy(&sc, PolicyKind::SelfTriggered)),
+    ];
+    let sim_s = sc.ticks() as f64 * sc.control.dt_s;
+    let mut g = c.benchmark_group("simulate-20s");
+    g.sample_size(10).measurement_time(Duration::from_secs(5));
+    // One "element" is one simulated second: criterion's elem/s is the
+    // real-time factor.
+    g.throughput(Throughput::Elements(sim_s.round() as u64));
+    for (name, spec) in &specs {
+        g.bench_function(*name, |b| b.iter(|| inproc::simulate(black_box(&sc), spec).unwrap()));
+    }
+    g.finish();
+    // The same as a plain number: median of 7 runs.
+    for (name, spec) in &specs {
+        let mut t: Vec<f64> = (0..7)
+            .map(|_| {
+                let start = Instant::now();
+                black_box(inproc::simulate(&sc, spec).unwrap());
+                start.elapsed().as_secs_f64()
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        let med = t[t.len() / 2];
+        println!(
+            "simulate-20s/{name}: median {:.2} ms for {sim_s} s simulated: real-time factor {:.0}x",
+            med * 1e3,
+            sim_s / med
+        );
+    }
+}
+
+criterion_group!(benches, controller, plant, simulation);
+criterion_main!(benches);

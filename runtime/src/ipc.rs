@@ -1,0 +1,784 @@
+//! The iceoryx2 driver: each node as its own OS process, talking only through
+//! zero-copy publish-subscribe services in shared memory, woken by iceoryx2
+//! events (or busy-polling with `--wait busy`).
+//!
+//! Services, all under the run prefix `selftrig/<run-id>/` so runs never see
+//! each other and `iox2 service list` shows one group per run:
+//!
+//! | service              | pattern | publisher  | subscribers        |
+//! |----------------------|---------|------------|--------------------|
+//! | `registers`          | pub-sub | plant      | sampler            |
+//! | `sample`             | pub-sub | sampler    | controller         |
+//! | `command`            | pub-sub | controller | plant              |
+//! | `schedule`           | pub-sub | controller | sampler            |
+//! | `registers.ready`    | event   | plant      | sampler            |
+//! | `sample.ready`       | event   | sampler    | controller         |
+//! | `command.ready`      | event   | controller | plant              |
+//! | `schedule.ready`     | event   | controller | sampler            |
+//!
+//! Every pub-sub service leaves room for two more subscribers (introspection
+//! such as `iox2 service hz`). Registers are the vehicle's sensor hardware and
+//! are not counted as messaging; Sample, Command and Schedule are.
+//!
+//! Control plane (not the control loop): the launcher talks to each node over
+//! its stdin/stdout: the node prints `READY` once all its ports are connected,
+//! gets `START <t0_ns>`, prints `DONE` when its results are written. A closed
+//! stdin stops the node, so no node outlives its launcher.
+
+use crate::clock::{now_ns, process_usage, sleep_until, ProcessUsage};
+use crate::latency::{LatencyHist, Percentiles};
+use crate::messages::{Command, Registers, Sample, Schedule, LAYOUT_VERSION};
+use crate::nodes::{ControllerNode, PlantNode, SamplerNode};
+use crate::policy::PolicySpec;
+use crate::rt::{RtApplied, RtRequest};
+use crate::rundir;
+use crate::scenario::Scenario;
+use crate::summary::{Sampling, Tracking};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Debug;
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+type Svc = ipc::Service;
+
+/// Top-level name under which every run's services live.
+pub const SERVICE_ROOT: &str = "selftrig";
+
+/// Which node a process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    Plant,
+    Sampler,
+    Controller,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Plant, Role::Sampler, Role::Controller];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Sampler => "sampler",
+            Role::Controller => "controller",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| r.name() == s)
+    }
+}
+
+/// Lockstep virtual time or real time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    Sim,
+    Wall,
+}
+
+impl Clock {
+    pub fn name(self) -> &'static str {
+        match self {
+            Clock::Sim => "sim",
+            Clock::Wall => "wall",
+        }
+    }
+}
+
+/// How a node waits for its next message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitMode {
+    /// Sleep in the kernel until an iceoryx2 event wakes the node.
+    Block,
+    /// Spin on the subscriber (lowest latency, burns a core).
+    Busy,
+}
+
+/// Everything a node process needs, written by the launcher as JSON.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct NodeConfig {
+    pub run_id: String,
+    pub out_dir: PathBuf,
+    pub scenario_toml: String,
+    pub policy: PolicySpec,
+    pub clock: Clock,
+    pub wait: WaitMode,
+    pub rt: BTreeMap<String, RtRequest>,
+}
+
+impl NodeConfig {
+    pub fn scenario(&self) -> Result<Scenario, IpcError> {
+        Scenario::parse(&self.scenario_toml, "<run config>").map_err(|e| IpcError::Config(e.to_string()))
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("iceoryx2: {0}")]
+    Iceoryx(String),
+    #[error("node config: {0}")]
+    Config(String),
+    #[error("{0}")]
+    Node(#[from] crate::NodeError),
+    #[error("peer speaks message layout {got}, this build speaks {LAYOUT_VERSION}: rebuild every node from one build")]
+    LayoutMismatch { got: u32 },
+    #[error("stopped before the run finished")]
+    Stopped,
+    #[error("timed out after {0:?} waiting for {1}")]
+    Timeout(Duration, &'static str),
+    #[error("writing results: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+fn iox<E: Debug>(what: &'static str) -> impl Fn(E) -> IpcError {
+    move |e| IpcError::Iceoryx(format!("{what}: {e:?}"))
+}
+
+// ------------------------------------------------------------------ stop flag
+
+static STOP: AtomicBool = AtomicBool::new(false);
+static START_NS: AtomicU64 = AtomicU64::new(0);
+
+fn stopped() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
+
+/// Whether SIGINT/SIGTERM (or, in a node, the launcher) asked to stop.
+pub fn stop_requested() -> bool {
+    stopped()
+}
+
+/// Remove the shared-memory resources of every dead iceoryx2 node (a node
+/// killed with SIGKILL cannot remove its own).
+pub fn cleanup_dead_nodes() {
+    let _ = Node::<Svc>::list(&iox_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+}
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+/// SIGINT/SIGTERM set the stop flag; iceoryx2's own handling is disabled so
+/// ours is the one that runs.
+pub fn install_stop_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        let mut sa: libc::sigaction = std::mem::zeroed();
+        sa.sa_sigaction = on_signal as *const () as usize;
+        libc::sigemptyset(&mut sa.sa_mask);
+        libc::sigaction(libc::SIGTERM, &sa, std::ptr::null_mut());
+        libc::sigaction(libc::SIGINT, &sa, std::ptr::null_mut());
+    }
+}
+
+/// Read the launcher's control lines from stdin on a helper thread.
+fn spawn_control_reader() {
+    std::thread::spawn(|| {
+        let stdin = std::io::stdin();
+        for line in stdin.lock().lines() {
+            let Ok(line) = line else { break };
+            let mut words = line.split_whitespace();
+            match words.next() {
+                Some("START") => {
+                    let t0 = words.next().and_then(|w| w.parse().ok()).unwrap_or_else(now_ns);
+                    START_NS.store(t0, Ordering::Release);
+                }
+                Some("STOP") => break,
+                _ => {}
+            }
+        }
+        STOP.store(true, Ordering::Relaxed);
+    });
+}
+
+fn say(line: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
+}
+
+// ------------------------------------------------------------------ ports
+
+/// Names of the run's services.
+#[derive(Debug, Clone)]
+pub struct ServiceNames {
+    prefix: String,
+}
+
+impl ServiceNames {
+    pub fn new(run_id: &str) -> Self {
+        Self { prefix: format!("{SERVICE_ROOT}/{run_id}") }
+    }
+
+    pub fn name(&self, service: &str) -> Result<ServiceName, IpcError> {
+        ServiceName::new(&format!("{}/{service}", self.prefix)).map_err(iox("service name"))
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+}
+
+fn iox_config() -> Config {
+    // An explicit default config: every process of a run uses the same
+    // settings, and iceoryx2 does not warn about a missing config file.
+    Config::default()
+}
+
+fn create_node(name: &str) -> Result<Node<Svc>, IpcError> {
+    NodeBuilder::new()
+        .name(&NodeName::new(name).map_err(iox("node name"))?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .config(&iox_config())
+        .create::<Svc>()
+        .map_err(iox("node"))
+}
+
+fn pubsub<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    names: &ServiceNames,
+    service: &str,
+) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+    node.service_builder(&names.name(service)?)
+        .publish_subscribe::<T>()
+        .max_publishers(2)
+        .max_subscribers(3)
+        .max_nodes(8)
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(iox("publish-subscribe service"))
+}
+
+fn event_service(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<event::PortFactory<Svc>, IpcError> {
+    node.service_builder(&names.name(service)?)
+        .event()
+        .max_notifiers(2)
+        .max_listeners(3)
+        .max_nodes(8)
+        .open_or_create()
+        .map_err(iox("event service"))
+}
+
+/// Message counts one node saw.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Traffic {
+    pub published: u64,
+    pub deliveries: u64,
+    pub received: u64,
+    pub bytes_published: u64,
+}
+
+/// A publisher and the notifier that wakes its reader.
+struct Outbox<T: Debug + ZeroCopySend + 'static> {
+    publisher: Publisher<Svc, T, ()>,
+    notifier: Notifier<Svc>,
+    wait: WaitMode,
+    traffic: Traffic,
+    _service: publish_subscribe::PortFactory<Svc, T, ()>,
+    _event: event::PortFactory<Svc>,
+}
+
+impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
+    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str, wait: WaitMode) -> Result<Self, IpcError> {
+        let s = pubsub::<T>(node, names, service)?;
+        let e = event_service(node, names, &format!("{service}.ready"))?;
+        Ok(Self {
+            publisher: s.publisher_builder().create().map_err(iox("publisher"))?,
+            notifier: e.notifier_builder().create().map_err(iox("notifier"))?,
+            wait,
+            traffic: Traffic::default(),
+            _service: s,
+            _event: e,
+        })
+    }
+
+    /// Fill a loaned sample in place, stamp and send it, wake the reader.
+    fn send(&mut self, fill: impl FnOnce(&mut T)) -> Result<(), IpcError> {
+        self.try_send(|m| {
+            fill(m);
+            Ok::<(), IpcError>(())
+        })?
+    }
+
+    /// As `send`, but a failing `fill` sends nothing: a half-written message
+    /// never leaves the node.
+    fn try_send<E>(&mut self, fill: impl FnOnce(&mut T) -> Result<(), E>) -> Result<Result<(), E>, IpcError> {
+        let mut sample = self.publisher.loan().map_err(iox("loan"))?;
+        if let Err(e) = fill(sample.payload_mut()) {
+            return Ok(Err(e));
+        }
+        let deliveries = sample.send().map_err(iox("send"))?;
+        self.traffic.published += 1;
+        self.traffic.deliveries += deliveries as u64;
+        self.traffic.bytes_published += std::mem::size_of::<T>() as u64;
+        if self.wait == WaitMode::Block {
+            self.notifier.notify().map_err(iox("notify"))?;
+        }
+        Ok(Ok(()))
+    }
+
+    fn readers(&self) -> (usize, usize) {
+        (self._service.dynamic_config().number_of_subscribers(), self._event.dynamic_config().number_of_listeners())
+    }
+}
+
+/// A subscriber and the listener that wakes on its notifications.
+struct Inbox<T: Debug + ZeroCopySend + 'static> {
+    subscriber: Subscriber<Svc, T, ()>,
+    listener: Listener<Svc>,
+    wait: WaitMode,
+    traffic: Traffic,
+    _service: publish_subscribe::PortFactory<Svc, T, ()>,
+    _event: event::PortFactory<Svc>,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str, wait: WaitMode) -> Result<Self, IpcError> {
+        let s = pubsub::<T>(node, names, service)?;
+        let e = event_service(node, names, &format!("{service}.ready"))?;
+        Ok(Self {
+            subscriber: s.subscriber_builder().buffer_size(4).create().map_err(iox("subscriber"))?,
+            listener: e.listener_builder().create().map_err(iox("listener"))?,
+            wait,
+            traffic: Traffic::default(),
+            _service: s,
+            _event: e,
+        })
+    }
+
+    /// The next message, if one is there now.
+    fn try_next(&mut self) -> Result<Option<T>, IpcError> {
+        match self.subscriber.receive().map_err(iox("receive"))? {
+            Some(s) => {
+                self.traffic.received += 1;
+                Ok(Some(*s.payload()))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// The next message, waiting at most `timeout` (or until stopped).
+    fn next(&mut self, timeout: Duration) -> Result<Option<T>, IpcError> {
+        let deadline = now_ns() + timeout.as_nanos() as u64;
+        loop {
+            if let Some(m) = self.try_next()? {
+                return Ok(Some(m));
+            }
+            let now = now_ns();
+            if now >= deadline || stopped() {
+                return Ok(None);
+            }
+            match self.wait {
+                WaitMode::Block => {
+                    // Wake at least every 50 ms to notice a stop request.
+                    let slice = Duration::from_nanos((deadline - now).min(50_000_000));
+                    self.listener.timed_wait(|_| {}, slice).map_err(iox("wait"))?;
+                }
+                WaitMode::Busy => std::hint::spin_loop(),
+            }
+        }
+    }
+
+    /// Drain everything pending and keep the newest.
+    fn latest(&mut self) -> Result<Option<T>, IpcError> {
+        let mut last = None;
+        while let Some(m) = self.try_next()? {
+            last = Some(m);
+        }
+        if self.wait == WaitMode::Block {
+            self.listener.try_wait(|_| {}).map_err(iox("drain"))?;
+        }
+        Ok(last)
+    }
+}
+
+/// Wait until every outbox has its reader connected, so that no first
+/// message is lost to a late subscriber (history is 0).
+fn await_readers(outs: &[(usize, usize, &'static str)], check: impl Fn() -> Vec<(usize, usize)>) -> Result<(), IpcError> {
+    let limit = Duration::from_secs(20);
+    let start = now_ns();
+    loop {
+        let counts = check();
+        if counts.iter().all(|&(s, l)| s >= 1 && l >= 1) {
+            return Ok(());
+        }
+        if stopped() {
+            return Err(IpcError::Stopped);
+        }
+        if now_ns() - start > limit.as_nanos() as u64 {
+            let missing = outs.iter().zip(&counts).find(|(_, c)| c.0 == 0 || c.1 == 0).map(|(o, _)| o.2).unwrap_or("?");
+            return Err(IpcError::Timeout(limit, missing));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn await_start() -> Result<u64, IpcError> {
+    loop {
+        let t0 = START_NS.load(Ordering::Acquire);
+        if t0 != 0 {
+            return Ok(t0);
+        }
+        if stopped() {
+            return Err(IpcError::Stopped);
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+fn check_layout(layout: u32) -> Result<(), IpcError> {
+    if layout == LAYOUT_VERSION {
+        Ok(())
+    } else {
+        Err(IpcError::LayoutMismatch { got: layout })
+    }
+}
+
+// ------------------------------------------------------------------ node reports
+
+/// What each node writes to `DIR/<role>.json` for the launcher to merge.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct NodeReport {
+    pub role: String,
+    pub pid: u32,
+    pub rt: RtApplied,
+    pub usage: ProcessUsage,
+    pub traffic: BTreeMap<String, Traffic>,
+    pub latency_ns: BTreeMap<String, Percentiles>,
+    pub deadline_misses: u64,
+    pub late_wakeups: u64,
+    pub activations: u64,
+    pub tracking: Option<Tracking>,
+    pub sampling: Option<Sampling>,
+}
+
+fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHist]) -> Result<(), IpcError> {
+    crate::histlog::write(&dir.join(format!("{}.hlog", report.role)), hists)?;
+    rundir::write_json(&dir.join(format!("{}.json", report.role)), report)?;
+    Ok(())
+}
+
+fn percentiles(hists: &[&LatencyHist]) -> BTreeMap<String, Percentiles> {
+    hists.iter().map(|h| (h.name.to_string(), h.percentiles())).collect()
+}
+
+/// Entry point of a node process: `selftrig node <role> --config FILE`.
+pub fn node_main(role: Role, config_path: &Path) -> Result<(), IpcError> {
+    install_stop_handlers();
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
+    unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) };
+    let text = std::fs::read_to_string(config_path).map_err(|e| IpcError::Config(format!("{}: {e}", config_path.display())))?;
+    let cfg: NodeConfig = serde_json::from_str(&text).map_err(|e| IpcError::Config(e.to_string()))?;
+    let scenario = cfg.scenario()?;
+    spawn_control_reader();
+    let rt_req = cfg.rt.get(role.name()).copied().unwrap_or_default();
+    let (rt, _dma_guard) = crate::rt::apply(&rt_req, role.name());
+    let names = ServiceNames::new(&cfg.run_id);
+    let node = create_node(&format!("selftrig-{}-{}", role.name(), cfg.run_id))?;
+    match role {
+        Role::Plant => run_plant(&cfg, &scenario, &names, &node, rt),
+        Role::Sampler => run_sampler(&cfg, &scenario, &names, &node, rt),
+        Role::Controller => run_controller(&cfg, &scenario, &names, &node, rt),
+    }
+}
+
+// ------------------------------------------------------------------ plant
+
+fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+    let mut registers = Outbox::<Registers>::open(node, names, "registers", cfg.wait)?;
+    let mut commands = Inbox::<Command>::open(node, names, "command", cfg.wait)?;
+    await_readers(&[(1, 1, "sampler on registers")], || vec![registers.readers()])?;
+    say("READY");
+    let t0 = await_start()?;
+    let ticks = scenario.ticks();
+    let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
+    let mut plant = PlantNode::new(scenario, ticks);
+    let mut e2e = LatencyHist::new("e2e");
+    let mut hop = LatencyHist::new("controller_to_plant");
+    let mut overrun = LatencyHist::new("plant_step_overrun");
+    let mut deadline_misses = 0u64;
+    let progress_every = (ticks / 50).max(1);
+    let mut next_progress = progress_every;
+    let mut report_progress = move |tick: u64| {
+        if tick >= next_progress {
+            say(&format!("PROGRESS {tick}"));
+            next_progress = tick + progress_every;
+        }
+    };
+    let apply = |plant: &mut PlantNode, c: &Command, e2e: &mut LatencyHist, hop: &mut LatencyHist| -> Result<(), IpcError> {
+        check_layout(c.layout)?;
+        let now = now_ns();
+        e2e.record_between(c.sample_read_ns, now);
+        hop.record_between(c.sent_ns, now);
+        plant.apply_command(c);
+        Ok(())
+    };
+    let publish = |registers: &mut Outbox<Registers>, plant: &PlantNode| {
+        let regs = plant.registers();
+        registers.send(|r| {
+            *r = regs;
+            r.published_ns = now_ns();
+        })
+    };
+    match cfg.clock {
+        Clock::Sim => {
+            while !plant.finished() {
+                if plant.tick() == plant.horizon_end() {
+                    publish(&mut registers, &plant)?;
+                    let c = loop {
+                        match commands.next(Duration::from_secs(30))? {
+                            Some(c) if c.first_tick == plant.tick() => break c,
+                            Some(_) => continue,
+                            None if stopped() => return Err(IpcError::Stopped),
+                            None => return Err(IpcError::Timeout(Duration::from_secs(30), "a command")),
+                        }
+                    };
+                    apply(&mut plant, &c, &mut e2e, &mut hop)?;
+                    report_progress(plant.tick());
+                }
+                plant.step();
+            }
+        }
+        Clock::Wall => {
+            // At each tick boundary: integrate the tick that just ended with
+            // the force the actuators held during it, then expose the new
+            // state. A command that arrives within the tick of its sample
+            // applies from that tick (actuators update at tick boundaries).
+            for k in 0..=ticks {
+                let deadline = t0 + k * dt_ns;
+                loop {
+                    let now = now_ns();
+                    if now >= deadline || stopped() {
+                        break;
+                    }
+                    if let Some(c) = commands.try_next()? {
+                        apply(&mut plant, &c, &mut e2e, &mut hop)?;
+                        continue;
+                    }
+                    match cfg.wait {
+                        WaitMode::Block => {
+                            commands
+                                .listener
+                                .timed_wait(|_| {}, Duration::from_nanos(deadline - now))
+                                .map_err(iox("wait"))?;
+                        }
+                        WaitMode::Busy => std::hint::spin_loop(),
+                    }
+                }
+                if stopped() {
+                    return Err(IpcError::Stopped);
+                }
+                while let Some(c) = commands.try_next()? {
+                    apply(&mut plant, &c, &mut e2e, &mut hop)?;
+                }
+                if k > 0 {
+                    plant.step();
+                }
+                if k < ticks {
+                    publish(&mut registers, &plant)?;
+                }
+                report_progress(k);
+                let late = now_ns().saturating_sub(deadline);
+                overrun.record(late.max(1));
+                if late > dt_ns {
+                    deadline_misses += 1;
+                }
+            }
+        }
+    }
+    let dir = &cfg.out_dir;
+    rundir::write_trajectory(dir, plant.log().rows())?;
+    let report = NodeReport {
+        role: "plant".into(),
+        pid: std::process::id(),
+        rt,
+        usage: process_usage(),
+        traffic: BTreeMap::from([("registers".into(), registers.traffic), ("command".into(), commands.traffic)]),
+        latency_ns: percentiles(&[&e2e, &hop, &overrun]),
+        deadline_misses,
+        tracking: Some(Tracking::from_rows(plant.log().rows(), scenario)),
+        ..NodeReport::default()
+    };
+    write_report(dir, &report, &[&e2e, &hop, &overrun])?;
+    say("DONE");
+    Ok(())
+}
+
+// ------------------------------------------------------------------ sampler
+
+fn run_sampler(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+    let mut registers = Inbox::<Registers>::open(node, names, "registers", cfg.wait)?;
+    let mut schedules = Inbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
+    let mut samples = Outbox::<Sample>::open(node, names, "sample", cfg.wait)?;
+    await_readers(&[(1, 1, "controller on sample")], || vec![samples.readers()])?;
+    say("READY");
+    let t0 = await_start()?;
+    let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
+    let end_tick = scenario.ticks();
+    let mut sampler = SamplerNode::new();
+    let mut hop = LatencyHist::new("controller_to_sampler");
+    let mut lateness = LatencyHist::new("sampler_wakeup_lateness");
+    let (mut late_wakeups, mut deadline_misses) = (0u64, 0u64);
+    let patience = Duration::from_secs(30);
+    while sampler.next_tick() < end_tick && !stopped() {
+        let due = sampler.next_tick();
+        let scheduled_ns = if cfg.clock == Clock::Wall { t0 + due * dt_ns } else { 0 };
+        if cfg.clock == Clock::Wall {
+            sleep_until(scheduled_ns);
+        }
+        // The sensor's data-ready: the registers for the due tick.
+        let regs = loop {
+            if let Some(r) = registers.latest()? {
+                if r.tick >= due {
+                    break r;
+                }
+            }
+            match registers.next(patience)? {
+                Some(r) if r.tick >= due => break r,
+                Some(_) => continue,
+                None if stopped() => return finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses),
+                None => return Err(IpcError::Timeout(patience, "sensor registers")),
+            }
+        };
+        check_layout(regs.layout)?;
+        let read_ns = if cfg.clock == Clock::Wall { now_ns() } else { 0 };
+        if cfg.clock == Clock::Wall {
+            lateness.record_between(scheduled_ns, read_ns);
+            if read_ns - scheduled_ns > dt_ns / 2 {
+                late_wakeups += 1;
+            }
+            if regs.tick > due {
+                deadline_misses += 1;
+            }
+        }
+        let s = sampler.read(&regs, scheduled_ns, read_ns);
+        samples.send(|m| {
+            *m = s;
+            m.sent_ns = now_ns();
+        })?;
+        let sched = loop {
+            match schedules.next(patience)? {
+                Some(sc) if sc.sample_seq == s.seq => break sc,
+                Some(_) => continue,
+                None if stopped() => return finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses),
+                None => return Err(IpcError::Timeout(patience, "a schedule")),
+            }
+        };
+        check_layout(sched.layout)?;
+        hop.record_between(sched.sent_ns, now_ns());
+        sampler.apply_schedule(&sched);
+    }
+    finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish_sampler(
+    cfg: &NodeConfig,
+    rt: RtApplied,
+    registers: &Inbox<Registers>,
+    schedules: &Inbox<Schedule>,
+    samples: &Outbox<Sample>,
+    hop: &LatencyHist,
+    lateness: &LatencyHist,
+    late_wakeups: u64,
+    deadline_misses: u64,
+) -> Result<(), IpcError> {
+    let report = NodeReport {
+        role: "sampler".into(),
+        pid: std::process::id(),
+        rt,
+        usage: process_usage(),
+        traffic: BTreeMap::from([
+            ("registers".into(), registers.traffic),
+            ("schedule".into(), schedules.traffic),
+            ("sample".into(), samples.traffic),
+        ]),
+        latency_ns: percentiles(&[hop, lateness]),
+        late_wakeups,
+        deadline_misses,
+        ..NodeReport::default()
+    };
+    write_report(&cfg.out_dir, &report, &[hop, lateness])?;
+    say("DONE");
+    Ok(())
+}
+
+// ------------------------------------------------------------------ controller
+
+fn run_controller(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+    let mut samples = Inbox::<Sample>::open(node, names, "sample", cfg.wait)?;
+    let mut commands = Outbox::<Command>::open(node, names, "command", cfg.wait)?;
+    let mut schedules = Outbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
+    await_readers(&[(1, 1, "plant on command"), (1, 1, "sampler on schedule")], || {
+        vec![commands.readers(), schedules.readers()]
+    })?;
+    say("READY");
+    let _t0 = await_start()?;
+    let mut controller = ControllerNode::new(scenario, &cfg.policy, scenario.ticks() as usize)?;
+    let mut hop = LatencyHist::new("sampler_to_controller");
+    let mut compute = LatencyHist::new("controller_compute");
+    let mut sched = Schedule::default();
+    let mut activations = 0u64;
+    let end_tick = scenario.ticks();
+    while !stopped() {
+        let Some(s) = samples.next(Duration::from_millis(200))? else { continue };
+        let t_in = now_ns();
+        check_layout(s.layout)?;
+        hop.record_between(s.sent_ns, t_in);
+        commands
+            .try_send(|c| {
+                controller.on_sample(&s, c, &mut sched)?;
+                c.sent_ns = now_ns();
+                Ok(())
+            })?
+            .map_err(|e| crate::NodeError::Control { t: s.t, source: e })?;
+        schedules.send(|m| {
+            *m = sched;
+            m.sent_ns = now_ns();
+        })?;
+        compute.record_between(t_in, now_ns());
+        activations += 1;
+        if sched.next_tick >= end_tick {
+            break;
+        }
+    }
+    let dir = &cfg.out_dir;
+    rundir::write_samples(dir, controller.log().rows())?;
+    let report = NodeReport {
+        role: "controller".into(),
+        pid: std::process::id(),
+        rt,
+        usage: process_usage(),
+        traffic: BTreeMap::from([
+            ("sample".into(), samples.traffic),
+            ("command".into(), commands.traffic),
+            ("schedule".into(), schedules.traffic),
+        ]),
+        latency_ns: percentiles(&[&hop, &compute]),
+        activations,
+        sampling: Some(Sampling::from_rows(controller.log().rows(), scenario)),
+        ..NodeReport::default()
+    };
+    write_report(dir, &report, &[&hop, &compute])?;
+    say("DONE");
+    Ok(())
+}

@@ -1,0 +1,66 @@
+//! Latency histograms (hdrhistogram, ns): fixed bounds chosen up front so that
+//! recording never allocates on the hot path.
+
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+
+/// Highest trackable value: 10 s. Larger values saturate.
+const MAX_NS: u64 = 10_000_000_000;
+
+/// A named histogram of nanosecond latencies.
+#[derive(Debug, Clone)]
+pub struct LatencyHist {
+    pub name: &'static str,
+    hist: Histogram<u64>,
+}
+
+/// The percentiles summary.json reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+    pub mean: f64,
+}
+
+impl LatencyHist {
+    pub fn new(name: &'static str) -> Self {
+        let hist = Histogram::new_with_bounds(1, MAX_NS, 3).expect("static bounds are valid");
+        Self { name, hist }
+    }
+
+    /// Record one value (clamped into the trackable range).
+    pub fn record(&mut self, ns: u64) {
+        let _ = self.hist.record(ns.clamp(1, MAX_NS));
+    }
+
+    /// Record `later - earlier`, or nothing when a timestamp is missing.
+    pub fn record_between(&mut self, earlier_ns: u64, later_ns: u64) {
+        if earlier_ns != 0 && later_ns >= earlier_ns {
+            self.record(later_ns - earlier_ns);
+        }
+    }
+
+    pub fn histogram(&self) -> &Histogram<u64> {
+        &self.hist
+    }
+
+    pub fn percentiles(&self) -> Percentiles {
+        let h = &self.hist;
+        if h.is_empty() {
+            return Percentiles::default();
+        }
+        Percentiles {
+            count: h.len(),
+            p50: h.value_at_quantile(0.50),
+            p90: h.value_at_quantile(0.90),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+            mean: h.mean(),
+        }
+    }
+}

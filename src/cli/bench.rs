@@ -1,0 +1,386 @@
+//! `selftrig bench`: quick in-binary measurements of the hot paths, for a
+//! machine at hand (the criterion benches in `benches/` are the careful ones).
+//!
+//! Both subcommands interleave and repeat their measurements and report
+//! medians, so that a noisy machine moves the numbers less than one timing
+//! would. Nothing here asserts a time: it only reports.
+
+use super::common::{CliError, ScenarioArg};
+use clap::{Args, Subcommand};
+use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_runtime::inproc;
+use selftrig_scheduler::{LinearDesign, LiteralKronecker, Reference, Rule, TriggerTable};
+use serde_json::json;
+use std::hint::black_box;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Time one trigger decision: the hot-path table vs the literal Kronecker form.
+    #[command(long_about = SCHEDULER_ABOUT)]
+    Scheduler(SchedulerArgs),
+    /// Time a whole in-process closed-loop run and print its real-time factor.
+    #[command(long_about = SIM_ABOUT)]
+    Sim(SimBenchArgs),
+    // `bench latency` (cross-process round trips) joins this enum later.
+}
+
+const SCHEDULER_ABOUT: &str = "\
+Time one self-trigger decision m_k = decide(xi_k) in two forms that compute
+the same sigma_1..sigma_M_max:
+
+  hot      TriggerTable::decide, the reduced test the controller runs
+           (three channel sums, then three multiply-adds per horizon step)
+  literal  LiteralKronecker::decide, eqs. (24)-(26) verbatim
+           (576-dim Kronecker state, one 576x576 mat-vec per step)
+
+for M_max 10 and 50, cl reference, default gains and 2 ms tick, on a fixed
+pseudo-random set of 64 error vectors. Rounds alternate the two forms and the
+two horizons; each reported figure is the median over rounds of the mean
+ns per decision within a round. ratio = literal_ns / hot_ns. The literal form
+takes milliseconds per decision, so it runs only a few decisions per round.
+The run also checks that both forms pick the same m_k on every vector.
+Takes about 5-15 s.";
+
+const SIM_ABOUT: &str = "\
+Time inproc::simulate (the three nodes in lockstep in one thread, sim clock)
+on a scenario for the periodic baseline (every tick) and the self-triggered
+policy, median of --runs runs after one warm-up. Writing output files is not
+part of it (nothing is written). real-time factor = simulated seconds /
+median wall seconds; the target is at least 1000.";
+
+#[derive(Debug, Clone, Args)]
+pub struct SchedulerArgs {
+    /// Number of interleaved rounds (each round times every form and horizon once).
+    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub rounds: u32,
+    /// Print {"results": [{"m_max", "hot_ns", "literal_ns", "ratio", ...}, ...]}.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct SimBenchArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    /// Timed runs per policy (after one warm-up run each); the median is reported.
+    #[arg(long, default_value_t = 7, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub runs: u32,
+    /// Print {"results": [{"policy", "sim_s", "median_s", "min_s", "rtf", ...}, ...]}.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(c: BenchCommand) -> Result<ExitCode, CliError> {
+    match c {
+        BenchCommand::Scheduler(a) => run_scheduler(a),
+        BenchCommand::Sim(a) => run_sim(a),
+    }
+}
+
+/// The horizons the scheduler benchmark compares.
+const M_MAX: [usize; 2] = [10, 50];
+/// Size of the fixed error-vector set.
+const XI_COUNT: usize = 64;
+/// Wall time one hot-path batch should take (many decisions: timer noise is negligible).
+const HOT_BATCH: Duration = Duration::from_millis(20);
+/// Wall time one literal batch should take (a few decisions of ~1-20 ms each).
+const LITERAL_BATCH: Duration = Duration::from_millis(60);
+
+/// A fixed, pseudo-random set of error vectors `[e1, e1_dot, ..., e6, e6_dot]`
+/// (errors up to 2 cm / 2 crad per channel, rates about -r times the error with
+/// r in [0, 2.5] per vector, plus noise), so that both short and long holds
+/// occur: the same set on every machine and every run (xorshift64*, fixed seed).
+pub fn xi_set(n: usize) -> Vec<[f64; 12]> {
+    let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut uniform = move || {
+        s ^= s >> 12;
+        s ^= s << 25;
+        s ^= s >> 27;
+        let r = s.wrapping_mul(0x2545_F491_4F6C_DD1D);
+        // 53 random bits to [-1, 1).
+        (r >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    };
+    (0..n)
+        .map(|_| {
+            // Decaying errors have e_dot about -r e; the trigger fires (m = 1)
+            // when the rates lean that way strongly enough, so r varies.
+            let r = 1.25 * (uniform() + 1.0);
+            let mut xi = [0.0; 12];
+            for c in xi.chunks_exact_mut(2) {
+                c[0] = 0.02 * uniform();
+                c[1] = -r * c[0] + 0.01 * uniform();
+            }
+            xi
+        })
+        .collect()
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Mean ns per call of `f(i)` over `iters` calls, `i` cycling through `0..n`
+/// (a compare and reset, not a division, so the loop adds about 1 ns).
+fn time_per_call(iters: u64, n: usize, mut f: impl FnMut(usize) -> u32) -> f64 {
+    let mut acc = 0u64;
+    let mut i = 0usize;
+    let start = Instant::now();
+    for _ in 0..iters {
+        acc = acc.wrapping_add(u64::from(f(black_box(i))));
+        i += 1;
+        if i == n {
+            i = 0;
+        }
+    }
+    let el = start.elapsed();
+    black_box(acc);
+    el.as_nanos() as f64 / iters as f64
+}
+
+/// Calls that fill `target` at `ns_per_call`, at least `min`.
+fn iters_for(target: Duration, ns_per_call: f64, min: u64) -> u64 {
+    ((target.as_nanos() as f64 / ns_per_call.max(0.1)) as u64).max(min)
+}
+
+struct Forms {
+    m_max: usize,
+    table: TriggerTable,
+    literal: LiteralKronecker,
+    hot_iters: u64,
+    literal_iters: u64,
+    hot_ns: Vec<f64>,
+    literal_ns: Vec<f64>,
+    at_m_max: usize,
+    mean_m: f64,
+    agree: bool,
+}
+
+fn run_scheduler(a: SchedulerArgs) -> Result<ExitCode, CliError> {
+    let design = LinearDesign::default();
+    let reference = Reference::ClosedLoop;
+    let rule = Rule::First;
+    let xis = xi_set(XI_COUNT);
+    let run_err = |e: selftrig_scheduler::DesignError| CliError::Run(e.to_string());
+
+    let mut forms = Vec::new();
+    for m_max in M_MAX {
+        let table = TriggerTable::new(&design, reference, m_max).map_err(run_err)?;
+        let literal = LiteralKronecker::new(&design, reference, m_max).map_err(run_err)?;
+        // Same decisions on every vector (and a warm-up for both forms).
+        let mut agree = true;
+        let mut at_m_max = 0;
+        let mut sum_m = 0u64;
+        for xi in &xis {
+            let hot = table.decide(xi, rule);
+            let lit = literal.decide(xi, rule);
+            agree &= hot.m == lit.m;
+            at_m_max += usize::from(hot.m as usize == m_max);
+            sum_m += u64::from(hot.m);
+        }
+        // Calibrate batch sizes from a short timing of each form.
+        let hot_probe = time_per_call(100_000, xis.len(), |i| table.decide(&xis[i], rule).m);
+        let lit_probe = time_per_call(2, xis.len(), |i| literal.decide(&xis[i], rule).m);
+        forms.push(Forms {
+            m_max,
+            hot_iters: iters_for(HOT_BATCH, hot_probe, 10_000),
+            literal_iters: iters_for(LITERAL_BATCH, lit_probe, 3),
+            table,
+            literal,
+            hot_ns: Vec::new(),
+            literal_ns: Vec::new(),
+            at_m_max,
+            mean_m: sum_m as f64 / xis.len() as f64,
+            agree,
+        });
+    }
+
+    for round in 0..a.rounds {
+        // Alternate the order so neither form always runs right after the other.
+        let flip = round % 2 == 1;
+        let order: Vec<usize> = if flip { (0..forms.len()).rev().collect() } else { (0..forms.len()).collect() };
+        for &idx in &order {
+            let f = &mut forms[idx];
+            let (table, literal) = (&f.table, &f.literal);
+            let hot = || time_per_call(f.hot_iters, xis.len(), |i| table.decide(&xis[i], rule).m);
+            let lit = || time_per_call(f.literal_iters, xis.len(), |i| literal.decide(&xis[i], rule).m);
+            let (h, l) = if flip {
+                let l = lit();
+                (hot(), l)
+            } else {
+                let h = hot();
+                (h, lit())
+            };
+            f.hot_ns.push(h);
+            f.literal_ns.push(l);
+        }
+    }
+
+    let results: Vec<_> = forms
+        .iter_mut()
+        .map(|f| {
+            let hot_ns = median(&mut f.hot_ns);
+            let literal_ns = median(&mut f.literal_ns);
+            let (hot_min, lit_min) = (f.hot_ns[0], f.literal_ns[0]);
+            json!({
+                "m_max": f.m_max,
+                "hot_ns": hot_ns,
+                "literal_ns": literal_ns,
+                "ratio": literal_ns / hot_ns,
+                "hot_min_ns": hot_min,
+                "literal_min_ns": lit_min,
+                "rounds": a.rounds,
+                "hot_decisions_per_round": f.hot_iters,
+                "literal_decisions_per_round": f.literal_iters,
+                "xi_vectors": xis.len(),
+                "fraction_at_m_max": f.at_m_max as f64 / xis.len() as f64,
+                "mean_m": f.mean_m,
+                "decisions_agree": f.agree,
+            })
+        })
+        .collect();
+
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json!({ "results": results })).expect("json"));
+    } else {
+        println!(
+            "trigger decision, cl reference, rule first, {} error vectors, median of {} rounds",
+            xis.len(),
+            a.rounds
+        );
+        println!(
+            "{:>6} {:>10} {:>14} {:>10} {:>8} {:>9} {:>7}",
+            "M_max", "hot ns", "literal ns", "ratio", "mean m", "m=M_max", "agree"
+        );
+        for r in &results {
+            println!(
+                "{:>6} {:>10.2} {:>14.0} {:>10.0} {:>8.2} {:>8.0}% {:>7}",
+                r["m_max"].as_u64().unwrap_or(0),
+                r["hot_ns"].as_f64().unwrap_or(f64::NAN),
+                r["literal_ns"].as_f64().unwrap_or(f64::NAN),
+                r["ratio"].as_f64().unwrap_or(f64::NAN),
+                r["mean_m"].as_f64().unwrap_or(f64::NAN),
+                100.0 * r["fraction_at_m_max"].as_f64().unwrap_or(f64::NAN),
+                r["decisions_agree"].as_bool().unwrap_or(false),
+            );
+        }
+    }
+    if forms.iter().any(|f| !f.agree) {
+        eprintln!("warning: the hot and literal forms chose different m_k on some vectors");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_sim(a: SimBenchArgs) -> Result<ExitCode, CliError> {
+    let scenario = Scenario::load(&a.scenario.scenario)?;
+    let policies = [
+        PolicySpec::resolve(
+            &scenario,
+            &PolicyOverrides {
+                kind: Some(PolicyKind::Periodic),
+                interval_ticks: Some(1),
+                ..Default::default()
+            },
+        )?,
+        PolicySpec::resolve(
+            &scenario,
+            &PolicyOverrides {
+                kind: Some(PolicyKind::SelfTriggered),
+                ..Default::default()
+            },
+        )?,
+    ];
+    let sim_s = scenario.ticks() as f64 * scenario.control.dt_s;
+    let simulate = |p: &PolicySpec| -> Result<(Duration, usize), CliError> {
+        let start = Instant::now();
+        let out = inproc::simulate(&scenario, p).map_err(|e| CliError::Run(e.to_string()))?;
+        let el = start.elapsed();
+        Ok((el, black_box(out).samples.len()))
+    };
+    let mut samples = [0usize; 2];
+    for (i, p) in policies.iter().enumerate() {
+        samples[i] = simulate(p)?.1; // warm-up
+    }
+    // Interleave the policies run by run.
+    let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for _ in 0..a.runs {
+        for (i, p) in policies.iter().enumerate() {
+            times[i].push(simulate(p)?.0.as_secs_f64());
+        }
+    }
+    let results: Vec<_> = policies
+        .iter()
+        .zip(times.iter_mut())
+        .zip(samples)
+        .map(|((p, t), n)| {
+            let med = median(t);
+            json!({
+                "policy": p.label(),
+                "scenario": scenario.name,
+                "sim_s": sim_s,
+                "ticks": scenario.ticks(),
+                "samples": n,
+                "runs": a.runs,
+                "median_s": med,
+                "min_s": t[0],
+                "rtf": sim_s / med,
+                "us_per_tick": med * 1e6 / scenario.ticks() as f64,
+            })
+        })
+        .collect();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json!({ "results": results })).expect("json"));
+    } else {
+        println!(
+            "inproc::simulate, scenario {}, {} s simulated, median of {} runs (no output written)",
+            scenario.name, sim_s, a.runs
+        );
+        println!(
+            "{:<16} {:>8} {:>11} {:>11} {:>10} {:>12}",
+            "policy", "samples", "median ms", "min ms", "us/tick", "real-time x"
+        );
+        for r in &results {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "{:<16} {:>8} {:>11.2} {:>11.2} {:>10.3} {:>12.0}",
+                r["policy"].as_str().unwrap_or("?"),
+                r["samples"].as_u64().unwrap_or(0),
+                f("median_s") * 1e3,
+                f("min_s") * 1e3,
+                f("us_per_tick"),
+                f("rtf"),
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn xi_set_is_fixed_and_mixed() {
+        let a = xi_set(XI_COUNT);
+        assert_eq!(a, xi_set(XI_COUNT));
+        assert!(a.iter().flatten().all(|v| v.abs() <= 0.1));
+        // The set exercises both short and long holds.
+        let table = TriggerTable::new(&LinearDesign::default(), Reference::ClosedLoop, 10).unwrap();
+        let ms: Vec<u32> = a.iter().map(|xi| table.decide(xi, Rule::First).m).collect();
+        assert!(ms.contains(&1) && ms.contains(&10), "{ms:?}");
+    }
+
+    #[test]
+    fn median_of_odd_and_even() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+}

@@ -1,0 +1,275 @@
+//! `selftrig run`: the process graph (plant, sampler, controller as three OS
+//! processes over iceoryx2), in lockstep sim time or in real time.
+
+use super::common::{apply_run_overrides, ActuationArg, CliError, PolicyOpts, ScenarioArg};
+use super::design::warn_if_degenerate;
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use selftrig_runtime::ipc::{Clock, Role, WaitMode};
+use selftrig_runtime::launch::{launch, LaunchSpec};
+use selftrig_runtime::policy::PolicySpec;
+use selftrig_runtime::rt::{available_cpus, RtRequest};
+use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ClockArg {
+    /// Lockstep virtual time: deterministic, faster than real time.
+    Sim,
+    /// Real time against absolute deadlines.
+    Wall,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum WaitArg {
+    /// Sleep until an iceoryx2 event wakes the node (no CPU between samples).
+    Block,
+    /// Busy-poll in sampler and controller (lowest latency; needs a core each).
+    Busy,
+}
+
+/// Real-time setup of the node processes.
+#[derive(Debug, Clone, Default, Args)]
+pub struct RtArgs {
+    /// CPU for the plant process [default: 0 in wall clock].
+    #[arg(long, value_name = "CPU")]
+    pub cpu_plant: Option<usize>,
+    /// CPU for the sampler process [default: 1 in wall clock].
+    #[arg(long, value_name = "CPU")]
+    pub cpu_sampler: Option<usize>,
+    /// CPU for the controller process [default: 1 in wall clock].
+    #[arg(long, value_name = "CPU")]
+    pub cpu_controller: Option<usize>,
+    /// SCHED_FIFO priority of sampler and controller (the plant gets +10);
+    /// 0 keeps SCHED_OTHER [default: 50 in wall clock, 0 in sim].
+    #[arg(long, value_name = "PRIO")]
+    pub fifo_priority: Option<u8>,
+    /// Do not mlockall the node processes.
+    #[arg(long)]
+    pub no_mlockall: bool,
+    /// Hold /dev/cpu_dma_latency at 0 in every node (root; cuts wake-up latency).
+    #[arg(long)]
+    pub dma_latency_hold: bool,
+    /// No pinning, no SCHED_FIFO, no mlockall.
+    #[arg(long, conflicts_with_all = ["cpu_plant", "cpu_sampler", "cpu_controller", "fifo_priority"])]
+    pub no_rt: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+#[command(after_help = "\
+Without --policy, runs the self-triggered policy, the periodic 2 ms baseline and
+periodic sampling at the self-triggered run's average rate, each in DIR/<label>/,
+then prints a comparison.
+
+Examples:
+  selftrig run                                   the main job: real time, default scenario
+  selftrig run --clock sim --policy periodic     lockstep, bit-identical to `selftrig sim`
+  selftrig run --wait busy --dma-latency-hold    lowest latency (root)")]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    #[command(flatten)]
+    pub policy: PolicyOpts,
+    /// Actuation mode [default: the scenario's, horizon].
+    #[arg(long, value_enum)]
+    pub actuation: Option<ActuationArg>,
+    /// Run length in seconds [default: the scenario's, 20].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Clock of the graph.
+    #[arg(long, value_enum, default_value = "wall")]
+    pub clock: ClockArg,
+    /// How sampler and controller wait for messages.
+    #[arg(long, value_enum, default_value = "block")]
+    pub wait: WaitArg,
+    /// Clock of the equal-average-rate periodic baseline (sim keeps the
+    /// main job under a minute; its CPU and latency are then not compared).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub equal_rate_clock: ClockArg,
+    #[command(flatten)]
+    pub rt: RtArgs,
+    /// Run directory [default: runs/run-<unix time>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print the summaries as one JSON object keyed by label.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl RunArgs {
+    pub fn main_job() -> Self {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            args: RunArgs,
+        }
+        Wrapper::parse_from(["selftrig"]).args
+    }
+}
+
+impl From<ClockArg> for Clock {
+    fn from(c: ClockArg) -> Self {
+        match c {
+            ClockArg::Sim => Clock::Sim,
+            ClockArg::Wall => Clock::Wall,
+        }
+    }
+}
+
+/// Per-node RT requests from the flags, with defaults sane on a 2-core box.
+pub fn rt_requests(a: &RtArgs, clock: Clock, wait: WaitMode) -> Result<BTreeMap<String, RtRequest>, CliError> {
+    let wall = clock == Clock::Wall && !a.no_rt;
+    let cpus = available_cpus();
+    let default_cpu = |want: usize| if wall { Some(want.min(cpus - 1)) } else { None };
+    let prio = a.fifo_priority.unwrap_or(if wall { 50 } else { 0 });
+    let fifo = |p: u8| if p == 0 || a.no_rt { None } else { Some(p.min(98)) };
+    let cpu_plant = a.cpu_plant.or(default_cpu(0));
+    let mut cpu_sampler = a.cpu_sampler.or(default_cpu(1));
+    let cpu_controller = a.cpu_controller.or(default_cpu(1));
+    if wait == WaitMode::Busy {
+        // Busy pollers need a core each: never two on one core.
+        if cpus < 2 {
+            return Err(CliError::Usage("--wait busy needs at least 2 CPUs: sampler and controller would busy-poll one core".into()));
+        }
+        if a.cpu_sampler.is_none() && cpu_sampler == cpu_controller {
+            cpu_sampler = Some(0);
+        }
+        match (cpu_sampler, cpu_controller) {
+            (Some(s), Some(c)) if s != c => {}
+            (Some(s), Some(_)) => {
+                return Err(CliError::Usage(format!(
+                    "--wait busy: sampler and controller would both busy-poll CPU {s}; pin them apart (--cpu-sampler/--cpu-controller)"
+                )))
+            }
+            _ => {
+                return Err(CliError::Usage(
+                    "--wait busy needs sampler and controller pinned to different CPUs (--cpu-sampler N --cpu-controller M)".into(),
+                ))
+            }
+        }
+    }
+    // A busy poller under SCHED_FIFO would be throttled by the kernel's RT
+    // limit (~50 ms stalls every second): pollers stay SCHED_OTHER.
+    let poller_prio = if wait == WaitMode::Busy { None } else { fifo(prio) };
+    let req = |cpu, fifo_priority| RtRequest { cpu, fifo_priority, mlockall: !a.no_mlockall && !a.no_rt && wall, dma_latency_hold: a.dma_latency_hold };
+    Ok(BTreeMap::from([
+        (Role::Plant.name().to_string(), req(cpu_plant, fifo(prio.saturating_add(10)))),
+        (Role::Sampler.name().to_string(), req(cpu_sampler, poller_prio)),
+        (Role::Controller.name().to_string(), req(cpu_controller, poller_prio)),
+    ]))
+}
+
+fn progress_bar(label: &str) -> ProgressBar {
+    let bar = ProgressBar::new(1000);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>24} [{bar:40}] {percent:>3}% {elapsed_precise}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(label.to_string());
+    bar
+}
+
+/// Run one policy through the graph, with a progress bar.
+pub fn run_one(scenario: &Scenario, policy: PolicySpec, clock: Clock, wait: WaitMode, rt: &RtArgs, dir: PathBuf, quiet: bool) -> Result<Value, CliError> {
+    let exe = std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?;
+    let spec = LaunchSpec {
+        scenario: scenario.clone(),
+        policy,
+        clock,
+        wait,
+        rt: rt_requests(rt, clock, wait)?,
+        out_dir: dir,
+        exe,
+    };
+    let bar = if quiet { ProgressBar::hidden() } else { progress_bar(&format!("{} ({})", policy.label(), clock.name())) };
+    let out = launch(&spec, &mut |f| bar.set_position((f * 1000.0) as u64)).map_err(|e| {
+        bar.abandon();
+        CliError::Run(e.to_string())
+    })?;
+    bar.finish();
+    Ok(out.summary)
+}
+
+pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
+    let mut scenario = Scenario::load(&a.scenario.scenario)?;
+    apply_run_overrides(&mut scenario, a.actuation, a.duration)?;
+    let policy = a.policy.resolve(&scenario)?;
+    warn_if_degenerate(&scenario, &policy)?;
+    let clock: Clock = a.clock.into();
+    let wait = match a.wait {
+        WaitArg::Block => WaitMode::Block,
+        WaitArg::Busy => WaitMode::Busy,
+    };
+    rt_requests(&a.rt, clock, wait)?;
+    let root = a.out.clone().unwrap_or_else(default_run_dir);
+    let quiet = a.json;
+    let mut results: Vec<(String, Value)> = Vec::new();
+    if a.policy.policy.is_some() {
+        let s = run_one(&scenario, policy, clock, wait, &a.rt, root.clone(), quiet)?;
+        results.push((policy.label(), s));
+    } else {
+        let st = PolicySpec { kind: PolicyKind::SelfTriggered, ..policy };
+        let s = run_one(&scenario, st, clock, wait, &a.rt, root.join(st.label()), quiet)?;
+        let mean_ms = s["mean_interval_ms"].as_f64().unwrap_or(2.0);
+        results.push((st.label(), s));
+        let p1 = policy.periodic(1);
+        let s = run_one(&scenario, p1, clock, wait, &a.rt, root.join(p1.label()), quiet)?;
+        results.push((p1.label(), s));
+        let n = equal_rate_interval(mean_ms, scenario.control.dt_s);
+        if n > 1 {
+            let pn = policy.periodic(n);
+            let c: Clock = a.equal_rate_clock.into();
+            let s = run_one(&scenario, pn, c, wait, &a.rt, root.join(pn.label()), quiet)?;
+            results.push((pn.label(), s));
+        }
+    }
+    if a.json {
+        let obj: serde_json::Map<String, Value> = results.into_iter().collect();
+        println!("{}", serde_json::to_string_pretty(&Value::Object(obj)).expect("json"));
+    } else {
+        print_comparison(&results);
+        println!("run directory: {}", root.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The periodic interval, in whole ticks, with the same average sample rate.
+pub fn equal_rate_interval(mean_interval_ms: f64, dt_s: f64) -> usize {
+    ((mean_interval_ms * 1e-3 / dt_s).round() as usize).clamp(1, selftrig_runtime::messages::MAX_HORIZON)
+}
+
+fn default_run_dir() -> PathBuf {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from("runs").join(format!("run-{secs}"))
+}
+
+fn print_comparison(results: &[(String, Value)]) {
+    println!();
+    println!(
+        "{:<16} {:>5} {:>8} {:>9} {:>16} {:>12} {:>12} {:>10}",
+        "policy", "clock", "samples", "messages", "cpu smp+ctl ms", "pos rms mm", "att rms mrad", "bounded"
+    );
+    for (label, s) in results {
+        let cpu = match (s["cpu_s"]["sampler"].as_f64(), s["cpu_s"]["controller"].as_f64()) {
+            (Some(a), Some(b)) => format!("{:.1}", (a + b) * 1e3),
+            _ => "-".into(),
+        };
+        println!(
+            "{:<16} {:>5} {:>8} {:>9} {:>16} {:>12.3} {:>12.3} {:>10}",
+            label,
+            s["clock"].as_str().unwrap_or("?"),
+            s["samples"],
+            s["messages"]["total"],
+            cpu,
+            s["perturbed"]["pos_rms_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+            s["perturbed"]["att_rms_rad"].as_f64().unwrap_or(f64::NAN) * 1e3,
+            s["bounded"]
+        );
+    }
+    println!("(tracking errors over the perturbed window [onset, end])");
+}
