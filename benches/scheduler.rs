@@ -29,7 +29,7 @@ fn xi_set(n: usize) -> Vec<[f64; 12]> {
             let mut xi = [0.0; 12];
             for c in xi.chunks_exact_mut(2) {
                 c[0] = 0.02 * uniform();
-                c[1] = -r * c[0] + 0.01 * uniform();
+                c[1] = -r * c[0] + 0.002 * uniform();
             }
             xi
         })

@@ -503,17 +503,96 @@ pub fn node_main(role: Role, config_path: &Path) -> Result<(), IpcError> {
 
 // ------------------------------------------------------------------ plant
 
+/// Latencies and counts the plant's command receiver measured.
+struct ReceiverStats {
+    e2e: LatencyHist,
+    hop: LatencyHist,
+    traffic: Traffic,
+}
+
+impl ReceiverStats {
+    fn new() -> Self {
+        Self { e2e: LatencyHist::new("e2e"), hop: LatencyHist::new("controller_to_plant"), traffic: Traffic::default() }
+    }
+
+    fn record_arrival(&mut self, c: &Command) {
+        let now = now_ns();
+        self.e2e.record_between(c.sample_read_ns, now);
+        self.hop.record_between(c.sent_ns, now);
+    }
+}
+
+/// In real time the plant's physics thread keeps its deadlines with
+/// `clock_nanosleep` (iceoryx2's timed waits are only as fine as the kernel
+/// tick), so a second thread blocks on the command event, timestamps each
+/// arrival at once and hands the command over through a lock-free queue.
+struct CommandReceiver {
+    queue: std::sync::Arc<crossbeam_queue::ArrayQueue<Command>>,
+    done: std::sync::Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<Result<ReceiverStats, IpcError>>,
+}
+
+impl CommandReceiver {
+    fn spawn(cfg: &NodeConfig) -> Result<Self, IpcError> {
+        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8));
+        let done = std::sync::Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (q, d, run_id) = (queue.clone(), done.clone(), cfg.run_id.clone());
+        let handle = std::thread::Builder::new()
+            .name("plant-commands".into())
+            .spawn(move || -> Result<ReceiverStats, IpcError> {
+                // iceoryx2 ipc ports cannot cross threads: this thread owns its own node.
+                let names = ServiceNames::new(&run_id);
+                let opened = create_node(&format!("selftrig-plant-rx-{run_id}"))
+                    .and_then(|node| Inbox::<Command>::open(&node, &names, "command", WaitMode::Block).map(|i| (node, i)));
+                let (_node, mut inbox) = match opened {
+                    Ok(v) => {
+                        let _ = ready_tx.send(Ok(()));
+                        v
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e.to_string()));
+                        return Err(e);
+                    }
+                };
+                let mut stats = ReceiverStats::new();
+                while !d.load(Ordering::Relaxed) && !stopped() {
+                    if let Some(c) = inbox.next(Duration::from_millis(50))? {
+                        stats.record_arrival(&c);
+                        q.force_push(c);
+                    }
+                }
+                stats.traffic = inbox.traffic;
+                Ok(stats)
+            })
+            .map_err(|e| IpcError::Iceoryx(format!("command receiver thread: {e}")))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self { queue, done, handle }),
+            Ok(Err(e)) => Err(IpcError::Iceoryx(e)),
+            Err(_) => Err(IpcError::Iceoryx("command receiver thread died".into())),
+        }
+    }
+
+    fn finish(self) -> Result<ReceiverStats, IpcError> {
+        self.done.store(true, Ordering::Relaxed);
+        self.handle.join().map_err(|_| IpcError::Iceoryx("command receiver thread panicked".into()))?
+    }
+}
+
 fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
     let mut registers = Outbox::<Registers>::open(node, names, "registers", cfg.wait)?;
-    let mut commands = Inbox::<Command>::open(node, names, "command", cfg.wait)?;
+    // The plant is the physical world: it never busy-polls.
+    let (mut inbox, receiver) = match cfg.clock {
+        Clock::Sim => (Some(Inbox::<Command>::open(node, names, "command", WaitMode::Block)?), None),
+        Clock::Wall => (None, Some(CommandReceiver::spawn(cfg)?)),
+    };
     await_readers(&[(1, 1, "sampler on registers")], || vec![registers.readers()])?;
     say("READY");
     let t0 = await_start()?;
     let ticks = scenario.ticks();
     let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
     let mut plant = PlantNode::new(scenario, ticks);
-    let mut e2e = LatencyHist::new("e2e");
-    let mut hop = LatencyHist::new("controller_to_plant");
+    let mut stats = ReceiverStats::new();
     let mut overrun = LatencyHist::new("plant_step_overrun");
     let mut deadline_misses = 0u64;
     let progress_every = (ticks / 50).max(1);
@@ -524,14 +603,6 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
             next_progress = tick + progress_every;
         }
     };
-    let apply = |plant: &mut PlantNode, c: &Command, e2e: &mut LatencyHist, hop: &mut LatencyHist| -> Result<(), IpcError> {
-        check_layout(c.layout)?;
-        let now = now_ns();
-        e2e.record_between(c.sample_read_ns, now);
-        hop.record_between(c.sent_ns, now);
-        plant.apply_command(c);
-        Ok(())
-    };
     let publish = |registers: &mut Outbox<Registers>, plant: &PlantNode| {
         let regs = plant.registers();
         registers.send(|r| {
@@ -539,86 +610,83 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
             r.published_ns = now_ns();
         })
     };
-    match cfg.clock {
-        Clock::Sim => {
-            while !plant.finished() {
-                if plant.tick() == plant.horizon_end() {
-                    publish(&mut registers, &plant)?;
-                    let c = loop {
-                        match commands.next(Duration::from_secs(30))? {
-                            Some(c) if c.first_tick == plant.tick() => break c,
-                            Some(_) => continue,
-                            None if stopped() => return Err(IpcError::Stopped),
-                            None => return Err(IpcError::Timeout(Duration::from_secs(30), "a command")),
-                        }
-                    };
-                    apply(&mut plant, &c, &mut e2e, &mut hop)?;
-                    report_progress(plant.tick());
+    if let Some(inbox) = inbox.as_mut() {
+        // Lockstep: integrate exactly to the next scheduled sample, expose
+        // it, and wait for the command that answers it.
+        while !plant.finished() {
+            if plant.tick() == plant.horizon_end() {
+                publish(&mut registers, &plant)?;
+                let c = loop {
+                    match inbox.next(Duration::from_secs(30))? {
+                        Some(c) if c.first_tick == plant.tick() => break c,
+                        Some(_) => continue,
+                        None if stopped() => return Err(IpcError::Stopped),
+                        None => return Err(IpcError::Timeout(Duration::from_secs(30), "a command")),
+                    }
+                };
+                check_layout(c.layout)?;
+                stats.record_arrival(&c);
+                plant.apply_command(&c);
+                report_progress(plant.tick());
+            }
+            plant.step();
+        }
+        stats.traffic = inbox.traffic;
+    }
+    if let Some(receiver) = receiver {
+        // Real time: at each tick boundary integrate the tick that just ended
+        // with the force the actuators held during it, then expose the new
+        // state. A command that arrives within the tick of its sample applies
+        // from that tick (actuators update at tick boundaries).
+        let mut outcome = Ok(());
+        for k in 0..=ticks {
+            let deadline = t0 + k * dt_ns;
+            sleep_until(deadline);
+            if stopped() {
+                outcome = Err(IpcError::Stopped);
+                break;
+            }
+            while let Some(c) = receiver.queue.pop() {
+                if let Err(e) = check_layout(c.layout) {
+                    outcome = Err(e);
+                    break;
                 }
+                plant.apply_command(&c);
+            }
+            if outcome.is_err() {
+                break;
+            }
+            if k > 0 {
                 plant.step();
             }
-        }
-        Clock::Wall => {
-            // At each tick boundary: integrate the tick that just ended with
-            // the force the actuators held during it, then expose the new
-            // state. A command that arrives within the tick of its sample
-            // applies from that tick (actuators update at tick boundaries).
-            for k in 0..=ticks {
-                let deadline = t0 + k * dt_ns;
-                loop {
-                    let now = now_ns();
-                    if now >= deadline || stopped() {
-                        break;
-                    }
-                    if let Some(c) = commands.try_next()? {
-                        apply(&mut plant, &c, &mut e2e, &mut hop)?;
-                        continue;
-                    }
-                    match cfg.wait {
-                        WaitMode::Block => {
-                            commands
-                                .listener
-                                .timed_wait(|_| {}, Duration::from_nanos(deadline - now))
-                                .map_err(iox("wait"))?;
-                        }
-                        WaitMode::Busy => std::hint::spin_loop(),
-                    }
-                }
-                if stopped() {
-                    return Err(IpcError::Stopped);
-                }
-                while let Some(c) = commands.try_next()? {
-                    apply(&mut plant, &c, &mut e2e, &mut hop)?;
-                }
-                if k > 0 {
-                    plant.step();
-                }
-                if k < ticks {
-                    publish(&mut registers, &plant)?;
-                }
-                report_progress(k);
-                let late = now_ns().saturating_sub(deadline);
-                overrun.record(late.max(1));
-                if late > dt_ns {
-                    deadline_misses += 1;
-                }
+            if k < ticks {
+                publish(&mut registers, &plant)?;
+            }
+            report_progress(k);
+            let late = now_ns().saturating_sub(deadline);
+            overrun.record(late.max(1));
+            if late > dt_ns {
+                deadline_misses += 1;
             }
         }
+        stats = receiver.finish()?;
+        outcome?;
     }
     let dir = &cfg.out_dir;
     rundir::write_trajectory(dir, plant.log().rows())?;
+    let hists = [&stats.e2e, &stats.hop, &overrun];
     let report = NodeReport {
         role: "plant".into(),
         pid: std::process::id(),
         rt,
         usage: process_usage(),
-        traffic: BTreeMap::from([("registers".into(), registers.traffic), ("command".into(), commands.traffic)]),
-        latency_ns: percentiles(&[&e2e, &hop, &overrun]),
+        traffic: BTreeMap::from([("registers".into(), registers.traffic), ("command".into(), stats.traffic)]),
+        latency_ns: percentiles(&hists),
         deadline_misses,
         tracking: Some(Tracking::from_rows(plant.log().rows(), scenario)),
         ..NodeReport::default()
     };
-    write_report(dir, &report, &[&e2e, &hop, &overrun])?;
+    write_report(dir, &report, &hists)?;
     say("DONE");
     Ok(())
 }

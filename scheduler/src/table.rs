@@ -218,32 +218,39 @@ impl TriggerTable {
     }
 
     /// [`Rule::First`] without the serial dependency of a running maximum
-    /// through every step: `sigma` four steps at a time, a block that passes
-    /// entirely only updates four independent maxima; the block that fails,
+    /// through every step: `sigma` eight steps at a time; a block that passes
+    /// entirely only updates eight independent maxima; the block that fails,
     /// and the tail, go one step at a time as in [`apply_rule`]. Same `m`,
-    /// same `margin` bits (each `sigma_i` is the same expression; the
-    /// maximum of the passed prefix is exact in any order: every value in
-    /// it is finite and `<= 0`; only a tie between `+0` and `-0` could
-    /// pick the other zero, as `f64::max` itself may).
+    /// same `margin` bits: each `sigma_i` is the same expression, and the
+    /// maximum of the passed prefix is exact in any order (every value in
+    /// it is finite and `<= 0`) except for which zero a `+0`/`-0` tie picks,
+    /// so a zero maximum is recomputed in the original order.
     fn decide_first(&self, sums: &ErrorSums, v: f64) -> Decision {
-        const W: usize = 4;
+        const W: usize = 8;
         let n = self.m_max;
         let (ee, ed, dd) = (&self.q.ee[..n], &self.q.ed[..n], &self.q.dd[..n]);
-        let sigma = |k: usize| ee[k] * sums.s_ee + ed[k] * sums.s_ed + dd[k] * sums.s_dd;
+        let (s_ee, s_ed, s_dd) = (sums.s_ee, sums.s_ed, sums.s_dd);
+        let sigma = |k: usize| ee[k] * s_ee + ed[k] * s_ed + dd[k] * s_dd;
         let mut lanes = [f64::NEG_INFINITY; W];
         let mut i = 0;
-        while i + W <= n {
-            let s: [f64; W] = std::array::from_fn(|l| sigma(i + l));
-            // Non-short-circuit: one branch per block. NaN fails `<=`.
+        let blocks = ee.chunks_exact(W).zip(ed.chunks_exact(W)).zip(dd.chunks_exact(W));
+        for ((a, b), c) in blocks {
+            let (a, b, c): (&[f64; W], &[f64; W], &[f64; W]) =
+                (a.try_into().unwrap(), b.try_into().unwrap(), c.try_into().unwrap());
+            let s: [f64; W] = std::array::from_fn(|l| a[l] * s_ee + b[l] * s_ed + c[l] * s_dd);
+            // One branch per block; NaN fails `<=`.
             if !s.iter().fold(true, |all, &x| all & (x <= 0.0)) {
                 break;
             }
             for (m, x) in lanes.iter_mut().zip(s) {
-                *m = m.max(x);
+                // No NaN here (checked above): a plain select.
+                if x > *m {
+                    *m = x;
+                }
             }
             i += W;
         }
-        let mut worst = lanes[0].max(lanes[1]).max(lanes[2].max(lanes[3]));
+        let mut worst = lanes.iter().fold(f64::NEG_INFINITY, |w, &x| if x > w { x } else { w });
         let mut m = i;
         while i < n {
             let s = sigma(i);
@@ -258,6 +265,9 @@ impl TriggerTable {
             // Nothing passed: the minimum hold, reporting its own violation.
             m = 1;
             worst = sigma(0);
+        } else if worst == 0.0 {
+            // A zero maximum: take the sign of zero the one-step order gives.
+            worst = (0..m).fold(f64::NEG_INFINITY, |w, k| w.max(sigma(k)));
         }
         let margin = if v == 0.0 { 0.0 } else { -worst / v };
         Decision { m: m as u32, v, margin }
