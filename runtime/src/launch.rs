@@ -115,12 +115,13 @@ pub fn launch(spec: &LaunchSpec, progress: &mut dyn FnMut(f64)) -> Result<Launch
         procs.push(NodeProc { role, child, stdin });
     }
     drop(tx);
+    let pids: BTreeMap<String, u32> = procs.iter().map(|p| (p.role.name().to_string(), p.child.id())).collect();
+    rundir::write_json(&dir.join("pids.json"), &json!({ "launcher": std::process::id(), "nodes": &pids, "run_id": &run_id }))?;
 
     let result = drive(spec, &mut procs, &rx, progress);
     let ended_cleanly = result.is_ok();
     teardown(&mut procs, ended_cleanly);
     cleanup_dead_nodes();
-    let pids: BTreeMap<String, u32> = procs.iter().map(|p| (p.role.name().to_string(), p.child.id())).collect();
     match result {
         Ok(()) => {
             let summary = merge_reports(spec, &pids, &run_id)?;

@@ -265,8 +265,9 @@ impl TriggerTable {
             // Nothing passed: the minimum hold, reporting its own violation.
             m = 1;
             worst = sigma(0);
-        } else if worst == 0.0 {
-            // A zero maximum: take the sign of zero the one-step order gives.
+        } else if worst == 0.0 && v != 0.0 {
+            // A zero maximum: take the sign of zero the one-step order gives
+            // (the margin shows it; at V = 0 the margin is 0 regardless).
             worst = (0..m).fold(f64::NEG_INFINITY, |w, k| w.max(sigma(k)));
         }
         let margin = if v == 0.0 { 0.0 } else { -worst / v };
