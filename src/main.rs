@@ -2,6 +2,7 @@
 //! its design, and measure what self-triggering saves and costs.
 
 mod cli;
+mod report;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -2,62 +2,16 @@
 //! mock transport. Each test launches `selftrig run` as a user would.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
+mod common;
+
+use common::*;
 
 fn tmpdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("tempdir")
-}
-
-fn selftrig(args: &[&str]) -> Output {
-    Command::new(EXE).args(args).output().expect("run selftrig")
-}
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "selftrig failed ({}):\nstdout: {}\nstderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
-        .expect("valid json")
-}
-
-fn pid_alive(pid: u32) -> bool {
-    // A reaped child has no /proc entry; a zombie would still be ours to reap.
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => !stat.split_whitespace().nth(2).is_some_and(|s| s == "Z"),
-        Err(_) => false,
-    }
-}
-
-fn assert_no_leftovers(dir: &Path) {
-    let pids = read_json(&dir.join("pids.json"));
-    for (role, pid) in pids["nodes"].as_object().expect("nodes") {
-        let pid = pid.as_u64().expect("pid") as u32;
-        assert!(!pid_alive(pid), "{role} process {pid} outlived the launcher");
-    }
-    let run_id = pids["run_id"].as_str().expect("run_id");
-    let left = selftrig_runtime::ipc::run_resources(run_id);
-    assert!(left.is_empty(), "iceoryx2 resources of run {run_id} left behind: {left:?}");
-}
-
-fn run_graph(dir: &Path, extra: &[&str]) -> Value {
-    let d = dir.to_str().unwrap();
-    let mut args = vec!["run", "--out", d];
-    args.extend_from_slice(extra);
-    let out = selftrig(&args);
-    ok(&out);
-    assert_no_leftovers(dir);
-    read_json(&dir.join("summary.json"))
 }
 
 #[test]
@@ -67,18 +21,30 @@ fn sim_clock_graph_is_byte_identical_to_in_process_run() {
         let graph = tmp.path().join("graph");
         let inproc = tmp.path().join("inproc");
         let s = run_graph(&graph, &["--clock", "sim", "--policy", policy]);
-        ok(&selftrig(&["sim", "--policy", policy, "--out", inproc.to_str().unwrap()]));
+        ok(&selftrig(&[
+            "sim",
+            "--policy",
+            policy,
+            "--out",
+            inproc.to_str().unwrap(),
+        ]));
         for f in ["trajectory.csv", "samples.csv"] {
             let a = std::fs::read(graph.join(f)).unwrap();
             let b = std::fs::read(inproc.join(f)).unwrap();
-            assert!(a == b, "{policy}: {f} differs between the process graph and the in-process run");
+            assert!(
+                a == b,
+                "{policy}: {f} differs between the process graph and the in-process run"
+            );
         }
         // Lockstep: one sync point per sample, and each sample is answered once.
         let samples = s["samples"].as_u64().unwrap();
         assert_eq!(s["messages"]["sample"].as_u64().unwrap(), samples);
         assert_eq!(s["messages"]["command"].as_u64().unwrap(), samples);
         assert_eq!(s["messages"]["schedule"].as_u64().unwrap(), samples);
-        let lines = std::fs::read_to_string(graph.join("samples.csv")).unwrap().lines().count() as u64;
+        let lines = std::fs::read_to_string(graph.join("samples.csv"))
+            .unwrap()
+            .lines()
+            .count() as u64;
         assert_eq!(lines - 1, samples);
     }
 }
@@ -86,9 +52,18 @@ fn sim_clock_graph_is_byte_identical_to_in_process_run() {
 #[test]
 fn graph_is_three_processes() {
     let tmp = tmpdir();
-    let s = run_graph(tmp.path(), &["--clock", "sim", "--policy", "periodic", "--duration", "1"]);
-    let pids: Vec<u64> = ["plant", "sampler", "controller"].iter().map(|r| s["pids"][r].as_u64().unwrap()).collect();
-    assert!(pids[0] != pids[1] && pids[1] != pids[2] && pids[0] != pids[2], "pids {pids:?}");
+    let s = run_graph(
+        tmp.path(),
+        &["--clock", "sim", "--policy", "periodic", "--duration", "1"],
+    );
+    let pids: Vec<u64> = ["plant", "sampler", "controller"]
+        .iter()
+        .map(|r| s["pids"][r].as_u64().unwrap())
+        .collect();
+    assert!(
+        pids[0] != pids[1] && pids[1] != pids[2] && pids[0] != pids[2],
+        "pids {pids:?}"
+    );
     assert!(pids.iter().all(|&p| p != std::process::id() as u64));
     for r in ["plant", "sampler", "controller"] {
         let report = read_json(&tmp.path().join(format!("{r}.json")));
@@ -99,13 +74,30 @@ fn graph_is_three_processes() {
 #[test]
 fn wall_clock_run_completes_and_tracks_like_sim() {
     let tmp = tmpdir();
-    let wall = run_graph(&tmp.path().join("wall"), &["--clock", "wall", "--policy", "periodic", "--duration", "3"]);
-    let sim = run_graph(&tmp.path().join("sim"), &["--clock", "sim", "--policy", "periodic", "--duration", "3"]);
+    let wall = run_graph(
+        &tmp.path().join("wall"),
+        &["--clock", "wall", "--policy", "periodic", "--duration", "3"],
+    );
+    let sim = run_graph(
+        &tmp.path().join("sim"),
+        &["--clock", "sim", "--policy", "periodic", "--duration", "3"],
+    );
     assert_eq!(wall["clock"], "wall");
     assert!(wall["bounded"].as_bool().unwrap());
     assert_eq!(wall["samples"].as_u64().unwrap(), 1500, "periodic 2 ms for 3 s");
-    let (w, s) = (wall["all"]["pos_rms_m"].as_f64().unwrap(), sim["all"]["pos_rms_m"].as_f64().unwrap());
+    let (w, s) = (
+        wall["all"]["pos_rms_m"].as_f64().unwrap(),
+        sim["all"]["pos_rms_m"].as_f64().unwrap(),
+    );
     assert!(w < 1.5 * s && w > s / 1.5, "wall pos rms {w} vs sim {s}");
+    // Without injected faults nothing is lost, duplicated or refused.
+    for stream in ["sample", "command", "schedule"] {
+        let i = &wall["integrity"][stream];
+        for k in ["gaps", "duplicates", "stale", "non_finite"] {
+            assert_eq!(i[k].as_u64(), Some(0), "{stream}.{k} in {i}");
+        }
+    }
+    assert_eq!(wall["failsafe"]["engagements"].as_u64(), Some(0));
     // Each node records the RT settings it was granted and its deadline misses.
     for r in ["plant", "sampler", "controller"] {
         assert!(wall["rt"][r]["requested"].is_object(), "rt of {r}");
@@ -118,7 +110,17 @@ fn sigterm_to_launcher_stops_graph_cleanly() {
     let tmp = tmpdir();
     let dir = tmp.path().to_path_buf();
     let mut launcher = Command::new(EXE)
-        .args(["run", "--clock", "wall", "--policy", "periodic", "--duration", "20", "--out", dir.to_str().unwrap()])
+        .args([
+            "run",
+            "--clock",
+            "wall",
+            "--policy",
+            "periodic",
+            "--duration",
+            "20",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -131,15 +133,27 @@ fn sigterm_to_launcher_stops_graph_cleanly() {
     }
     std::thread::sleep(Duration::from_millis(1500));
     // The leftover check sees a live graph, so it can fail.
-    let run_id = read_json(&dir.join("pids.json"))["run_id"].as_str().unwrap().to_string();
+    let run_id = read_json(&dir.join("pids.json"))["run_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let live = selftrig_runtime::ipc::run_resources(&run_id);
-    assert!(live.iter().any(|r| r.contains("/command")), "live graph resources not visible: {live:?}");
-    assert!(live.iter().filter(|r| r.contains("alive node")).count() >= 3, "{live:?}");
+    assert!(
+        live.iter().any(|r| r.contains("/command")),
+        "live graph resources not visible: {live:?}"
+    );
+    assert!(
+        live.iter().filter(|r| r.contains("alive node")).count() >= 3,
+        "{live:?}"
+    );
     // SAFETY: signalling the child we spawned.
     unsafe { libc::kill(launcher.id() as i32, libc::SIGTERM) };
     let status = wait_timeout(&mut launcher, Duration::from_secs(15));
     assert!(!status.success(), "an interrupted run must not exit 0");
-    assert!(!dir.join("summary.json").exists(), "an interrupted run must not look complete");
+    assert!(
+        !dir.join("summary.json").exists(),
+        "an interrupted run must not look complete"
+    );
     assert!(dir.join("INCOMPLETE.json").exists());
     assert_no_leftovers(&dir);
 }
@@ -166,7 +180,9 @@ fn two_runs_at_once_both_complete() {
         .iter()
         .map(|d| {
             let d = d.clone();
-            std::thread::spawn(move || run_graph(&d, &["--clock", "sim", "--policy", "self-triggered", "--duration", "5"]))
+            std::thread::spawn(move || {
+                run_graph(&d, &["--clock", "sim", "--policy", "self-triggered", "--duration", "5"])
+            })
         })
         .collect();
     let summaries: Vec<Value> = handles.into_iter().map(|h| h.join().expect("run thread")).collect();

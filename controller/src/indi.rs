@@ -32,6 +32,7 @@
 use crate::reference::{ReferencePoint, Trajectory, TrajectoryError};
 use nalgebra::{Matrix3, Matrix6, Vector4};
 use selftrig_plant::{output_affine, BodyParams, Forces, Output6, SensorReading, State};
+use std::cell::Cell;
 use std::fmt;
 use std::str::FromStr;
 use thiserror::Error;
@@ -170,6 +171,10 @@ pub struct IndiController {
     /// Inverted once here so that no activation inverts anything but B_n.
     inertia_inv: Matrix3<f64>,
     prev_intent: Option<Output6>,
+    /// The last reference evaluated at a sample time, keyed by the time's
+    /// bits: `tracking_error`, `unmodelled_accel` and `activate` of one
+    /// reading share one evaluation.
+    sample_ref: Cell<Option<(u64, ReferencePoint)>>,
 }
 
 impl IndiController {
@@ -220,6 +225,7 @@ impl IndiController {
             trajectory,
             inertia_inv,
             prev_intent: None,
+            sample_ref: Cell::new(None),
         })
     }
 
@@ -246,7 +252,7 @@ impl IndiController {
     /// reference; aligning with q_d stays correct for references that pass
     /// q0_d < 0 (|theta| > pi).
     pub fn tracking_error(&self, reading: &SensorReading) -> [f64; 12] {
-        let r = self.trajectory.eval(reading.t);
+        let r = self.sample_reference(reading.t);
         let (x, _) = align(&reading.state, &r.q);
         error_of(&x, &r)
     }
@@ -291,7 +297,7 @@ impl IndiController {
         }
 
         let t_k = reading.t;
-        let r_k = self.trajectory.eval(t_k);
+        let r_k = self.sample_reference(t_k);
         let (x, sign) = align(&reading.state, &r_k.q);
         // The state was checked finite above, so a plain comparison suffices.
         if x.q[0].abs() < self.cfg.min_abs_q0 {
@@ -356,7 +362,7 @@ impl IndiController {
     /// available before [`activate`](Self::activate) so a trigger policy can
     /// use it to pick the horizon that activation then fills.
     pub fn unmodelled_accel(&self, reading: &SensorReading) -> [f64; 6] {
-        let r = self.trajectory.eval(reading.t);
+        let r = self.sample_reference(reading.t);
         let (_, sign) = align(&reading.state, &r.q);
         let mut nu0 = reading.y_ddot;
         for i in 0..3 {
@@ -376,6 +382,19 @@ impl IndiController {
     /// sampling the old intent says nothing about the current force).
     pub fn reset(&mut self) {
         self.prev_intent = None;
+    }
+
+    /// `trajectory.eval(t)`, remembered for the last `t` asked (the same
+    /// value, bit for bit: the evaluation is a pure function of `t`).
+    fn sample_reference(&self, t: f64) -> ReferencePoint {
+        if let Some((bits, r)) = self.sample_ref.get() {
+            if bits == t.to_bits() {
+                return r;
+            }
+        }
+        let r = self.trajectory.eval(t);
+        self.sample_ref.set(Some((t.to_bits(), r)));
+        r
     }
 
     fn feedforward_at(&self, t: f64, r: &ReferencePoint) -> Result<Forces, ControlError> {

@@ -1,6 +1,7 @@
 //! Physical parameters: the nominal body, the time-varying true parameters and
 //! disturbances switched on at an onset time, and intermittent gusts.
 
+use crate::model::Terms;
 use crate::State;
 use nalgebra::{Matrix3, Vector3};
 
@@ -152,6 +153,8 @@ pub(crate) struct ParamSchedule {
     after_inv: Matrix3<f64>,
     perturbation: Perturbation,
     gusts: Vec<Gust>,
+    /// The optional terms of the body (the same before and after the onset).
+    terms: Terms,
 }
 
 impl ParamSchedule {
@@ -168,6 +171,7 @@ impl ParamSchedule {
             before,
             after,
             perturbation: cfg.perturbation,
+            terms: Terms::of(&cfg.body),
             gusts: {
                 let mut g = cfg.gusts.clone();
                 g.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
@@ -191,19 +195,42 @@ impl ParamSchedule {
     /// onset keeps the pre-onset parameters at its end point (the one-sided
     /// limit), instead of mixing regimes inside one RK4 step.
     pub(crate) fn at_regime(&self, t: f64, after_onset: bool) -> ActiveParams {
+        let (body, inertia_inv, _) = self.regime(after_onset);
+        let Varying { mass, disturbance } = self.varying(t, after_onset);
+        ActiveParams {
+            body: BodyParams { mass, ..*body },
+            inertia_inv: *inertia_inv,
+            disturbance,
+        }
+    }
+
+    /// The constant part of a regime: its body (whose `mass` the schedule
+    /// may override, see [`varying`](Self::varying)), inverse inertia and
+    /// which optional terms it has.
+    pub(crate) fn regime(&self, after_onset: bool) -> (&BodyParams, &Matrix3<f64>, Terms) {
+        if after_onset {
+            (&self.after, &self.after_inv, self.terms)
+        } else {
+            (&self.before, &self.before_inv, self.terms)
+        }
+    }
+
+    /// The time-varying part of [`at_regime`](Self::at_regime): mass and
+    /// disturbance at `t`.
+    pub(crate) fn varying(&self, t: f64, after_onset: bool) -> Varying {
         let p = &self.perturbation;
         let mut disturbance = nalgebra::SVector::<f64, 6>::zeros();
-        let (mut body, inertia_inv) = if after_onset {
+        let mut mass = if after_onset {
             if let Some(s) = p.disturbance {
                 disturbance.fill(s.amplitude * (s.frequency * t).sin());
             }
-            (self.after, self.after_inv)
+            self.after.mass
         } else {
-            (self.before, self.before_inv)
+            self.before.mass
         };
         if after_onset {
             if let Some(m) = p.mass {
-                body.mass = m.offset + m.amplitude * (m.frequency * t).sin();
+                mass = m.offset + m.amplitude * (m.frequency * t).sin();
             }
         }
         for g in &self.gusts {
@@ -219,10 +246,14 @@ impl ParamSchedule {
                 }
             }
         }
-        ActiveParams {
-            body,
-            inertia_inv,
-            disturbance,
-        }
+        Varying { mass, disturbance }
     }
+}
+
+/// The parameters that change within a regime: mass and disturbance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Varying {
+    pub(crate) mass: f64,
+    /// [angular (3); linear (3)] unmodelled acceleration.
+    pub(crate) disturbance: nalgebra::SVector<f64, 6>,
 }

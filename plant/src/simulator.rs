@@ -1,8 +1,8 @@
 //! The integrator: RK4 at a fixed step with the quaternion renormalised after
 //! every step, and forces held constant within a call to `advance`.
 
-use crate::model::{derivative, output_accel};
-use crate::params::{ParamSchedule, PlantConfig};
+use crate::model::{derivative_of, output_accel};
+use crate::params::{ParamSchedule, PlantConfig, Varying};
 use crate::{Forces, Output6, State};
 
 /// What the vehicle's sensors and actuator read-back show at one instant.
@@ -24,6 +24,10 @@ pub struct Plant {
     steps_taken: u64,
     state: State,
     applied: Forces,
+    /// The parameters at the end of the last RK4 evaluation, keyed by the
+    /// exact bits of that time and its regime: the next step starts there
+    /// whenever `t + h` rounds to the next step's time.
+    last_end: Option<(u64, bool, Varying)>,
 }
 
 impl Plant {
@@ -34,6 +38,7 @@ impl Plant {
             steps_taken: 0,
             state: cfg.initial,
             applied: Forces::zeros(),
+            last_end: None,
         }
     }
 
@@ -70,10 +75,12 @@ impl Plant {
         let onset = self.schedule.onset();
         let tol = 1e-9 * h;
         let mut next = if onset > t + tol && onset < t + h - tol {
-            let before = self.rk4(&self.state, f, t, onset - t, false);
+            let state = self.state;
+            let before = self.rk4(&state, f, t, onset - t, false);
             self.rk4(&before, f, onset, t + h - onset, true)
         } else {
-            self.rk4(&self.state, f, t, h, t + 0.5 * h >= onset)
+            let state = self.state;
+            self.rk4(&state, f, t, h, t + 0.5 * h >= onset)
         };
         next.q /= next.q.norm();
         self.state = next;
@@ -81,14 +88,20 @@ impl Plant {
     }
 
     /// Classical RK4 from `x` at `t` over `h` within one parameter regime.
-    fn rk4(&self, x: &State, f: &Forces, t: f64, h: f64, after_onset: bool) -> State {
-        let p0 = self.schedule.at_regime(t, after_onset);
-        let ph = self.schedule.at_regime(t + 0.5 * h, after_onset);
-        let p1 = self.schedule.at_regime(t + h, after_onset);
-        let k1 = derivative(x, f, &p0);
-        let k2 = derivative(&x.add_scaled(&k1, 0.5 * h), f, &ph);
-        let k3 = derivative(&x.add_scaled(&k2, 0.5 * h), f, &ph);
-        let k4 = derivative(&x.add_scaled(&k3, h), f, &p1);
+    fn rk4(&mut self, x: &State, f: &Forces, t: f64, h: f64, after_onset: bool) -> State {
+        let p0 = match self.last_end {
+            Some((bits, regime, p)) if bits == t.to_bits() && regime == after_onset => p,
+            _ => self.schedule.varying(t, after_onset),
+        };
+        let ph = self.schedule.varying(t + 0.5 * h, after_onset);
+        let t1 = t + h;
+        let p1 = self.schedule.varying(t1, after_onset);
+        self.last_end = Some((t1.to_bits(), after_onset, p1));
+        let (body, inertia_inv, terms) = self.schedule.regime(after_onset);
+        let k1 = derivative_of(x, f, body, inertia_inv, terms, &p0);
+        let k2 = derivative_of(&x.add_scaled(&k1, 0.5 * h), f, body, inertia_inv, terms, &ph);
+        let k3 = derivative_of(&x.add_scaled(&k2, 0.5 * h), f, body, inertia_inv, terms, &ph);
+        let k4 = derivative_of(&x.add_scaled(&k3, h), f, body, inertia_inv, terms, &p1);
         x.add_scaled(&k1, h / 6.0)
             .add_scaled(&k2, h / 3.0)
             .add_scaled(&k3, h / 3.0)

@@ -28,7 +28,7 @@ pub fn simulate(scenario: &Scenario, policy: &PolicySpec) -> Result<RunOutput, N
         if sampler.due(plant.tick()) {
             let sample = sampler.read(&plant.registers(), 0, 0);
             controller
-                .on_sample(&sample, &mut cmd, &mut sched)
+                .on_sample(&sample, 0, None, &mut cmd, &mut sched)
                 .map_err(|e| NodeError::Control { t: sample.t, source: e })?;
             plant.apply_command(&cmd);
             sampler.apply_schedule(&sched);

@@ -26,9 +26,10 @@
 //! stdin stops the node, so no node outlives its launcher.
 
 use crate::clock::{now_ns, process_usage, sleep_until, ProcessUsage};
+use crate::integrity::StreamIntegrity;
 use crate::latency::{LatencyHist, Percentiles};
 use crate::messages::{Command, Registers, Sample, Schedule, LAYOUT_VERSION};
-use crate::nodes::{ControllerNode, PlantNode, SamplerNode};
+use crate::nodes::{ControllerNode, FailsafeSpan, PlantNode, Rejection, SamplerNode};
 use crate::policy::PolicySpec;
 use crate::rt::{RtApplied, RtRequest};
 use crate::rundir;
@@ -115,6 +116,13 @@ pub struct NodeConfig {
     pub clock: Clock,
     pub wait: WaitMode,
     pub rt: BTreeMap<String, RtRequest>,
+    /// Keep every tick in trajectory.csv (a long soak keeps only statistics).
+    #[serde(default = "yes")]
+    pub record_trajectory: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl NodeConfig {
@@ -149,6 +157,54 @@ fn iox<E: Debug>(what: &'static str) -> impl Fn(E) -> IpcError {
 
 static STOP: AtomicBool = AtomicBool::new(false);
 static START_NS: AtomicU64 = AtomicU64::new(0);
+/// This process's generation, from `START t0 epoch` (bumped at each restart).
+static EPOCH: AtomicU64 = AtomicU64::new(0);
+
+/// Faults the launcher injects through the control plane (`selftrig run --inject`).
+static STALL_NS: AtomicU64 = AtomicU64::new(0);
+static DROP_NEXT_COMMAND: AtomicBool = AtomicBool::new(false);
+static NAN_NEXT_SAMPLE: AtomicBool = AtomicBool::new(false);
+
+fn take_flag(flag: &AtomicBool) -> bool {
+    flag.swap(false, Ordering::AcqRel)
+}
+
+/// Sleep out an injected stall, if one is pending (a hung computation).
+fn serve_injected_stall() {
+    let ns = STALL_NS.swap(0, Ordering::AcqRel);
+    if ns > 0 {
+        let until = now_ns() + ns;
+        while now_ns() < until {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Prints `HB <fields>` every HEARTBEAT_NS from the node's main loop: a loop
+/// that stops turning stops the heartbeat, which is how the launcher tells a
+/// hung node from a slow one.
+struct Heartbeat {
+    next_ns: u64,
+}
+
+const HEARTBEAT_NS: u64 = 250_000_000;
+const LATENCY_INTERVAL_NS: u64 = 5_000_000_000;
+
+impl Heartbeat {
+    fn new() -> Self {
+        Self { next_ns: 0 }
+    }
+
+    fn due(&mut self) -> bool {
+        let now = now_ns();
+        if now >= self.next_ns {
+            self.next_ns = now + HEARTBEAT_NS;
+            true
+        } else {
+            false
+        }
+    }
+}
 
 fn stopped() -> bool {
     STOP.load(Ordering::Relaxed)
@@ -229,8 +285,16 @@ fn spawn_control_reader() {
             match words.next() {
                 Some("START") => {
                     let t0 = words.next().and_then(|w| w.parse().ok()).unwrap_or_else(now_ns);
+                    let epoch = words.next().and_then(|w| w.parse().ok()).unwrap_or(0);
+                    EPOCH.store(epoch, Ordering::Release);
                     START_NS.store(t0, Ordering::Release);
                 }
+                Some("STALL") => {
+                    let ms: u64 = words.next().and_then(|w| w.parse().ok()).unwrap_or(0);
+                    STALL_NS.store(ms * 1_000_000, Ordering::Release);
+                }
+                Some("DROP") => DROP_NEXT_COMMAND.store(true, Ordering::Release),
+                Some("NAN") => NAN_NEXT_SAMPLE.store(true, Ordering::Release),
                 Some("STOP") => break,
                 _ => {}
             }
@@ -256,7 +320,9 @@ pub struct ServiceNames {
 
 impl ServiceNames {
     pub fn new(run_id: &str) -> Self {
-        Self { prefix: format!("{SERVICE_ROOT}/{run_id}") }
+        Self {
+            prefix: format!("{SERVICE_ROOT}/{run_id}"),
+        }
     }
 
     pub fn name(&self, service: &str) -> Result<ServiceName, IpcError> {
@@ -353,11 +419,12 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
 
     /// As `send`, but a failing `fill` sends nothing: a half-written message
     /// never leaves the node.
-    fn try_send<E>(&mut self, fill: impl FnOnce(&mut T) -> Result<(), E>) -> Result<Result<(), E>, IpcError> {
+    fn try_send<R, E>(&mut self, fill: impl FnOnce(&mut T) -> Result<R, E>) -> Result<Result<R, E>, IpcError> {
         let mut sample = self.publisher.loan().map_err(iox("loan"))?;
-        if let Err(e) = fill(sample.payload_mut()) {
-            return Ok(Err(e));
-        }
+        let r = match fill(sample.payload_mut()) {
+            Ok(r) => r,
+            Err(e) => return Ok(Err(e)),
+        };
         let deliveries = sample.send().map_err(iox("send"))?;
         self.traffic.published += 1;
         self.traffic.deliveries += deliveries as u64;
@@ -365,11 +432,14 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
         if self.wait == WaitMode::Block {
             self.notifier.notify().map_err(iox("notify"))?;
         }
-        Ok(Ok(()))
+        Ok(Ok(r))
     }
 
     fn readers(&self) -> (usize, usize) {
-        (self._service.dynamic_config().number_of_subscribers(), self._event.dynamic_config().number_of_listeners())
+        (
+            self._service.dynamic_config().number_of_subscribers(),
+            self._event.dynamic_config().number_of_listeners(),
+        )
     }
 }
 
@@ -388,7 +458,11 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
-            subscriber: s.subscriber_builder().buffer_size(4).create().map_err(iox("subscriber"))?,
+            subscriber: s
+                .subscriber_builder()
+                .buffer_size(4)
+                .create()
+                .map_err(iox("subscriber"))?,
             listener: e.listener_builder().create().map_err(iox("listener"))?,
             wait,
             traffic: Traffic::default(),
@@ -445,7 +519,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 
 /// Wait until every outbox has its reader connected, so that no first
 /// message is lost to a late subscriber (history is 0).
-fn await_readers(outs: &[(usize, usize, &'static str)], check: impl Fn() -> Vec<(usize, usize)>) -> Result<(), IpcError> {
+fn await_readers(
+    outs: &[(usize, usize, &'static str)],
+    check: impl Fn() -> Vec<(usize, usize)>,
+) -> Result<(), IpcError> {
     let limit = Duration::from_secs(20);
     let start = now_ns();
     loop {
@@ -457,7 +534,12 @@ fn await_readers(outs: &[(usize, usize, &'static str)], check: impl Fn() -> Vec<
             return Err(IpcError::Stopped);
         }
         if now_ns() - start > limit.as_nanos() as u64 {
-            let missing = outs.iter().zip(&counts).find(|(_, c)| c.0 == 0 || c.1 == 0).map(|(o, _)| o.2).unwrap_or("?");
+            let missing = outs
+                .iter()
+                .zip(&counts)
+                .find(|(_, c)| c.0 == 0 || c.1 == 0)
+                .map(|(o, _)| o.2)
+                .unwrap_or("?");
             return Err(IpcError::Timeout(limit, missing));
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -501,6 +583,53 @@ pub struct NodeReport {
     pub activations: u64,
     pub tracking: Option<Tracking>,
     pub sampling: Option<Sampling>,
+    /// Generation of the process that wrote this report.
+    pub epoch: u64,
+    /// Integrity counters of each stream this node receives.
+    pub integrity: BTreeMap<String, StreamIntegrity>,
+    pub failsafe: Vec<FailsafeSpan>,
+    pub control_refusals: u64,
+    /// Samples re-sent because no schedule answered in time (sampler).
+    pub resyncs: u64,
+    pub events: Vec<NodeEvent>,
+}
+
+/// Something a node noticed, with its wall time since the run's start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeEvent {
+    pub at_s: f64,
+    pub kind: String,
+}
+
+/// Fault-path events, kept allocation-free until the report is written.
+struct EventLog {
+    t0: u64,
+    events: crate::record::Log<(u64, &'static str)>,
+}
+
+impl EventLog {
+    fn new(t0: u64) -> Self {
+        Self {
+            t0,
+            events: crate::record::Log::with_capacity(4096),
+        }
+    }
+
+    fn note(&mut self, kind: &'static str) {
+        self.events.push((now_ns(), kind));
+    }
+
+    fn into_events(self) -> Vec<NodeEvent> {
+        let t0 = self.t0;
+        self.events
+            .rows()
+            .iter()
+            .map(|&(at, kind)| NodeEvent {
+                at_s: at.saturating_sub(t0) as f64 * 1e-9,
+                kind: kind.to_string(),
+            })
+            .collect()
+    }
 }
 
 fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHist]) -> Result<(), IpcError> {
@@ -518,7 +647,8 @@ pub fn node_main(role: Role, config_path: &Path) -> Result<(), IpcError> {
     install_stop_handlers();
     // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag on this process.
     unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) };
-    let text = std::fs::read_to_string(config_path).map_err(|e| IpcError::Config(format!("{}: {e}", config_path.display())))?;
+    let text = std::fs::read_to_string(config_path)
+        .map_err(|e| IpcError::Config(format!("{}: {e}", config_path.display())))?;
     let cfg: NodeConfig = serde_json::from_str(&text).map_err(|e| IpcError::Config(e.to_string()))?;
     let scenario = cfg.scenario()?;
     spawn_control_reader();
@@ -544,7 +674,11 @@ struct ReceiverStats {
 
 impl ReceiverStats {
     fn new() -> Self {
-        Self { e2e: LatencyHist::new("e2e"), hop: LatencyHist::new("controller_to_plant"), traffic: Traffic::default() }
+        Self {
+            e2e: LatencyHist::new("e2e"),
+            hop: LatencyHist::new("controller_to_plant"),
+            traffic: Traffic::default(),
+        }
     }
 
     fn record_arrival(&mut self, c: &Command) {
@@ -575,8 +709,9 @@ impl CommandReceiver {
             .spawn(move || -> Result<ReceiverStats, IpcError> {
                 // iceoryx2 ipc ports cannot cross threads: this thread owns its own node.
                 let names = ServiceNames::new(&run_id);
-                let opened = create_node(&format!("selftrig-plant-rx-{run_id}"))
-                    .and_then(|node| Inbox::<Command>::open(&node, &names, "command", WaitMode::Block).map(|i| (node, i)));
+                let opened = create_node(&format!("selftrig-plant-rx-{run_id}")).and_then(|node| {
+                    Inbox::<Command>::open(&node, &names, "command", WaitMode::Block).map(|i| (node, i))
+                });
                 let (_node, mut inbox) = match opened {
                     Ok(v) => {
                         let _ = ready_tx.send(Ok(()));
@@ -588,10 +723,21 @@ impl CommandReceiver {
                     }
                 };
                 let mut stats = ReceiverStats::new();
+                // End-to-end latency of the last interval, printed as
+                // `LAT <count> <p50> <p99> <max>` (ns) for soak logs.
+                let mut interval = LatencyHist::new("e2e_interval");
+                let mut next_report = now_ns() + LATENCY_INTERVAL_NS;
                 while !d.load(Ordering::Relaxed) && !stopped() {
                     if let Some(c) = inbox.next(Duration::from_millis(50))? {
                         stats.record_arrival(&c);
+                        interval.record_between(c.sample_read_ns, now_ns());
                         q.force_push(c);
+                    }
+                    if now_ns() >= next_report {
+                        let p = interval.percentiles();
+                        say(&format!("LAT {} {} {} {}", p.count, p.p50, p.p99, p.max));
+                        interval.reset();
+                        next_report += LATENCY_INTERVAL_NS;
                     }
                 }
                 stats.traffic = inbox.traffic;
@@ -607,15 +753,57 @@ impl CommandReceiver {
 
     fn finish(self) -> Result<ReceiverStats, IpcError> {
         self.done.store(true, Ordering::Relaxed);
-        self.handle.join().map_err(|_| IpcError::Iceoryx("command receiver thread panicked".into()))?
+        self.handle
+            .join()
+            .map_err(|_| IpcError::Iceoryx("command receiver thread panicked".into()))?
     }
 }
 
-fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+/// Apply a received command, noting what integrity checks found.
+fn apply_and_note(plant: &mut PlantNode, c: &Command, events: &mut EventLog) {
+    let before = *plant.command_integrity();
+    let was_failsafe = plant.mode() == crate::nodes::ActuatorMode::Failsafe;
+    let accepted = plant.apply_command(c);
+    let after = plant.command_integrity();
+    if after.gaps > before.gaps {
+        events.note("command_gap");
+    }
+    if after.non_finite > before.non_finite {
+        events.note("non_finite_command");
+    }
+    if after.stale > before.stale {
+        events.note("stale_command");
+    }
+    if accepted && was_failsafe {
+        events.note("failsafe_released");
+    }
+}
+
+/// `HB <tick> <max pos err m> <max att err rad> <failsafe 0|1> <integrity faults>`
+fn plant_heartbeat(plant: &mut PlantNode) {
+    let (pos, att) = plant.take_interval_max();
+    let failsafe = u8::from(plant.mode() == crate::nodes::ActuatorMode::Failsafe);
+    say(&format!(
+        "HB {} {pos:.6} {att:.6} {failsafe} {}",
+        plant.tick(),
+        plant.command_integrity().faults()
+    ));
+}
+
+fn run_plant(
+    cfg: &NodeConfig,
+    scenario: &Scenario,
+    names: &ServiceNames,
+    node: &Node<Svc>,
+    rt: RtApplied,
+) -> Result<(), IpcError> {
     let mut registers = Outbox::<Registers>::open(node, names, "registers", cfg.wait)?;
     // The plant is the physical world: it never busy-polls.
     let (mut inbox, receiver) = match cfg.clock {
-        Clock::Sim => (Some(Inbox::<Command>::open(node, names, "command", WaitMode::Block)?), None),
+        Clock::Sim => (
+            Some(Inbox::<Command>::open(node, names, "command", WaitMode::Block)?),
+            None,
+        ),
         Clock::Wall => (None, Some(CommandReceiver::spawn(cfg)?)),
     };
     await_readers(&[(1, 1, "sampler on registers")], || vec![registers.readers()])?;
@@ -623,7 +811,10 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
     let t0 = await_start()?;
     let ticks = scenario.ticks();
     let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
-    let mut plant = PlantNode::new(scenario, ticks);
+    let log_rows = if cfg.record_trajectory { ticks as usize } else { 0 };
+    let mut plant = PlantNode::with_log_capacity(scenario, ticks, log_rows);
+    let mut events = EventLog::new(t0);
+    let mut heartbeat = Heartbeat::new();
     let mut stats = ReceiverStats::new();
     let mut overrun = LatencyHist::new("plant_step_overrun");
     let mut deadline_misses = 0u64;
@@ -658,10 +849,13 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
                 };
                 check_layout(c.layout)?;
                 stats.record_arrival(&c);
-                plant.apply_command(&c);
+                apply_and_note(&mut plant, &c, &mut events);
                 report_progress(plant.tick());
             }
             plant.step();
+            if heartbeat.due() {
+                plant_heartbeat(&mut plant);
+            }
         }
         stats.traffic = inbox.traffic;
     }
@@ -683,13 +877,20 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
                     outcome = Err(e);
                     break;
                 }
-                plant.apply_command(&c);
+                apply_and_note(&mut plant, &c, &mut events);
             }
             if outcome.is_err() {
                 break;
             }
             if k > 0 {
+                let engaged = plant.failsafe_spans().len();
                 plant.step();
+                if plant.failsafe_spans().len() > engaged {
+                    events.note("failsafe_engaged");
+                }
+            }
+            if heartbeat.due() {
+                plant_heartbeat(&mut plant);
             }
             if k < ticks {
                 publish(&mut registers, &plant)?;
@@ -712,10 +913,17 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
         pid: std::process::id(),
         rt,
         usage: process_usage(),
-        traffic: BTreeMap::from([("registers".into(), registers.traffic), ("command".into(), stats.traffic)]),
+        traffic: BTreeMap::from([
+            ("registers".into(), registers.traffic),
+            ("command".into(), stats.traffic),
+        ]),
         latency_ns: percentiles(&hists),
         deadline_misses,
-        tracking: Some(Tracking::from_rows(plant.log().rows(), scenario)),
+        tracking: Some(plant.tracking()),
+        epoch: EPOCH.load(Ordering::Acquire),
+        integrity: BTreeMap::from([("command".to_string(), *plant.command_integrity())]),
+        failsafe: plant.failsafe_spans().to_vec(),
+        events: events.into_events(),
         ..NodeReport::default()
     };
     write_report(dir, &report, &hists)?;
@@ -725,37 +933,60 @@ fn run_plant(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: 
 
 // ------------------------------------------------------------------ sampler
 
-fn run_sampler(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+fn run_sampler(
+    cfg: &NodeConfig,
+    scenario: &Scenario,
+    names: &ServiceNames,
+    node: &Node<Svc>,
+    rt: RtApplied,
+) -> Result<(), IpcError> {
     let mut registers = Inbox::<Registers>::open(node, names, "registers", cfg.wait)?;
     let mut schedules = Inbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
     let mut samples = Outbox::<Sample>::open(node, names, "sample", cfg.wait)?;
     await_readers(&[(1, 1, "controller on sample")], || vec![samples.readers()])?;
     say("READY");
     let t0 = await_start()?;
+    let epoch = EPOCH.load(Ordering::Acquire);
     let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
     let end_tick = scenario.ticks();
-    let mut sampler = SamplerNode::new();
+    let mut sampler = SamplerNode::with_epoch(epoch as u32);
     let mut hop = LatencyHist::new("controller_to_sampler");
     let mut lateness = LatencyHist::new("sampler_wakeup_lateness");
-    let (mut late_wakeups, mut deadline_misses) = (0u64, 0u64);
+    let (mut late_wakeups, mut deadline_misses, mut resyncs) = (0u64, 0u64, 0u64);
+    let mut events = EventLog::new(t0);
+    let mut heartbeat = Heartbeat::new();
+    // How long to wait for the schedule answering a sample before reading
+    // again: a dead or restarted controller is resynchronised by a fresh sample.
+    let resync = match cfg.clock {
+        Clock::Wall => {
+            Duration::from_secs_f64((scenario.graph.failsafe_grace_s * 2.0).max(4.0 * scenario.control.dt_s))
+        }
+        Clock::Sim => Duration::from_secs(1),
+    };
     let patience = Duration::from_secs(30);
-    while sampler.next_tick() < end_tick && !stopped() {
+    let mut last_regs: Option<Registers> = None;
+    'run: while sampler.next_tick() < end_tick && !stopped() {
+        if heartbeat.due() {
+            say(&format!("HB {}", sampler.next_tick()));
+        }
         let due = sampler.next_tick();
         let scheduled_ns = if cfg.clock == Clock::Wall { t0 + due * dt_ns } else { 0 };
         if cfg.clock == Clock::Wall {
             sleep_until(scheduled_ns);
         }
-        // The sensor's data-ready: the registers for the due tick.
+        // The sensor's data-ready: the registers for the due tick (in sim
+        // clock a resync re-reads the registers the plant is waiting on).
         let regs = loop {
             if let Some(r) = registers.latest()? {
-                if r.tick >= due {
-                    break r;
-                }
+                last_regs = Some(r);
+            }
+            match last_regs {
+                Some(r) if r.tick >= due => break r,
+                _ => {}
             }
             match registers.next(patience)? {
-                Some(r) if r.tick >= due => break r,
-                Some(_) => continue,
-                None if stopped() => return finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses),
+                Some(r) => last_regs = Some(r),
+                None if stopped() => break 'run,
                 None => return Err(IpcError::Timeout(patience, "sensor registers")),
             }
         };
@@ -770,38 +1001,42 @@ fn run_sampler(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node
                 deadline_misses += 1;
             }
         }
-        let s = sampler.read(&regs, scheduled_ns, read_ns);
+        let mut s = sampler.read(&regs, scheduled_ns, read_ns);
+        if take_flag(&NAN_NEXT_SAMPLE) {
+            s.state[7] = f64::NAN;
+            events.note("injected_nan_sample");
+        }
         samples.send(|m| {
             *m = s;
             m.sent_ns = now_ns();
         })?;
-        let sched = loop {
-            match schedules.next(patience)? {
-                Some(sc) if sc.sample_seq == s.seq => break sc,
-                Some(_) => continue,
-                None if stopped() => return finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses),
-                None => return Err(IpcError::Timeout(patience, "a schedule")),
+        let wait_until = now_ns() + resync.as_nanos() as u64;
+        loop {
+            let left = Duration::from_nanos(wait_until.saturating_sub(now_ns()));
+            match schedules.next(left)? {
+                Some(sc) => {
+                    check_layout(sc.layout)?;
+                    if sampler.apply_schedule(&sc) {
+                        hop.record_between(sc.sent_ns, now_ns());
+                        break;
+                    }
+                }
+                None if stopped() => break 'run,
+                None => {
+                    // No answer: read again now (wall) or re-send this reading (sim).
+                    resyncs += 1;
+                    events.note("schedule_timeout");
+                    let now_tick = match cfg.clock {
+                        Clock::Wall => (now_ns().saturating_sub(t0) / dt_ns).max(due + 1),
+                        Clock::Sim => due,
+                    };
+                    sampler.reschedule(now_tick);
+                    break;
+                }
             }
-        };
-        check_layout(sched.layout)?;
-        hop.record_between(sched.sent_ns, now_ns());
-        sampler.apply_schedule(&sched);
+        }
     }
-    finish_sampler(cfg, rt, &registers, &schedules, &samples, &hop, &lateness, late_wakeups, deadline_misses)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn finish_sampler(
-    cfg: &NodeConfig,
-    rt: RtApplied,
-    registers: &Inbox<Registers>,
-    schedules: &Inbox<Schedule>,
-    samples: &Outbox<Sample>,
-    hop: &LatencyHist,
-    lateness: &LatencyHist,
-    late_wakeups: u64,
-    deadline_misses: u64,
-) -> Result<(), IpcError> {
+    let integrity = BTreeMap::from([("schedule".to_string(), *sampler.schedule_integrity())]);
     let report = NodeReport {
         role: "sampler".into(),
         pid: std::process::id(),
@@ -812,45 +1047,98 @@ fn finish_sampler(
             ("schedule".into(), schedules.traffic),
             ("sample".into(), samples.traffic),
         ]),
-        latency_ns: percentiles(&[hop, lateness]),
+        latency_ns: percentiles(&[&hop, &lateness]),
         late_wakeups,
         deadline_misses,
+        epoch,
+        integrity,
+        resyncs,
+        events: events.into_events(),
         ..NodeReport::default()
     };
-    write_report(&cfg.out_dir, &report, &[hop, lateness])?;
+    write_report(&cfg.out_dir, &report, &[&hop, &lateness])?;
     say("DONE");
     Ok(())
 }
 
 // ------------------------------------------------------------------ controller
 
-fn run_controller(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+fn run_controller(
+    cfg: &NodeConfig,
+    scenario: &Scenario,
+    names: &ServiceNames,
+    node: &Node<Svc>,
+    rt: RtApplied,
+) -> Result<(), IpcError> {
     let mut samples = Inbox::<Sample>::open(node, names, "sample", cfg.wait)?;
-    let mut commands = Outbox::<Command>::open(node, names, "command", cfg.wait)?;
+    // The plant's command receiver always blocks on the event (it never
+    // busy-polls), so commands are notified even with `--wait busy`.
+    let mut commands = Outbox::<Command>::open(node, names, "command", WaitMode::Block)?;
     let mut schedules = Outbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
     await_readers(&[(1, 1, "plant on command"), (1, 1, "sampler on schedule")], || {
         vec![commands.readers(), schedules.readers()]
     })?;
     say("READY");
-    let _t0 = await_start()?;
-    let mut controller = ControllerNode::new(scenario, &cfg.policy, scenario.ticks() as usize)?;
+    let t0 = await_start()?;
+    let epoch = EPOCH.load(Ordering::Acquire);
+    let mut controller = ControllerNode::with_epoch(scenario, &cfg.policy, scenario.ticks() as usize, epoch as u32)?;
     let mut hop = LatencyHist::new("sampler_to_controller");
     let mut compute = LatencyHist::new("controller_compute");
+    let mut decision = LatencyHist::new("scheduler_decision");
     let mut sched = Schedule::default();
     let mut activations = 0u64;
+    let mut events = EventLog::new(t0);
+    let mut heartbeat = Heartbeat::new();
     let end_tick = scenario.ticks();
+    let wall = cfg.clock == Clock::Wall;
     while !stopped() {
-        let Some(s) = samples.next(Duration::from_millis(200))? else { continue };
+        if heartbeat.due() {
+            say(&format!("HB {activations}"));
+        }
+        let Some(s) = samples.next(Duration::from_millis(100))? else {
+            continue;
+        };
+        serve_injected_stall();
         let t_in = now_ns();
         check_layout(s.layout)?;
         hop.record_between(s.sent_ns, t_in);
-        commands
-            .try_send(|c| {
-                controller.on_sample(&s, c, &mut sched)?;
+        let drop_command = take_flag(&DROP_NEXT_COMMAND);
+        let outcome = if drop_command {
+            // Fault injection: compute as usual but do not publish the command.
+            let mut scratch = Command::default();
+            controller.on_sample(&s, if wall { t_in } else { 0 }, Some(now_ns), &mut scratch, &mut sched)
+        } else {
+            commands.try_send(|c| {
+                let o = controller.on_sample(&s, if wall { t_in } else { 0 }, Some(now_ns), c, &mut sched)?;
                 c.sent_ns = now_ns();
-                Ok(())
+                Ok::<_, Rejection>(o)
             })?
-            .map_err(|e| crate::NodeError::Control { t: s.t, source: e })?;
+        };
+        match outcome {
+            Ok(o) => {
+                if drop_command {
+                    events.note("injected_command_drop");
+                }
+                decision.record(o.decision_ns.max(1));
+            }
+            Err(Rejection::Duplicate) => {
+                events.note("duplicate_sample");
+                continue;
+            }
+            Err(Rejection::NonFinite) => {
+                events.note("non_finite_sample");
+                continue;
+            }
+            Err(Rejection::Stale { .. }) => {
+                events.note("stale_sample");
+                continue;
+            }
+            Err(Rejection::Control(e)) => {
+                events.note("control_refused");
+                eprintln!("warning: controller refused the sample at t = {:.3} s: {e}", s.t);
+                continue;
+            }
+        }
         schedules.send(|m| {
             *m = sched;
             m.sent_ns = now_ns();
@@ -863,6 +1151,7 @@ fn run_controller(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, n
     }
     let dir = &cfg.out_dir;
     rundir::write_samples(dir, controller.log().rows())?;
+    let hists = [&hop, &compute, &decision];
     let report = NodeReport {
         role: "controller".into(),
         pid: std::process::id(),
@@ -873,12 +1162,16 @@ fn run_controller(cfg: &NodeConfig, scenario: &Scenario, names: &ServiceNames, n
             ("command".into(), commands.traffic),
             ("schedule".into(), schedules.traffic),
         ]),
-        latency_ns: percentiles(&[&hop, &compute]),
+        latency_ns: percentiles(&hists),
         activations,
         sampling: Some(Sampling::from_rows(controller.log().rows(), scenario)),
+        epoch,
+        integrity: BTreeMap::from([("sample".to_string(), *controller.sample_integrity())]),
+        control_refusals: controller.control_refusals(),
+        events: events.into_events(),
         ..NodeReport::default()
     };
-    write_report(dir, &report, &[&hop, &compute])?;
+    write_report(dir, &report, &hists)?;
     say("DONE");
     Ok(())
 }

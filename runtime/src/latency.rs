@@ -44,6 +44,11 @@ impl LatencyHist {
         }
     }
 
+    /// Forget every value (for interval histograms).
+    pub fn reset(&mut self) {
+        self.hist.reset();
+    }
+
     pub fn histogram(&self) -> &Histogram<u64> {
         &self.hist
     }

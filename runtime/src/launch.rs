@@ -1,5 +1,7 @@
-//! The launcher: spawns the plant, sampler and controller processes, performs
-//! the start handshake, relays progress, gathers each node's results into the
+//! The launcher and supervisor: spawns the plant, sampler and controller
+//! processes, performs the start handshake, watches them (exit, heartbeat),
+//! restarts a failed sampler or controller under the scenario's restart
+//! policy, injects faults on request, gathers each node's results into the
 //! run directory and tears the graph down, leaving no process and no iceoryx2
 //! resource of the run behind.
 
@@ -8,15 +10,17 @@ use crate::ipc::{Clock, NodeConfig, NodeReport, Role, ServiceNames, WaitMode};
 use crate::policy::PolicySpec;
 use crate::rt::RtRequest;
 use crate::rundir;
-use crate::scenario::Scenario;
+use crate::scenario::{RestartPolicy, Scenario};
 use crate::summary::{Summary, Tracking};
+use serde::Serialize;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
-use std::time::{Duration, Instant};
+use std::str::FromStr;
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::time::Duration;
 
 /// One graph run.
 #[derive(Debug, Clone)]
@@ -29,18 +33,113 @@ pub struct LaunchSpec {
     pub out_dir: PathBuf,
     /// The `selftrig` binary that runs `selftrig node <role>`.
     pub exe: PathBuf,
+    /// Faults to inject, at wall times since the start.
+    pub faults: Vec<Fault>,
+    /// Keep every tick in trajectory.csv (false for long soaks).
+    pub record_trajectory: bool,
+}
+
+/// A fault to inject: `kill:controller@5s`, `kill:sampler@T`,
+/// `stall:controller:50ms@T`, `drop:command@T`, `nan:sample@T`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Fault {
+    pub kind: FaultKind,
+    /// Wall time since the run's start, s.
+    pub at_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// SIGKILL a node process.
+    Kill { node: Role },
+    /// Make the controller's next activation hang for `ms`.
+    StallController { ms: u64 },
+    /// The controller computes its next command but does not send it.
+    DropCommand,
+    /// The sampler's next sample carries a NaN.
+    NanSample,
+}
+
+impl FaultKind {
+    pub fn label(&self) -> String {
+        match self {
+            FaultKind::Kill { node } => format!("kill:{}", node.name()),
+            FaultKind::StallController { ms } => format!("stall:controller:{ms}ms"),
+            FaultKind::DropCommand => "drop:command".into(),
+            FaultKind::NanSample => "nan:sample".into(),
+        }
+    }
+
+    /// Node events that show this fault was noticed.
+    fn detected_by(&self) -> &'static [&'static str] {
+        match self {
+            FaultKind::Kill { .. } => &[],
+            FaultKind::StallController { .. } => &["stale_sample", "failsafe_engaged", "schedule_timeout"],
+            FaultKind::DropCommand => &["command_gap", "failsafe_engaged"],
+            FaultKind::NanSample => &["non_finite_sample"],
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s)")]
+pub struct FaultParseError {
+    spec: String,
+    why: &'static str,
+}
+
+fn parse_seconds(s: &str) -> Option<f64> {
+    let v: f64 = s
+        .strip_suffix("ms")
+        .map(|ms| ms.parse::<f64>().map(|x| x * 1e-3))
+        .unwrap_or_else(|| s.trim_end_matches('s').parse())
+        .ok()?;
+    (v.is_finite() && v >= 0.0).then_some(v)
+}
+
+impl FromStr for Fault {
+    type Err = FaultParseError;
+    fn from_str(spec: &str) -> Result<Self, Self::Err> {
+        let err = |why| FaultParseError {
+            spec: spec.to_string(),
+            why,
+        };
+        let (what, at) = spec.rsplit_once('@').ok_or_else(|| err("missing @TIME"))?;
+        let at_s = parse_seconds(at).ok_or_else(|| err("bad time"))?;
+        let parts: Vec<&str> = what.split(':').collect();
+        let kind = match parts.as_slice() {
+            ["kill", "controller"] => FaultKind::Kill { node: Role::Controller },
+            ["kill", "sampler"] => FaultKind::Kill { node: Role::Sampler },
+            ["kill", "plant"] => FaultKind::Kill { node: Role::Plant },
+            ["stall", "controller", d] => {
+                let ms = parse_seconds(d).ok_or_else(|| err("bad stall duration"))? * 1e3;
+                FaultKind::StallController { ms: ms.round() as u64 }
+            }
+            ["drop", "command"] => FaultKind::DropCommand,
+            ["nan", "sample"] => FaultKind::NanSample,
+            _ => return Err(err("unknown fault")),
+        };
+        Ok(Fault { kind, at_s })
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     #[error("cannot start the {role} process ({exe}): {source}")]
-    Spawn { role: &'static str, exe: String, source: std::io::Error },
+    Spawn {
+        role: &'static str,
+        exe: String,
+        source: std::io::Error,
+    },
     #[error("{role} process failed: {detail}")]
     NodeFailed { role: &'static str, detail: String },
     #[error("timed out after {secs} s waiting for {what}")]
     Timeout { secs: u64, what: String },
     #[error("run interrupted; partial results kept in {0} (marked incomplete)")]
     Interrupted(PathBuf),
+    #[error("{0}")]
+    Aborted(String),
     #[error("{0}")]
     Io(#[from] std::io::Error),
     #[error("reading node results: {0}")]
@@ -55,26 +154,111 @@ pub struct LaunchOutcome {
     pub run_id: String,
 }
 
+/// What the supervisor knows about the live graph, for observers.
+pub struct GraphStatus<'a> {
+    pub run_id: &'a str,
+    pub elapsed_s: f64,
+    pub pids: BTreeMap<&'static str, u32>,
+    pub restarts: &'a BTreeMap<&'static str, u32>,
+    pub faults_injected: &'a [InjectedFault],
+}
+
+/// Hooks into a running graph (progress bars, soak checks).
+pub trait Observer {
+    fn progress(&mut self, _fraction: f64) {}
+    /// A line a node printed (`HB ...`, `LAT ...`).
+    fn line(&mut self, _role: Role, _line: &str) {}
+    /// Called about every 100 ms; an Err aborts the run with that message.
+    fn poll(&mut self, _status: &GraphStatus) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+struct ProgressOnly<'a>(&'a mut dyn FnMut(f64));
+
+impl Observer for ProgressOnly<'_> {
+    fn progress(&mut self, f: f64) {
+        (self.0)(f)
+    }
+}
+
+/// A fault as it happened.
+#[derive(Debug, Clone, Serialize)]
+pub struct InjectedFault {
+    pub fault: String,
+    pub planned_at_s: f64,
+    pub injected_at_s: f64,
+    pub detected_at_s: Option<f64>,
+    pub detected_by: Option<String>,
+}
+
+/// A node that failed and what the supervisor did about it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Restart {
+    pub node: &'static str,
+    pub failed_at_s: f64,
+    pub reason: String,
+    pub restarted_at_s: Option<f64>,
+    pub generation: u32,
+}
+
+#[derive(Debug, PartialEq, Eq)]
+enum NodeState {
+    Starting,
+    Running,
+    Done,
+}
+
 struct NodeProc {
     role: Role,
+    generation: u32,
     child: Child,
     stdin: Option<ChildStdin>,
+    state: NodeState,
+    last_heartbeat_ns: u64,
 }
+
+type Line = (Role, u32, Option<String>);
 
 /// A short id unique on this machine for the launcher's lifetime.
 pub fn new_run_id() -> String {
     use std::sync::atomic::{AtomicU32, Ordering};
     static COUNTER: AtomicU32 = AtomicU32::new(0);
-    format!("{}-{}-{}", std::process::id(), now_ns() % 1_000_000_000, COUNTER.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "{}-{}-{}",
+        std::process::id(),
+        now_ns() % 1_000_000_000,
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// Run the graph once. `progress(fraction)` is called as the plant advances.
 pub fn launch(spec: &LaunchSpec, progress: &mut dyn FnMut(f64)) -> Result<LaunchOutcome, LaunchError> {
+    launch_observed(spec, &mut ProgressOnly(progress))
+}
+
+struct Supervisor<'a> {
+    spec: &'a LaunchSpec,
+    cfg_path: PathBuf,
+    run_id: String,
+    tx: Sender<Line>,
+    rx: Receiver<Line>,
+    procs: Vec<NodeProc>,
+    t0: u64,
+    restarts: BTreeMap<&'static str, u32>,
+    restart_log: Vec<Restart>,
+    injected: Vec<InjectedFault>,
+}
+
+/// Run the graph once, reporting to `observer`.
+pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result<LaunchOutcome, LaunchError> {
     crate::ipc::install_stop_handlers();
     std::fs::create_dir_all(&spec.out_dir)?;
     let dir = &spec.out_dir;
     // A directory without summary.json is not a complete run.
-    let _ = std::fs::remove_file(dir.join(rundir::SUMMARY_FILE));
+    for stale in [rundir::SUMMARY_FILE, "INCOMPLETE.json"] {
+        let _ = std::fs::remove_file(dir.join(stale));
+    }
     let run_id = new_run_id();
     let cfg = NodeConfig {
         run_id: run_id.clone(),
@@ -84,153 +268,386 @@ pub fn launch(spec: &LaunchSpec, progress: &mut dyn FnMut(f64)) -> Result<Launch
         clock: spec.clock,
         wait: spec.wait,
         rt: spec.rt.clone(),
+        record_trajectory: spec.record_trajectory,
     };
     let cfg_path = dir.join("node-config.json");
     rundir::write_json(&cfg_path, &cfg)?;
-
-    let (tx, rx) = channel::<(Role, Option<String>)>();
-    let mut procs = Vec::new();
+    let (tx, rx) = channel::<Line>();
+    let mut sup = Supervisor {
+        spec,
+        cfg_path,
+        run_id: run_id.clone(),
+        tx,
+        rx,
+        procs: Vec::new(),
+        t0: 0,
+        restarts: BTreeMap::new(),
+        restart_log: Vec::new(),
+        injected: Vec::new(),
+    };
+    let mut result = Ok(());
     for role in Role::ALL {
-        let log = std::fs::File::create(dir.join(format!("{}.log", role.name())))?;
-        let mut child = Command::new(&spec.exe)
-            .args(["node", role.name(), "--config"])
-            .arg(&cfg_path)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::from(log))
-            .spawn()
-            .map_err(|source| LaunchError::Spawn { role: role.name(), exe: spec.exe.display().to_string(), source })?;
-        let stdout = child.stdout.take().expect("piped");
-        let tx = tx.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send((role, Some(line))).is_err() {
-                    return;
-                }
+        match sup.spawn(role, 0) {
+            Ok(p) => sup.procs.push(p),
+            Err(e) => {
+                result = Err(e);
+                break;
             }
-            let _ = tx.send((role, None));
-        });
-        let stdin = child.stdin.take();
-        procs.push(NodeProc { role, child, stdin });
+        }
     }
-    drop(tx);
-    let pids: BTreeMap<String, u32> = procs.iter().map(|p| (p.role.name().to_string(), p.child.id())).collect();
-    rundir::write_json(&dir.join("pids.json"), &json!({ "launcher": std::process::id(), "nodes": &pids, "run_id": &run_id }))?;
-
-    let result = drive(spec, &mut procs, &rx, progress);
+    sup.write_pids()?;
+    if result.is_ok() {
+        result = sup.supervise(observer);
+    }
     let ended_cleanly = result.is_ok();
-    teardown(&mut procs, ended_cleanly);
-    cleanup_dead_nodes();
+    teardown(&mut sup.procs, ended_cleanly);
+    crate::ipc::cleanup_dead_nodes();
+    let pids: BTreeMap<String, u32> = sup
+        .procs
+        .iter()
+        .map(|p| (p.role.name().to_string(), p.child.id()))
+        .collect();
+    let extras = json!({
+        "restarts": sup.restarts,
+        "restart_log": sup.restart_log,
+        "faults": sup.injected,
+    });
     match result {
         Ok(()) => {
-            let summary = merge_reports(spec, &pids, &run_id)?;
+            let mut summary = merge_reports(spec, &pids, &run_id)?;
+            attach_faults(&mut summary, extras);
             rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &summary)?;
             Ok(LaunchOutcome { summary, pids, run_id })
         }
         Err(e) => {
-            let _ = rundir::write_json(&dir.join("INCOMPLETE.json"), &json!({ "error": e.to_string(), "run_id": run_id }));
+            let _ = rundir::write_json(
+                &dir.join("INCOMPLETE.json"),
+                &json!({ "error": e.to_string(), "run_id": run_id, "supervisor": extras }),
+            );
             Err(e)
         }
     }
 }
 
-fn drive(
-    spec: &LaunchSpec,
-    procs: &mut [NodeProc],
-    rx: &Receiver<(Role, Option<String>)>,
-    progress: &mut dyn FnMut(f64),
-) -> Result<(), LaunchError> {
-    let mut ready = 0;
-    await_lines(&spec.out_dir, procs, rx, "READY", Duration::from_secs(60), &mut |_, _| {}, &mut ready)?;
-    // Real time starts a little ahead so every node is waiting when it does.
-    let t0 = now_ns() + 20_000_000;
-    for p in procs.iter_mut() {
-        if let Some(stdin) = p.stdin.as_mut() {
-            writeln!(stdin, "START {t0}").and_then(|_| stdin.flush()).map_err(|e| LaunchError::NodeFailed {
-                role: p.role.name(),
-                detail: format!("cannot send START: {e}"),
-            })?;
+impl Supervisor<'_> {
+    fn elapsed_s(&self) -> f64 {
+        if self.t0 == 0 {
+            0.0
+        } else {
+            now_ns().saturating_sub(self.t0) as f64 * 1e-9
         }
     }
-    let budget = match spec.clock {
-        Clock::Wall => Duration::from_secs_f64(spec.scenario.duration_s * 2.0 + 30.0),
-        Clock::Sim => Duration::from_secs_f64(spec.scenario.duration_s * 5.0 + 60.0),
-    };
-    let mut done = 0;
-    let ticks = spec.scenario.ticks().max(1) as f64;
-    await_lines(
-        &spec.out_dir,
-        procs,
-        rx,
-        "DONE",
-        budget,
-        &mut |_, line| {
-            if let Some(rest) = line.strip_prefix("PROGRESS ") {
-                if let Ok(t) = rest.trim().parse::<f64>() {
-                    progress((t / ticks).min(1.0));
-                }
-            }
-        },
-        &mut done,
-    )?;
-    progress(1.0);
-    Ok(())
-}
 
-/// Wait until every node printed `want`, relaying other lines to `other`.
-fn await_lines(
-    dir: &Path,
-    procs: &mut [NodeProc],
-    rx: &Receiver<(Role, Option<String>)>,
-    want: &str,
-    budget: Duration,
-    other: &mut dyn FnMut(Role, &str),
-    count: &mut usize,
-) -> Result<(), LaunchError> {
-    let start = Instant::now();
-    let mut seen = [false; 3];
-    while *count < procs.len() {
-        if crate::ipc::stop_requested() {
-            return Err(LaunchError::Interrupted(dir.to_path_buf()));
-        }
-        if start.elapsed() > budget {
-            let missing: Vec<_> = Role::ALL.iter().zip(seen).filter(|(_, s)| !s).map(|(r, _)| r.name()).collect();
-            return Err(LaunchError::Timeout { secs: budget.as_secs(), what: format!("{want} from {}", missing.join(", ")) });
-        }
-        match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok((role, Some(line))) => {
-                if line.trim() == want {
-                    let i = role as usize;
-                    if !seen[i] {
-                        seen[i] = true;
-                        *count += 1;
-                    }
-                } else {
-                    other(role, &line);
-                }
-            }
-            Ok((role, None)) => {
-                if !seen[role as usize] {
-                    let p = procs.iter_mut().find(|p| p.role == role).expect("known role");
-                    let status = p.child.wait().map(|s| s.to_string()).unwrap_or_else(|e| e.to_string());
-                    return Err(LaunchError::NodeFailed { role: role.name(), detail: format!("exited ({status}) before {want}{}", last_log_line(dir, role)) });
-                }
-            }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => {
-                return Err(LaunchError::NodeFailed { role: "graph", detail: "all node outputs closed".into() })
-            }
-        }
+    fn write_pids(&self) -> Result<(), LaunchError> {
+        let pids: BTreeMap<&str, u32> = self.procs.iter().map(|p| (p.role.name(), p.child.id())).collect();
+        let history: Vec<Value> = self
+            .restart_log
+            .iter()
+            .map(|r| json!({ "node": r.node, "generation": r.generation }))
+            .collect();
+        rundir::write_json(
+            &self.spec.out_dir.join("pids.json"),
+            &json!({ "launcher": std::process::id(), "nodes": pids, "run_id": &self.run_id, "restarts": history, "all": self.all_pids() }),
+        )?;
+        Ok(())
     }
-    Ok(())
+
+    /// Every node pid this launcher ever started (for leftover checks).
+    fn all_pids(&self) -> Vec<u32> {
+        let path = self.spec.out_dir.join("pids.json");
+        let mut all: Vec<u32> = std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|v| {
+                v["all"]
+                    .as_array()
+                    .map(|a| a.iter().filter_map(|p| p.as_u64().map(|p| p as u32)).collect())
+            })
+            .unwrap_or_default();
+        for p in &self.procs {
+            if !all.contains(&p.child.id()) {
+                all.push(p.child.id());
+            }
+        }
+        all
+    }
+
+    fn spawn(&self, role: Role, generation: u32) -> Result<NodeProc, LaunchError> {
+        let dir = &self.spec.out_dir;
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(format!("{}.log", role.name())))?;
+        let mut child = Command::new(&self.spec.exe)
+            .args(["node", role.name(), "--config"])
+            .arg(&self.cfg_path)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(log))
+            .spawn()
+            .map_err(|source| LaunchError::Spawn {
+                role: role.name(),
+                exe: self.spec.exe.display().to_string(),
+                source,
+            })?;
+        let stdout = child.stdout.take().expect("piped");
+        let tx = self.tx.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                if tx.send((role, generation, Some(line))).is_err() {
+                    return;
+                }
+            }
+            let _ = tx.send((role, generation, None));
+        });
+        let stdin = child.stdin.take();
+        Ok(NodeProc {
+            role,
+            generation,
+            child,
+            stdin,
+            state: NodeState::Starting,
+            last_heartbeat_ns: now_ns(),
+        })
+    }
+
+    fn send_line(p: &mut NodeProc, line: &str) -> Result<(), LaunchError> {
+        let Some(stdin) = p.stdin.as_mut() else { return Ok(()) };
+        writeln!(stdin, "{line}")
+            .and_then(|_| stdin.flush())
+            .map_err(|e| LaunchError::NodeFailed {
+                role: p.role.name(),
+                detail: format!("cannot send `{line}`: {e}"),
+            })
+    }
+
+    fn proc_mut(&mut self, role: Role) -> &mut NodeProc {
+        self.procs
+            .iter_mut()
+            .find(|p| p.role == role)
+            .expect("every role has a process")
+    }
+
+    fn supervise(&mut self, observer: &mut dyn Observer) -> Result<(), LaunchError> {
+        let spec = self.spec;
+        let dir = spec.out_dir.clone();
+        // Handshake: every node connected before the first message.
+        let ready_by = now_ns() + 60_000_000_000;
+        while self.procs.iter().any(|p| p.state == NodeState::Starting) {
+            if crate::ipc::stop_requested() {
+                return Err(LaunchError::Interrupted(dir));
+            }
+            if now_ns() > ready_by {
+                let missing: Vec<_> = self
+                    .procs
+                    .iter()
+                    .filter(|p| p.state == NodeState::Starting)
+                    .map(|p| p.role.name())
+                    .collect();
+                return Err(LaunchError::Timeout {
+                    secs: 60,
+                    what: format!("READY from {}", missing.join(", ")),
+                });
+            }
+            for p in self.procs.iter_mut() {
+                if let Ok(Some(status)) = p.child.try_wait() {
+                    return Err(LaunchError::NodeFailed {
+                        role: p.role.name(),
+                        detail: format!("exited ({status}) before it was ready{}", last_log_line(&dir, p.role)),
+                    });
+                }
+            }
+            match self.rx.recv_timeout(Duration::from_millis(50)) {
+                Ok((role, gen, Some(line))) if line.trim() == "READY" => {
+                    let p = self.proc_mut(role);
+                    if p.generation == gen {
+                        p.state = NodeState::Running;
+                    }
+                }
+                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => unreachable!("the supervisor holds a sender"),
+            }
+        }
+        // Real time starts a little ahead so every node is waiting when it does.
+        self.t0 = now_ns() + 20_000_000;
+        let t0 = self.t0;
+        for p in self.procs.iter_mut() {
+            Self::send_line(p, &format!("START {t0} 0"))?;
+            p.last_heartbeat_ns = t0;
+        }
+        let budget_s = match spec.clock {
+            Clock::Wall => spec.scenario.duration_s * 2.0 + 30.0,
+            Clock::Sim => spec.scenario.duration_s * 5.0 + 60.0,
+        };
+        let hang_ns = (spec.scenario.graph.hang_timeout_s * 1e9) as u64;
+        let ticks = spec.scenario.ticks().max(1) as f64;
+        let mut faults: Vec<Fault> = spec.faults.clone();
+        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        let mut next_fault = 0;
+        while self.procs.iter().any(|p| p.state != NodeState::Done) {
+            if crate::ipc::stop_requested() {
+                return Err(LaunchError::Interrupted(dir));
+            }
+            if self.elapsed_s() > budget_s {
+                return Err(LaunchError::Timeout {
+                    secs: budget_s as u64,
+                    what: "the run to finish".into(),
+                });
+            }
+            // Lines from the nodes.
+            let deadline = now_ns() + 100_000_000;
+            while let Ok((role, gen, line)) = self
+                .rx
+                .recv_timeout(Duration::from_nanos(deadline.saturating_sub(now_ns())))
+            {
+                let Some(line) = line else { continue };
+                let p = self.proc_mut(role);
+                if p.generation != gen {
+                    continue;
+                }
+                p.last_heartbeat_ns = now_ns();
+                match line.split_whitespace().next() {
+                    Some("DONE") => p.state = NodeState::Done,
+                    Some("READY") if p.state == NodeState::Starting => {
+                        p.state = NodeState::Running;
+                        let gen = p.generation;
+                        Self::send_line(p, &format!("START {t0} {gen}"))?;
+                        let at = self.elapsed_s();
+                        if let Some(r) = self.restart_log.iter_mut().rev().find(|r| r.node == role.name()) {
+                            r.restarted_at_s = Some(at);
+                        }
+                    }
+                    Some("PROGRESS") => {
+                        if let Some(t) = line.split_whitespace().nth(1).and_then(|t| t.parse::<f64>().ok()) {
+                            observer.progress((t / ticks).min(1.0));
+                        }
+                    }
+                    _ => observer.line(role, &line),
+                }
+                if now_ns() >= deadline {
+                    break;
+                }
+            }
+            // Failures: exits without DONE, and hangs.
+            let now = now_ns();
+            let mut failed = Vec::new();
+            for p in self.procs.iter_mut() {
+                if p.state == NodeState::Done {
+                    continue;
+                }
+                match p.child.try_wait() {
+                    Ok(Some(status)) => {
+                        failed.push((p.role, format!("exited ({status}){}", last_log_line(&dir, p.role))))
+                    }
+                    _ if p.state == NodeState::Running && now.saturating_sub(p.last_heartbeat_ns) > hang_ns => {
+                        let _ = p.child.kill();
+                        let _ = p.child.wait();
+                        failed.push((p.role, format!("hung: no heartbeat for {:.1} s", hang_ns as f64 * 1e-9)));
+                    }
+                    _ => {}
+                }
+            }
+            for (role, reason) in failed {
+                self.handle_failure(role, reason)?;
+            }
+            // Faults due now.
+            while next_fault < faults.len() && self.elapsed_s() >= faults[next_fault].at_s {
+                self.inject(&faults[next_fault])?;
+                next_fault += 1;
+            }
+            let status = GraphStatus {
+                run_id: &self.run_id,
+                elapsed_s: self.elapsed_s(),
+                pids: self.procs.iter().map(|p| (p.role.name(), p.child.id())).collect(),
+                restarts: &self.restarts,
+                faults_injected: &self.injected,
+            };
+            observer.poll(&status).map_err(LaunchError::Aborted)?;
+        }
+        observer.progress(1.0);
+        Ok(())
+    }
+
+    fn handle_failure(&mut self, role: Role, reason: String) -> Result<(), LaunchError> {
+        let graph = &self.spec.scenario.graph;
+        let done = self.restarts.get(role.name()).copied().unwrap_or(0);
+        let generation = self.proc_mut(role).generation + 1;
+        let at = self.elapsed_s();
+        self.restart_log.push(Restart {
+            node: role.name(),
+            failed_at_s: at,
+            reason: reason.clone(),
+            restarted_at_s: None,
+            generation,
+        });
+        if role == Role::Plant {
+            return Err(LaunchError::NodeFailed {
+                role: "plant",
+                detail: format!("{reason}; the plant is the vehicle: the run ends"),
+            });
+        }
+        if graph.restart == RestartPolicy::Never {
+            return Err(LaunchError::NodeFailed {
+                role: role.name(),
+                detail: format!("{reason} (restart policy: never)"),
+            });
+        }
+        if done >= graph.max_restarts {
+            return Err(LaunchError::NodeFailed {
+                role: role.name(),
+                detail: format!("{reason}; gave up after {done} restarts (graph.max_restarts)"),
+            });
+        }
+        // Backoff doubles per restart of the same node.
+        std::thread::sleep(Duration::from_secs_f64(
+            graph.restart_backoff_s * f64::from(1u32 << done.min(10)),
+        ));
+        crate::ipc::cleanup_dead_nodes();
+        let fresh = self.spawn(role, generation)?;
+        let old = self.proc_mut(role);
+        let _ = old.child.wait();
+        *old = fresh;
+        *self.restarts.entry(role.name()).or_insert(0) += 1;
+        self.write_pids()?;
+        Ok(())
+    }
+
+    fn inject(&mut self, f: &Fault) -> Result<(), LaunchError> {
+        let at = self.elapsed_s();
+        match f.kind {
+            FaultKind::Kill { node } => {
+                let p = self.proc_mut(node);
+                // SAFETY: signalling a child we spawned and have not reaped.
+                unsafe { libc::kill(p.child.id() as i32, libc::SIGKILL) };
+            }
+            FaultKind::StallController { ms } => {
+                Self::send_line(self.proc_mut(Role::Controller), &format!("STALL {ms}"))?
+            }
+            FaultKind::DropCommand => Self::send_line(self.proc_mut(Role::Controller), "DROP command")?,
+            FaultKind::NanSample => Self::send_line(self.proc_mut(Role::Sampler), "NAN sample")?,
+        }
+        self.injected.push(InjectedFault {
+            fault: f.kind.label(),
+            planned_at_s: f.at_s,
+            injected_at_s: at,
+            detected_at_s: None,
+            detected_by: None,
+        });
+        Ok(())
+    }
 }
 
 /// The node's last stderr line, to say why it died.
 fn last_log_line(dir: &Path, role: Role) -> String {
     std::fs::read_to_string(dir.join(format!("{}.log", role.name())))
         .ok()
-        .and_then(|t| t.lines().rev().find(|l| !l.trim().is_empty()).map(|l| format!(": {}", l.trim())))
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(|l| format!(": {}", l.trim()))
+        })
         .unwrap_or_default()
 }
 
@@ -240,11 +657,18 @@ fn teardown(procs: &mut [NodeProc], ended_cleanly: bool) {
     for p in procs.iter_mut() {
         p.stdin.take();
     }
-    let grace = if ended_cleanly { Duration::from_secs(5) } else { Duration::from_secs(2) };
-    let start = Instant::now();
+    let grace = if ended_cleanly {
+        Duration::from_secs(5)
+    } else {
+        Duration::from_secs(2)
+    };
+    let start = std::time::Instant::now();
     let mut termed = false;
     loop {
-        let alive: Vec<_> = procs.iter_mut().filter_map(|p| matches!(p.child.try_wait(), Ok(None)).then_some(p)).collect();
+        let alive: Vec<_> = procs
+            .iter_mut()
+            .filter_map(|p| matches!(p.child.try_wait(), Ok(None)).then_some(p))
+            .collect();
         if alive.is_empty() {
             return;
         }
@@ -266,33 +690,81 @@ fn teardown(procs: &mut [NodeProc], ended_cleanly: bool) {
     }
 }
 
-/// Remove what dead nodes of any run left in shared memory.
-pub fn cleanup_dead_nodes() {
-    crate::ipc::cleanup_dead_nodes();
-}
-
 fn read_report(dir: &Path, role: Role) -> Result<NodeReport, LaunchError> {
     let path = dir.join(format!("{}.json", role.name()));
     let text = std::fs::read_to_string(&path).map_err(|e| LaunchError::Report(format!("{}: {e}", path.display())))?;
     serde_json::from_str(&text).map_err(|e| LaunchError::Report(format!("{}: {e}", path.display())))
 }
 
+/// Add the supervisor's record (restarts, faults with their detection) to a
+/// merged summary.
+fn attach_faults(summary: &mut Value, extras: Value) {
+    let events: Vec<(f64, String)> = summary["events"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|e| Some((e["at_s"].as_f64()?, e["kind"].as_str()?.to_string())))
+                .collect()
+        })
+        .unwrap_or_default();
+    let restart_log = extras["restart_log"].as_array().cloned().unwrap_or_default();
+    let mut faults = extras["faults"].as_array().cloned().unwrap_or_default();
+    for f in faults.iter_mut() {
+        let injected = f["injected_at_s"].as_f64().unwrap_or(0.0);
+        let label = f["fault"].as_str().unwrap_or("").to_string();
+        let detection = if let Some(node) = label.strip_prefix("kill:") {
+            restart_log
+                .iter()
+                .find(|r| r["node"] == node && r["failed_at_s"].as_f64().unwrap_or(0.0) >= injected)
+                .map(|r| {
+                    (
+                        r["failed_at_s"].as_f64().unwrap_or(0.0),
+                        "supervisor: process exit".to_string(),
+                    )
+                })
+        } else {
+            let kinds = Fault::from_str(&format!("{label}@0"))
+                .map(|f| f.kind.detected_by())
+                .unwrap_or(&[]);
+            events
+                .iter()
+                .find(|(at, k)| *at >= injected && kinds.contains(&k.as_str()))
+                .map(|(at, k)| (*at, k.clone()))
+        };
+        if let Some((at, by)) = detection {
+            f["detected_at_s"] = json!(at);
+            f["detected_by"] = json!(by);
+        }
+    }
+    let obj = summary.as_object_mut().expect("summary is an object");
+    obj.insert("restarts".into(), extras["restarts"].clone());
+    obj.insert("restart_log".into(), json!(restart_log));
+    obj.insert("faults".into(), json!(faults));
+}
+
 /// summary.json of a graph run: the same core as an in-process run, plus
-/// messaging, CPU, latency and real-time facts from each node.
+/// messaging, CPU, latency, integrity and real-time facts from each node.
 fn merge_reports(spec: &LaunchSpec, pids: &BTreeMap<String, u32>, run_id: &str) -> Result<Value, LaunchError> {
     let dir = &spec.out_dir;
     let plant = read_report(dir, Role::Plant)?;
     let sampler = read_report(dir, Role::Sampler)?;
     let controller = read_report(dir, Role::Controller)?;
-    let tracking: Tracking = plant.tracking.ok_or_else(|| LaunchError::Report("plant report lacks tracking".into()))?;
-    let sampling = controller.sampling.ok_or_else(|| LaunchError::Report("controller report lacks sampling".into()))?;
+    let tracking: Tracking = plant
+        .tracking
+        .ok_or_else(|| LaunchError::Report("plant report lacks tracking".into()))?;
+    let sampling = controller
+        .sampling
+        .ok_or_else(|| LaunchError::Report("controller report lacks sampling".into()))?;
     let core = Summary::new(&spec.scenario, &spec.policy, spec.clock.name(), &tracking, &sampling);
     let mut v = serde_json::to_value(core).map_err(|e| LaunchError::Report(e.to_string()))?;
     let published = |r: &NodeReport, s: &str| r.traffic.get(s).map(|t| t.published).unwrap_or(0);
     let bytes = |r: &NodeReport, s: &str| r.traffic.get(s).map(|t| t.bytes_published).unwrap_or(0);
     let delivered = |r: &NodeReport, s: &str| r.traffic.get(s).map(|t| t.deliveries).unwrap_or(0);
-    let (n_sample, n_command, n_schedule) =
-        (published(&sampler, "sample"), published(&controller, "command"), published(&controller, "schedule"));
+    let (n_sample, n_command, n_schedule) = (
+        published(&sampler, "sample"),
+        published(&controller, "command"),
+        published(&controller, "schedule"),
+    );
     let mut latency = serde_json::Map::new();
     for r in [&plant, &sampler, &controller] {
         for (k, p) in &r.latency_ns {
@@ -336,5 +808,42 @@ fn merge_reports(spec: &LaunchSpec, pids: &BTreeMap<String, u32>, run_id: &str) 
     obj.insert("late_wakeups".into(), json!({ "sampler": sampler.late_wakeups }));
     obj.insert("rt".into(), per_node(&|r| serde_json::to_value(&r.rt).expect("rt")));
     obj.insert("latency_ns".into(), Value::Object(latency));
+    obj.insert(
+        "integrity".into(),
+        json!({
+            "sample": controller.integrity.get("sample"),
+            "command": plant.integrity.get("command"),
+            "schedule": sampler.integrity.get("schedule"),
+            "sampler_resyncs": sampler.resyncs,
+            "control_refusals": controller.control_refusals,
+        }),
+    );
+    let engagements: Vec<Value> = plant
+        .failsafe
+        .iter()
+        .map(|f| json!({ "start_s": f.start_s, "end_s": f.end_s, "duration_s": f.end_s.map(|e| e - f.start_s) }))
+        .collect();
+    obj.insert(
+        "failsafe".into(),
+        json!({
+            "engagements": engagements.len(),
+            "total_s": plant.failsafe.iter().map(|f| f.end_s.unwrap_or(spec.scenario.duration_s) - f.start_s).sum::<f64>(),
+            "spans": engagements,
+        }),
+    );
+    let mut events: Vec<Value> = Vec::new();
+    for r in [&plant, &sampler, &controller] {
+        for e in &r.events {
+            events.push(json!({ "node": r.role, "at_s": e.at_s, "kind": e.kind }));
+        }
+    }
+    events.sort_by(|a, b| {
+        a["at_s"]
+            .as_f64()
+            .unwrap_or(0.0)
+            .total_cmp(&b["at_s"].as_f64().unwrap_or(0.0))
+    });
+    obj.insert("events".into(), json!(events));
+    obj.insert("epochs".into(), per_node(&|r| json!(r.epoch)));
     Ok(v)
 }

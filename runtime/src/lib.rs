@@ -17,11 +17,13 @@
 pub mod clock;
 pub mod histlog;
 pub mod inproc;
+pub mod integrity;
 pub mod ipc;
 pub mod latency;
 pub mod launch;
 pub mod messages;
 pub mod nodes;
+pub mod pingpong;
 pub mod policy;
 pub mod record;
 pub mod rt;
@@ -36,9 +38,6 @@ pub enum NodeError {
     Policy(#[from] policy::PolicyError),
     #[error("controller configuration: {0}")]
     ControllerConfig(#[from] selftrig_controller::IndiConfigError),
-    #[error("controller refused at t = {t:.3} s: {source}")]
-    Control {
-        t: f64,
-        source: selftrig_controller::ControlError,
-    },
+    #[error("controller refused the sample at t = {t:.3} s: {source}")]
+    Control { t: f64, source: nodes::Rejection },
 }

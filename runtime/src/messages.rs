@@ -12,7 +12,7 @@ use selftrig_plant::{Forces, Output6, SensorReading, State};
 pub const MAX_HORIZON: usize = selftrig_scheduler::MAX_HORIZON;
 
 /// Bumped whenever a payload layout changes; nodes refuse a peer with another.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// The sensor registers the plant exposes (the vehicle's own hardware: not
 /// counted as messaging).
@@ -34,7 +34,9 @@ pub struct Registers {
 #[repr(C)]
 pub struct Sample {
     pub layout: u32,
-    pub _pad: u32,
+    /// Generation of the publishing process: bumped when it is restarted, so
+    /// a receiver can tell a restart (sequence starts over) from a duplicate.
+    pub epoch: u32,
     pub seq: u64,
     /// The tick the reading belongs to.
     pub tick: u64,
@@ -56,6 +58,9 @@ pub struct Command {
     pub layout: u32,
     /// Number of valid entries in `forces`.
     pub ticks: u32,
+    /// Generation of the publishing controller (see [`Sample::epoch`]).
+    pub epoch: u32,
+    pub _pad: u32,
     pub seq: u64,
     /// Sequence number of the Sample this answers.
     pub sample_seq: u64,
@@ -71,7 +76,8 @@ pub struct Command {
 #[repr(C)]
 pub struct Schedule {
     pub layout: u32,
-    pub _pad: u32,
+    /// Generation of the publishing controller (see [`Sample::epoch`]).
+    pub epoch: u32,
     pub seq: u64,
     pub sample_seq: u64,
     pub next_tick: u64,
@@ -122,6 +128,8 @@ impl Default for Command {
         Self {
             layout: LAYOUT_VERSION,
             ticks: 0,
+            epoch: 0,
+            _pad: 0,
             seq: 0,
             sample_seq: 0,
             first_tick: 0,
@@ -136,7 +144,7 @@ impl Default for Schedule {
     fn default() -> Self {
         Self {
             layout: LAYOUT_VERSION,
-            _pad: 0,
+            epoch: 0,
             seq: 0,
             sample_seq: 0,
             next_tick: 0,
@@ -155,6 +163,16 @@ impl Command {
         }
         let j = ((tick - self.first_tick) as usize).min(self.ticks as usize - 1);
         Some(Forces::from(self.forces[j]))
+    }
+
+    /// Every force finite and the horizon within the message's capacity.
+    pub fn is_valid(&self) -> bool {
+        self.ticks >= 1
+            && self.ticks as usize <= MAX_HORIZON
+            && self.forces[..self.ticks as usize]
+                .iter()
+                .flatten()
+                .all(|f| f.is_finite())
     }
 
     /// First tick past the horizon: the next scheduled sample in lockstep.

@@ -1,17 +1,48 @@
 //! The node logic, written once: what the plant, the sampler and the
 //! controller do with each message. Drivers (in-process, iceoryx2) only move
 //! messages and wait; they never duplicate a decision made here.
+//!
+//! Integrity rules live here too, so every driver enforces them: a message
+//! that is a duplicate, stale, or carries NaN/inf is counted and dropped, and
+//! never reaches the actuators.
 
+use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::messages::{Command, Registers, Sample, Schedule, LAYOUT_VERSION, MAX_HORIZON};
 use crate::policy::PolicySpec;
 use crate::record::{Log, SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
+use crate::summary::{Tracking, TrackingAccumulator};
 use selftrig_controller::{ControlError, IndiController, Trajectory};
-use selftrig_plant::{quaternion, Forces, Plant};
+use selftrig_plant::{failsafe_forces, quaternion, BodyParams, Forces, Plant};
 use selftrig_scheduler::{DecisionInput, TriggerPolicy};
+use serde::{Deserialize, Serialize};
+
+/// One stretch during which the actuators ran the failsafe.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FailsafeSpan {
+    pub start_s: f64,
+    /// None while still engaged at the end of the run.
+    pub end_s: Option<f64>,
+}
+
+/// What the actuators are doing during a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActuatorMode {
+    /// Playing the current command's horizon.
+    Horizon,
+    /// Past the horizon, within the grace time: holding the last force.
+    Hold,
+    /// No valid command for longer than the grace time.
+    Failsafe,
+}
 
 /// The physical world and the actuator driver: integrates the dynamics and
 /// plays out, tick by tick, the force schedule it last received.
+///
+/// Failsafe: when the horizon has run out and no new valid command arrived
+/// within `graph.failsafe_grace_s`, the actuators switch to
+/// [`failsafe_forces`] (nominal weight carried at the current attitude, body
+/// rates damped) until the next valid command.
 pub struct PlantNode {
     plant: Plant,
     dt: f64,
@@ -19,14 +50,28 @@ pub struct PlantNode {
     end_tick: u64,
     command: Command,
     reference: Trajectory,
+    nominal: BodyParams,
+    grace_ticks: u64,
+    rate_damping: f64,
+    failsafe: Log<FailsafeSpan>,
+    integrity: StreamIntegrity,
+    tracking: TrackingAccumulator,
+    /// Worst errors since the last `take_interval_max` (for soak checks).
+    interval_max: (f64, f64),
     log: Log<TrajectoryRow>,
 }
 
 impl PlantNode {
     pub fn new(scenario: &Scenario, end_tick: u64) -> Self {
+        Self::with_log_capacity(scenario, end_tick, end_tick as usize)
+    }
+
+    /// As `new`, keeping at most `log_rows` trajectory rows (a soak keeps none).
+    pub fn with_log_capacity(scenario: &Scenario, end_tick: u64, log_rows: usize) -> Self {
+        let dt = scenario.control.dt_s;
         Self {
             plant: Plant::new(scenario.plant_config()),
-            dt: scenario.control.dt_s,
+            dt,
             tick: 0,
             end_tick,
             command: Command {
@@ -34,7 +79,14 @@ impl PlantNode {
                 ..Command::default()
             },
             reference: scenario.trajectory(),
-            log: Log::with_capacity(end_tick as usize),
+            nominal: scenario.nominal_body(),
+            grace_ticks: (scenario.graph.failsafe_grace_s / dt).ceil() as u64,
+            rate_damping: scenario.graph.failsafe_rate_damping,
+            failsafe: Log::with_capacity(4096),
+            integrity: StreamIntegrity::default(),
+            tracking: TrackingAccumulator::new(scenario),
+            interval_max: (0.0, 0.0),
+            log: Log::with_capacity(log_rows),
         }
     }
 
@@ -51,13 +103,47 @@ impl PlantNode {
         Registers::from_reading(self.tick, &self.plant.sensor())
     }
 
-    /// Install a new force schedule. Rows already logged for its sampled tick
-    /// are marked (in wall clock the command can arrive after that tick).
-    pub fn apply_command(&mut self, c: &Command) {
+    /// Install a new force schedule if it is valid and fresh; returns whether
+    /// it was accepted. Rows already logged for its sampled tick are marked
+    /// (in wall clock the command can arrive after that tick).
+    pub fn apply_command(&mut self, c: &Command) -> bool {
+        if self.integrity.check(c.epoch, c.seq) == SeqVerdict::Duplicate {
+            return false;
+        }
+        let accepted = if !c.is_valid() {
+            self.integrity.non_finite += 1;
+            false
+        } else if c.end_tick() <= self.tick {
+            // Its whole horizon is in the past: acting on it would replay old forces.
+            self.integrity.stale += 1;
+            false
+        } else {
+            true
+        };
+        self.integrity.consume(c.epoch, c.seq, accepted);
+        if !accepted {
+            return false;
+        }
         self.command = *c;
         if let Some(row) = self.log.rows_mut().get_mut(c.first_tick as usize) {
             row.sampled = true;
         }
+        self.release_failsafe();
+        true
+    }
+
+    /// Close an open failsafe span: a valid command is back.
+    fn release_failsafe(&mut self) {
+        let t = self.time();
+        if let Some(span) = self.failsafe.rows_mut().last_mut() {
+            if span.end_s.is_none() {
+                span.end_s = Some(t);
+            }
+        }
+    }
+
+    fn time(&self) -> f64 {
+        self.tick as f64 * self.dt
     }
 
     /// First tick the current command does not cover: in lockstep, the tick
@@ -66,27 +152,54 @@ impl PlantNode {
         self.command.end_tick()
     }
 
+    /// What the actuators do during the current tick.
+    pub fn mode(&self) -> ActuatorMode {
+        let end = self.command.end_tick();
+        if self.command.ticks > 0 && self.tick < end {
+            ActuatorMode::Horizon
+        } else if self.tick < end + self.grace_ticks {
+            ActuatorMode::Hold
+        } else {
+            ActuatorMode::Failsafe
+        }
+    }
+
     /// The force the actuators apply during the current tick.
     pub fn current_force(&self) -> Forces {
-        self.command.force_at(self.tick).unwrap_or_else(Forces::zeros)
+        match self.mode() {
+            ActuatorMode::Horizon | ActuatorMode::Hold => {
+                self.command.force_at(self.tick).unwrap_or_else(Forces::zeros)
+            }
+            ActuatorMode::Failsafe => failsafe_forces(self.plant.state(), &self.nominal, self.rate_damping),
+        }
     }
 
     /// Log the current tick, then integrate it with its force.
     pub fn step(&mut self) {
+        let mode = self.mode();
+        if mode == ActuatorMode::Failsafe && self.failsafe.rows().last().is_none_or(|s| s.end_s.is_some()) {
+            self.failsafe.push(FailsafeSpan {
+                start_s: self.time(),
+                end_s: None,
+            });
+        }
         let f = self.current_force();
         let x = *self.plant.state();
-        let t = self.tick as f64 * self.dt;
+        let t = self.time();
         let r = self.reference.eval(t);
         let ref_p = [r.y[3], r.y[4], r.y[5]];
         let dp = x.p - nalgebra::Vector3::from(ref_p);
+        let (pos_err, att_err) = (dp.norm(), quaternion::angle_between(&r.q, &x.q));
+        self.tracking.add(t, pos_err, att_err);
+        self.interval_max = (self.interval_max.0.max(pos_err), self.interval_max.1.max(att_err));
         self.log.push(TrajectoryRow {
             t,
             state: x.to_array(),
             force: f.into(),
             ref_p,
             ref_q: r.q.into(),
-            pos_err: dp.norm(),
-            att_err: quaternion::angle_between(&r.q, &x.q),
+            pos_err,
+            att_err,
             sampled: self.command.ticks > 0 && self.command.first_tick == self.tick,
         });
         self.plant.advance(&f, self.dt);
@@ -96,18 +209,47 @@ impl PlantNode {
     pub fn log(&self) -> &Log<TrajectoryRow> {
         &self.log
     }
+
+    /// Failsafe engagements so far.
+    pub fn failsafe_spans(&self) -> &[FailsafeSpan] {
+        self.failsafe.rows()
+    }
+
+    pub fn command_integrity(&self) -> &StreamIntegrity {
+        &self.integrity
+    }
+
+    /// Tracking statistics of every tick stepped so far.
+    pub fn tracking(&self) -> Tracking {
+        self.tracking.finish()
+    }
+
+    /// Worst position and attitude error since the previous call.
+    pub fn take_interval_max(&mut self) -> (f64, f64) {
+        std::mem::replace(&mut self.interval_max, (0.0, 0.0))
+    }
 }
 
 /// The sensor driver: reads the registers only at the tick it was told.
 #[derive(Debug, Default)]
 pub struct SamplerNode {
     next_tick: u64,
+    epoch: u32,
     seq: u64,
+    integrity: StreamIntegrity,
 }
 
 impl SamplerNode {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A sampler of generation `epoch` (bumped at each restart).
+    pub fn with_epoch(epoch: u32) -> Self {
+        Self {
+            epoch,
+            ..Self::default()
+        }
     }
 
     /// The tick of the next scheduled read.
@@ -119,8 +261,34 @@ impl SamplerNode {
         tick >= self.next_tick
     }
 
-    pub fn apply_schedule(&mut self, s: &Schedule) {
-        self.next_tick = s.next_tick;
+    /// Sequence number of the last sample read.
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Take a schedule if it answers the last sample; returns whether it did.
+    pub fn apply_schedule(&mut self, s: &Schedule) -> bool {
+        if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
+            return false;
+        }
+        let answers_last = s.sample_seq == self.seq;
+        if !answers_last {
+            self.integrity.stale += 1;
+        }
+        self.integrity.consume(s.epoch, s.seq, answers_last);
+        if answers_last {
+            self.next_tick = s.next_tick;
+        }
+        answers_last
+    }
+
+    /// No schedule came: read again at `tick` (resynchronises a restarted controller).
+    pub fn reschedule(&mut self, tick: u64) {
+        self.next_tick = tick;
+    }
+
+    pub fn schedule_integrity(&self) -> &StreamIntegrity {
+        &self.integrity
     }
 
     /// Turn a register read into a Sample (timestamps in ns, 0 in sim clock).
@@ -128,7 +296,7 @@ impl SamplerNode {
         self.seq += 1;
         Sample {
             layout: LAYOUT_VERSION,
-            _pad: 0,
+            epoch: self.epoch,
             seq: self.seq,
             tick: regs.tick,
             t: regs.t,
@@ -142,13 +310,30 @@ impl SamplerNode {
     }
 }
 
+/// Why the controller did not answer a sample.
+#[derive(Debug, thiserror::Error)]
+pub enum Rejection {
+    #[error("duplicate or out-of-order sample")]
+    Duplicate,
+    #[error("sample carries NaN or infinity")]
+    NonFinite,
+    #[error("sample is {age_ms:.2} ms old")]
+    Stale { age_ms: f64 },
+    #[error(transparent)]
+    Control(#[from] ControlError),
+}
+
 /// The controller: INDI plus the self-trigger; wakes on a Sample, answers with
 /// a Command and a Schedule.
 pub struct ControllerNode {
     indi: IndiController,
     policy: Box<dyn TriggerPolicy>,
     horizon: [Forces; MAX_HORIZON],
+    epoch: u32,
     seq: u64,
+    max_age_ns: u64,
+    integrity: StreamIntegrity,
+    control_refusals: u64,
     log: Log<SampleRow>,
 }
 
@@ -157,28 +342,78 @@ pub struct ControllerNode {
 pub struct ActivationOutcome {
     pub m: u32,
     pub v: f64,
+    /// Time spent in the trigger policy's decision, ns (0 when not timed).
+    pub decision_ns: u64,
 }
 
 impl ControllerNode {
     pub fn new(scenario: &Scenario, policy: &PolicySpec, capacity: usize) -> Result<Self, crate::NodeError> {
+        Self::with_epoch(scenario, policy, capacity, 0)
+    }
+
+    /// A controller of generation `epoch` (bumped at each restart).
+    pub fn with_epoch(
+        scenario: &Scenario,
+        policy: &PolicySpec,
+        capacity: usize,
+        epoch: u32,
+    ) -> Result<Self, crate::NodeError> {
         let indi = IndiController::new(scenario.indi_config(), scenario.trajectory())?;
         Ok(Self {
             indi,
             policy: policy.build(scenario)?,
             horizon: [Forces::zeros(); MAX_HORIZON],
+            epoch,
             seq: 0,
+            max_age_ns: (scenario.graph.max_sample_age_s * 1e9) as u64,
+            integrity: StreamIntegrity::default(),
+            control_refusals: 0,
             log: Log::with_capacity(capacity),
         })
     }
 
     /// Compute the command and schedule answering `s`, written in place
-    /// (into loaned shared memory in the iceoryx2 driver).
+    /// (into loaned shared memory in the iceoryx2 driver). `now_ns` is the
+    /// wall time of arrival, 0 in sim clock (no age check). `clock` times the
+    /// policy's decision (pass `None` for none).
     pub fn on_sample(
         &mut self,
         s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
         cmd: &mut Command,
         sched: &mut Schedule,
-    ) -> Result<ActivationOutcome, ControlError> {
+    ) -> Result<ActivationOutcome, Rejection> {
+        if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
+            return Err(Rejection::Duplicate);
+        }
+        let verdict = self.activate(s, now_ns, clock, cmd, sched);
+        match &verdict {
+            Err(Rejection::NonFinite) => self.integrity.non_finite += 1,
+            Err(Rejection::Stale { .. }) => self.integrity.stale += 1,
+            Err(Rejection::Control(_)) => self.control_refusals += 1,
+            _ => {}
+        }
+        self.integrity.consume(s.epoch, s.seq, verdict.is_ok());
+        verdict
+    }
+
+    fn activate(
+        &mut self,
+        s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
+        cmd: &mut Command,
+        sched: &mut Schedule,
+    ) -> Result<ActivationOutcome, Rejection> {
+        if !s.is_finite() {
+            return Err(Rejection::NonFinite);
+        }
+        if now_ns != 0 && s.read_ns != 0 && now_ns.saturating_sub(s.read_ns) > self.max_age_ns {
+            return Err(Rejection::Stale {
+                age_ms: (now_ns - s.read_ns) as f64 * 1e-6,
+            });
+        }
         let reading = s.reading();
         let xi = self.indi.tracking_error(&reading);
         let input = DecisionInput {
@@ -186,11 +421,14 @@ impl ControllerNode {
             xi,
             unmodelled_accel: self.indi.unmodelled_accel(&reading),
         };
+        let t_decide = clock.map(|c| c()).unwrap_or(0);
         let d = self.policy.decide(&input);
+        let decision_ns = clock.map(|c| c().saturating_sub(t_decide)).unwrap_or(0);
         let m = d.m.clamp(1, MAX_HORIZON as u32);
         self.indi.activate(&reading, &xi, m as usize, &mut self.horizon)?;
         self.seq += 1;
         cmd.layout = LAYOUT_VERSION;
+        cmd.epoch = self.epoch;
         cmd.seq = self.seq;
         cmd.sample_seq = s.seq;
         cmd.first_tick = s.tick;
@@ -201,7 +439,7 @@ impl ControllerNode {
         }
         *sched = Schedule {
             layout: LAYOUT_VERSION,
-            _pad: 0,
+            epoch: self.epoch,
             seq: self.seq,
             sample_seq: s.seq,
             next_tick: s.tick + m as u64,
@@ -216,7 +454,7 @@ impl ControllerNode {
             v: d.v,
             margin: d.margin,
         });
-        Ok(ActivationOutcome { m, v: d.v })
+        Ok(ActivationOutcome { m, v: d.v, decision_ns })
     }
 
     pub fn log(&self) -> &Log<SampleRow> {
@@ -225,5 +463,14 @@ impl ControllerNode {
 
     pub fn policy_name(&self) -> &'static str {
         self.policy.name()
+    }
+
+    pub fn sample_integrity(&self) -> &StreamIntegrity {
+        &self.integrity
+    }
+
+    /// Samples the INDI law refused (near-singular attitude and the like).
+    pub fn control_refusals(&self) -> u64 {
+        self.control_refusals
     }
 }

@@ -1,11 +1,19 @@
 //! Which trigger policy a run uses: the scenario's `[trigger]` section with
 //! command-line overrides, turned into a `TriggerPolicy` and its linear design.
 
-use crate::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
-use selftrig_scheduler::{LinearDesign, Periodic, Reference, SelfTriggered, TriggerPolicy, TriggerTable};
+use crate::scenario::{
+    PolicyKind, ReferenceKind, RuleKind, Scenario, DEFAULT_DRIFT_MEMORY_S, DEFAULT_TOL_ATT_RAD, DEFAULT_TOL_POS_M,
+    DEFAULT_V_FLOOR,
+};
+use selftrig_scheduler::{
+    AbsoluteFloor, DriftRate, LinearDesign, Periodic, Reference, SelfTriggered, TriggerPolicy, TriggerTable,
+};
 use serde::{Deserialize, Serialize};
 
-/// A fully resolved policy choice.
+/// A fully resolved policy choice. Every kind carries every parameter; each
+/// kind reads only its own (`reference`, `lambda`, `rule` for the paper's
+/// test; `tol_*` and `drift_memory_s` for drift-rate; `v_floor` for
+/// absolute-floor; `interval_ticks` for periodic; `m_max` for all but periodic).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PolicySpec {
     pub kind: PolicyKind,
@@ -14,6 +22,34 @@ pub struct PolicySpec {
     pub m_max: usize,
     pub rule: RuleKind,
     pub interval_ticks: usize,
+    /// Drift-rate position tolerance, m.
+    #[serde(default = "tol_pos")]
+    pub tol_pos_m: f64,
+    /// Drift-rate attitude tolerance, rad.
+    #[serde(default = "tol_att")]
+    pub tol_att_rad: f64,
+    /// Decay time of the drift-rate peak estimate, s (0: no memory).
+    #[serde(default = "drift_memory")]
+    pub drift_memory_s: f64,
+    /// Absolute-floor policy: V below which the paper's test is skipped.
+    #[serde(default = "v_floor")]
+    pub v_floor: f64,
+}
+
+fn tol_pos() -> f64 {
+    DEFAULT_TOL_POS_M
+}
+
+fn tol_att() -> f64 {
+    DEFAULT_TOL_ATT_RAD
+}
+
+fn drift_memory() -> f64 {
+    DEFAULT_DRIFT_MEMORY_S
+}
+
+fn v_floor() -> f64 {
+    DEFAULT_V_FLOOR
 }
 
 /// Optional overrides, as the CLI collects them.
@@ -25,6 +61,10 @@ pub struct PolicyOverrides {
     pub m_max: Option<usize>,
     pub rule: Option<RuleKind>,
     pub interval_ticks: Option<usize>,
+    pub tol_pos_m: Option<f64>,
+    pub tol_att_rad: Option<f64>,
+    pub drift_memory_s: Option<f64>,
+    pub v_floor: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -37,6 +77,14 @@ pub enum PolicyError {
     BadMMax(usize),
     #[error("invalid periodic interval {0} ticks: must lie in 1..={max}", max = crate::messages::MAX_HORIZON)]
     BadInterval(usize),
+    #[error("invalid {name} {value}: must be {need}")]
+    BadParameter {
+        name: &'static str,
+        value: f64,
+        need: &'static str,
+    },
+    #[error("drift-rate policy: {0}")]
+    Drift(#[from] selftrig_scheduler::DriftRateError),
     #[error("trigger design: {0}")]
     Design(#[from] selftrig_scheduler::DesignError),
     #[error("periodic policy: {0}")]
@@ -53,6 +101,10 @@ impl PolicySpec {
             m_max: o.m_max.unwrap_or(t.m_max),
             rule: o.rule.unwrap_or(t.rule),
             interval_ticks: o.interval_ticks.unwrap_or(t.periodic_interval_ticks),
+            tol_pos_m: o.tol_pos_m.unwrap_or(t.tol_pos_m),
+            tol_att_rad: o.tol_att_rad.unwrap_or(t.tol_att_rad),
+            drift_memory_s: o.drift_memory_s.unwrap_or(t.drift_memory_s),
+            v_floor: o.v_floor.unwrap_or(t.v_floor),
         };
         spec.check()?;
         Ok(spec)
@@ -65,6 +117,32 @@ impl PolicySpec {
         if self.interval_ticks == 0 || self.interval_ticks > crate::messages::MAX_HORIZON {
             return Err(PolicyError::BadInterval(self.interval_ticks));
         }
+        let positive = |name, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(PolicyError::BadParameter {
+                    name,
+                    value,
+                    need: "positive and finite",
+                })
+            }
+        };
+        let non_negative = |name, value: f64| {
+            if value.is_finite() && value >= 0.0 {
+                Ok(())
+            } else {
+                Err(PolicyError::BadParameter {
+                    name,
+                    value,
+                    need: ">= 0 and finite",
+                })
+            }
+        };
+        positive("--tol-pos", self.tol_pos_m)?;
+        positive("--tol-att", self.tol_att_rad)?;
+        non_negative("--drift-memory", self.drift_memory_s)?;
+        non_negative("--v-floor", self.v_floor)?;
         match (self.reference, self.lambda) {
             (ReferenceKind::Exp, None) => Err(PolicyError::MissingLambda),
             (_, Some(l)) if !(l.is_finite() && l > 0.0) => Err(PolicyError::BadLambda(l)),
@@ -90,11 +168,35 @@ impl PolicySpec {
         }
     }
 
-    /// A short label: `self-triggered` or `periodic-5` (used as directory name).
+    /// A short label: `self-triggered`, `drift-rate`, `absolute-floor` or
+    /// `periodic-5` (used as directory name).
     pub fn label(&self) -> String {
         match self.kind {
-            PolicyKind::SelfTriggered => "self-triggered".to_string(),
             PolicyKind::Periodic => format!("periodic-{}", self.interval_ticks),
+            k => k.name().to_string(),
+        }
+    }
+
+    /// The label with the parameters that matter for its kind, e.g.
+    /// `self-triggered exp:3 M10`, `drift-rate 2mm/3mrad M10`,
+    /// `absolute-floor cl V<5e-6 M10`, `periodic-5` (sweep tables).
+    pub fn setting(&self) -> String {
+        let reference = match self.reference {
+            ReferenceKind::Cl => "cl".to_string(),
+            ReferenceKind::Exp => format!("exp:{}", self.lambda.unwrap_or(f64::NAN)),
+        };
+        match self.kind {
+            PolicyKind::Periodic => self.label(),
+            PolicyKind::SelfTriggered => format!("self-triggered {reference} M{}", self.m_max),
+            PolicyKind::AbsoluteFloor => {
+                format!("absolute-floor {reference} V<{:e} M{}", self.v_floor, self.m_max)
+            }
+            PolicyKind::DriftRate => format!(
+                "drift-rate {}mm/{}mrad M{}",
+                self.tol_pos_m * 1e3,
+                self.tol_att_rad * 1e3,
+                self.m_max
+            ),
         }
     }
 
@@ -110,6 +212,20 @@ impl PolicySpec {
                 Box::new(SelfTriggered::new(table, self.rule.into()))
             }
             PolicyKind::Periodic => Box::new(Periodic::new(&design, self.interval_ticks as u32)?),
+            PolicyKind::DriftRate => Box::new(DriftRate::new(
+                &design,
+                self.m_max,
+                self.tol_pos_m,
+                self.tol_att_rad,
+                self.drift_memory_s,
+            )?),
+            PolicyKind::AbsoluteFloor => Box::new(AbsoluteFloor::new(
+                &design,
+                self.scheduler_reference(),
+                self.m_max,
+                self.rule.into(),
+                self.v_floor,
+            )?),
         })
     }
 }

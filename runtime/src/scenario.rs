@@ -1,5 +1,5 @@
 //! Scenarios: the TOML description of a run (vehicle, perturbation, trajectory,
-//! control and trigger settings), two embedded scenarios, and validation whose
+//! control and trigger settings), the embedded scenarios, and validation whose
 //! errors name the file, the line and the key.
 //!
 //! ```
@@ -22,6 +22,11 @@ use std::path::Path;
 pub const EMBEDDED: &[(&str, &str)] = &[
     ("paper-helix", include_str!("../../scenarios/paper-helix.toml")),
     ("paper-printed", include_str!("../../scenarios/paper-printed.toml")),
+    ("gusty-hover", include_str!("../../scenarios/gusty-hover.toml")),
+    (
+        "gusty-slow-helix",
+        include_str!("../../scenarios/gusty-slow-helix.toml"),
+    ),
 ];
 
 /// The default scenario.
@@ -55,6 +60,11 @@ pub enum PolicyKind {
     SelfTriggered,
     /// Sample every `periodic_interval_ticks`.
     Periodic,
+    /// Hold as long as the drift of the unmodelled acceleration keeps the
+    /// error within `tol_pos_m` / `tol_att_rad` (beyond the paper).
+    DriftRate,
+    /// The paper's test, skipped (hold `m_max`) while `V < v_floor`.
+    AbsoluteFloor,
 }
 
 impl PolicyKind {
@@ -62,6 +72,8 @@ impl PolicyKind {
         match self {
             PolicyKind::SelfTriggered => "self-triggered",
             PolicyKind::Periodic => "periodic",
+            PolicyKind::DriftRate => "drift-rate",
+            PolicyKind::AbsoluteFloor => "absolute-floor",
         }
     }
 }
@@ -132,6 +144,43 @@ pub struct TriggerSection {
     pub rule: RuleKind,
     #[serde(default = "one")]
     pub periodic_interval_ticks: usize,
+    /// Drift-rate policy: position error tolerance, m.
+    #[serde(default = "default_tol_pos")]
+    pub tol_pos_m: f64,
+    /// Drift-rate policy: attitude error tolerance, rad.
+    #[serde(default = "default_tol_att")]
+    pub tol_att_rad: f64,
+    /// Drift-rate policy: decay time of the held drift-rate peak, s (0: none).
+    #[serde(default = "default_drift_memory")]
+    pub drift_memory_s: f64,
+    /// Absolute-floor policy: below this V the paper's test is skipped.
+    #[serde(default = "default_v_floor")]
+    pub v_floor: f64,
+}
+
+/// Default drift-rate position tolerance, m.
+pub const DEFAULT_TOL_POS_M: f64 = 0.002;
+/// Default drift-rate attitude tolerance, rad.
+pub const DEFAULT_TOL_ATT_RAD: f64 = 0.003;
+/// Default decay time of the drift-rate peak, s.
+pub const DEFAULT_DRIFT_MEMORY_S: f64 = 0.02;
+/// Default V floor of the absolute-floor policy (about a 2 mm error on one channel).
+pub const DEFAULT_V_FLOOR: f64 = 5e-6;
+
+fn default_tol_pos() -> f64 {
+    DEFAULT_TOL_POS_M
+}
+
+fn default_tol_att() -> f64 {
+    DEFAULT_TOL_ATT_RAD
+}
+
+fn default_drift_memory() -> f64 {
+    DEFAULT_DRIFT_MEMORY_S
+}
+
+fn default_v_floor() -> f64 {
+    DEFAULT_V_FLOOR
 }
 
 fn one() -> usize {
@@ -243,6 +292,97 @@ pub struct TrajectorySection {
     pub attitude: AttitudeSection,
 }
 
+/// What the supervisor does when a sampler or controller process fails.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// A failed node ends the run.
+    Never,
+    /// Restart the failed node, with backoff, at most `max_restarts` times.
+    OnFailure,
+}
+
+/// Real-time requests for one node; absent fields take the CLI's defaults.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeRtSection {
+    #[serde(default)]
+    pub cpu: Option<usize>,
+    #[serde(default)]
+    pub fifo_priority: Option<u8>,
+}
+
+/// `[graph]`: how the process graph runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraphSection {
+    #[serde(default = "default_restart")]
+    pub restart: RestartPolicy,
+    /// Most restarts of one node in a run.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// Wait before the first restart; doubled for each further one.
+    #[serde(default = "default_backoff")]
+    pub restart_backoff_s: f64,
+    /// How long past its horizon the plant holds the last force before the failsafe.
+    #[serde(default = "default_grace")]
+    pub failsafe_grace_s: f64,
+    /// Rate damping of the failsafe torque, 1/s.
+    #[serde(default = "default_damping")]
+    pub failsafe_rate_damping: f64,
+    /// Samples older than this when the controller sees them are refused (wall clock).
+    #[serde(default = "default_max_age")]
+    pub max_sample_age_s: f64,
+    /// A node silent (no heartbeat) this long counts as hung and is killed.
+    #[serde(default = "default_hang")]
+    pub hang_timeout_s: f64,
+    #[serde(default)]
+    pub plant: NodeRtSection,
+    #[serde(default)]
+    pub sampler: NodeRtSection,
+    #[serde(default)]
+    pub controller: NodeRtSection,
+}
+
+fn default_restart() -> RestartPolicy {
+    RestartPolicy::OnFailure
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+fn default_backoff() -> f64 {
+    0.05
+}
+fn default_grace() -> f64 {
+    0.02
+}
+fn default_damping() -> f64 {
+    4.0
+}
+fn default_max_age() -> f64 {
+    0.01
+}
+fn default_hang() -> f64 {
+    2.0
+}
+
+impl Default for GraphSection {
+    fn default() -> Self {
+        Self {
+            restart: default_restart(),
+            max_restarts: default_max_restarts(),
+            restart_backoff_s: default_backoff(),
+            failsafe_grace_s: default_grace(),
+            failsafe_rate_damping: default_damping(),
+            max_sample_age_s: default_max_age(),
+            hang_timeout_s: default_hang(),
+            plant: NodeRtSection::default(),
+            sampler: NodeRtSection::default(),
+            controller: NodeRtSection::default(),
+        }
+    }
+}
+
 /// A whole scenario, as written in TOML.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -260,6 +400,9 @@ pub struct Scenario {
     #[serde(default, rename = "gust")]
     pub gusts: Vec<GustSection>,
     pub trajectory: TrajectorySection,
+    /// How the process graph runs: supervision, failsafe, real-time setup.
+    #[serde(default)]
+    pub graph: GraphSection,
     /// Where it came from, for error messages (a path or `<embedded NAME>`).
     #[serde(skip)]
     pub source_name: String,
@@ -376,6 +519,16 @@ impl Scenario {
                 format!("must lie in 1..={MAX_HORIZON}, got {}", t.periodic_interval_ticks),
             ));
         }
+        pos("trigger.tol_pos_m", t.tol_pos_m)?;
+        pos("trigger.tol_att_rad", t.tol_att_rad)?;
+        finite("trigger.drift_memory_s", &[t.drift_memory_s])?;
+        if t.drift_memory_s < 0.0 {
+            return Err(self.invalid("trigger.drift_memory_s", "must not be negative"));
+        }
+        finite("trigger.v_floor", &[t.v_floor])?;
+        if t.v_floor < 0.0 {
+            return Err(self.invalid("trigger.v_floor", "must not be negative"));
+        }
         if let Some(l) = t.lambda {
             pos("trigger.lambda", l)?;
         } else if t.reference == ReferenceKind::Exp {
@@ -449,6 +602,29 @@ impl Scenario {
             pos("gust.duration_s", g.duration_s)?;
             finite("gust.angular", &g.angular)?;
             finite("gust.linear", &g.linear)?;
+        }
+        let g = &self.graph;
+        pos("graph.failsafe_grace_s", g.failsafe_grace_s)?;
+        pos("graph.max_sample_age_s", g.max_sample_age_s)?;
+        pos("graph.hang_timeout_s", g.hang_timeout_s)?;
+        finite("graph.failsafe_rate_damping", &[g.failsafe_rate_damping])?;
+        finite("graph.restart_backoff_s", &[g.restart_backoff_s])?;
+        if g.restart_backoff_s < 0.0 {
+            return Err(self.invalid("graph.restart_backoff_s", "must not be negative"));
+        }
+        for (name, n) in [
+            ("plant", &g.plant),
+            ("sampler", &g.sampler),
+            ("controller", &g.controller),
+        ] {
+            if let Some(p) = n.fifo_priority {
+                if !(1..=98).contains(&p) {
+                    return Err(self.invalid(
+                        &format!("graph.{name}.fifo_priority"),
+                        format!("must lie in 1..=98, got {p}"),
+                    ));
+                }
+            }
         }
         let tr = &self.trajectory;
         for (name, a) in [("x", &tr.x), ("y", &tr.y), ("z", &tr.z)] {

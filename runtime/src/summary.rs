@@ -14,27 +14,6 @@ pub struct WindowStats {
     pub ticks: u64,
 }
 
-impl WindowStats {
-    pub fn over<'a>(rows: impl Iterator<Item = &'a TrajectoryRow>) -> Self {
-        let (mut sp, mut sa, mut mp, mut ma, mut n) = (0.0, 0.0, 0.0f64, 0.0f64, 0u64);
-        for r in rows {
-            sp += r.pos_err * r.pos_err;
-            sa += r.att_err * r.att_err;
-            mp = mp.max(r.pos_err);
-            ma = ma.max(r.att_err);
-            n += 1;
-        }
-        let rms = |s: f64| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
-        Self {
-            pos_rms_m: rms(sp),
-            pos_max_m: mp,
-            att_rms_rad: rms(sa),
-            att_max_rad: ma,
-            ticks: n,
-        }
-    }
-}
-
 /// Error bounds beyond which a run counts as diverged.
 pub const BOUND_POS_M: f64 = 2.0;
 pub const BOUND_ATT_RAD: f64 = 1.5;
@@ -50,20 +29,88 @@ pub struct Tracking {
 
 impl Tracking {
     pub fn from_rows(rows: &[TrajectoryRow], scenario: &Scenario) -> Self {
-        let onset = scenario.perturbation.onset_s;
-        let settle = scenario.settle_s;
+        let mut acc = TrackingAccumulator::new(scenario);
+        for r in rows {
+            acc.add(r.t, r.pos_err, r.att_err);
+        }
+        acc.finish()
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct WindowAcc {
+    sum_pos_sq: f64,
+    sum_att_sq: f64,
+    max_pos: f64,
+    max_att: f64,
+    n: u64,
+}
+
+impl WindowAcc {
+    fn add(&mut self, pos: f64, att: f64) {
+        self.sum_pos_sq += pos * pos;
+        self.sum_att_sq += att * att;
+        self.max_pos = self.max_pos.max(pos);
+        self.max_att = self.max_att.max(att);
+        self.n += 1;
+    }
+
+    fn stats(&self) -> WindowStats {
+        let rms = |s: f64| if self.n == 0 { 0.0 } else { (s / self.n as f64).sqrt() };
+        WindowStats {
+            pos_rms_m: rms(self.sum_pos_sq),
+            pos_max_m: self.max_pos,
+            att_rms_rad: rms(self.sum_att_sq),
+            att_max_rad: self.max_att,
+            ticks: self.n,
+        }
+    }
+}
+
+/// Tracking statistics built tick by tick, so a run that keeps no
+/// trajectory rows (a long soak) still reports them. Allocation-free.
+#[derive(Debug, Clone, Copy)]
+pub struct TrackingAccumulator {
+    settle: f64,
+    onset: f64,
+    all: WindowAcc,
+    steady: WindowAcc,
+    perturbed: WindowAcc,
+    bounded: bool,
+}
+
+impl TrackingAccumulator {
+    pub fn new(scenario: &Scenario) -> Self {
         // Window edges compare tick times with a half-tick margin so that
         // rounding of t never moves a tick across an edge.
         let eps = 0.5 * scenario.control.dt_s;
-        let bounded = !rows.is_empty()
-            && rows.iter().all(|r| {
-                r.pos_err.is_finite() && r.att_err.is_finite() && r.pos_err < BOUND_POS_M && r.att_err < BOUND_ATT_RAD
-            });
         Self {
-            bounded,
-            all: WindowStats::over(rows.iter()),
-            steady: WindowStats::over(rows.iter().filter(|r| r.t >= settle - eps && r.t < onset - eps)),
-            perturbed: WindowStats::over(rows.iter().filter(|r| r.t >= onset - eps)),
+            settle: scenario.settle_s - eps,
+            onset: scenario.perturbation.onset_s - eps,
+            all: WindowAcc::default(),
+            steady: WindowAcc::default(),
+            perturbed: WindowAcc::default(),
+            bounded: true,
+        }
+    }
+
+    pub fn add(&mut self, t: f64, pos_err: f64, att_err: f64) {
+        self.bounded &= pos_err.is_finite() && att_err.is_finite() && pos_err < BOUND_POS_M && att_err < BOUND_ATT_RAD;
+        self.all.add(pos_err, att_err);
+        if t >= self.settle && t < self.onset {
+            self.steady.add(pos_err, att_err);
+        }
+        if t >= self.onset {
+            self.perturbed.add(pos_err, att_err);
+        }
+    }
+
+    pub fn finish(&self) -> Tracking {
+        Tracking {
+            bounded: self.bounded && self.all.n > 0,
+            all: self.all.stats(),
+            steady: self.steady.stats(),
+            perturbed: self.perturbed.stats(),
         }
     }
 }

@@ -7,7 +7,8 @@
 //! - [`TriggerTable`]: the reduced test (three multiply-adds per horizon step).
 //! - [`LiteralKronecker`]: eqs. (24)-(26) verbatim, for verification only.
 //! - [`tau_min_star`], [`degeneracy`]: the Zeno bound and what it implies.
-//! - [`TriggerPolicy`]: the seam the runtime uses ([`SelfTriggered`], [`Periodic`]).
+//! - [`TriggerPolicy`]: the seam the runtime uses ([`SelfTriggered`], [`Periodic`],
+//!   and beyond the paper [`DriftRate`] and [`AbsoluteFloor`]).
 //!
 //! ```
 //! use selftrig_scheduler::{LinearDesign, Reference, Rule, TriggerTable, degeneracy};
@@ -32,6 +33,7 @@
 //! ```
 
 pub mod design;
+pub mod drift;
 pub mod literal;
 pub mod policy;
 pub mod reference;
@@ -39,6 +41,7 @@ pub mod table;
 pub mod zeno;
 
 pub use design::{sym2_lambda_max, DesignError, LinearDesign, DEFAULT_DT, DEFAULT_K};
+pub use drift::{AbsoluteFloor, DriftRate, DriftRateError};
 pub use literal::LiteralKronecker;
 pub use policy::{DecisionInput, Periodic, PeriodicError, SelfTriggered, TriggerPolicy};
 pub use reference::{ParseReferenceError, ParseRuleError, Reference, ReferenceKind, Rule};

@@ -320,7 +320,11 @@ mod tests {
             xis.push(xi);
         }
         let mut m_seen = std::collections::BTreeSet::new();
-        for reference in [Reference::ClosedLoop, Reference::Exp { lambda: 3.0 }, Reference::Exp { lambda: 40.0 }] {
+        for reference in [
+            Reference::ClosedLoop,
+            Reference::Exp { lambda: 3.0 },
+            Reference::Exp { lambda: 40.0 },
+        ] {
             for m_max in 1..=MAX_HORIZON {
                 let table = TriggerTable::new(&design, reference, m_max).unwrap();
                 for xi in &xis {
@@ -330,7 +334,11 @@ mod tests {
                     let got = table.decide(xi, Rule::First);
                     assert_eq!(got.m, want.m, "{reference} m_max {m_max} {xi:?}");
                     assert_eq!(got.v.to_bits(), want.v.to_bits());
-                    assert_eq!(got.margin.to_bits(), want.margin.to_bits(), "{reference} m_max {m_max} {xi:?}");
+                    assert_eq!(
+                        got.margin.to_bits(),
+                        want.margin.to_bits(),
+                        "{reference} m_max {m_max} {xi:?}"
+                    );
                     if m_max == MAX_HORIZON {
                         m_seen.insert(got.m);
                     }

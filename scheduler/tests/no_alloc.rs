@@ -3,7 +3,8 @@
 //! on this thread (the counter is per thread).
 
 use selftrig_scheduler::{
-    DecisionInput, LinearDesign, Periodic, Reference, Rule, SelfTriggered, TriggerPolicy, TriggerTable,
+    AbsoluteFloor, DecisionInput, DriftRate, LinearDesign, Periodic, Reference, Rule, SelfTriggered, TriggerPolicy,
+    TriggerTable,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -40,6 +41,8 @@ fn decide_does_not_allocate() {
     let mut st = SelfTriggered::new(table.clone(), Rule::Literal);
     let mut periodic = Periodic::new(&d, 5).unwrap();
     let mut dyn_policy: Box<dyn TriggerPolicy> = Box::new(SelfTriggered::new(table.clone(), Rule::First));
+    let mut drift: Box<dyn TriggerPolicy> = Box::new(DriftRate::new(&d, 25, 0.002, 0.003, 0.02).unwrap());
+    let mut floor = AbsoluteFloor::new(&d, Reference::Exp { lambda: 3.0 }, 40, Rule::First, 1e-3).unwrap();
     let mut checksum = 0u64;
     let before = allocs();
     for n in 0..1000 {
@@ -47,12 +50,14 @@ fn decide_does_not_allocate() {
         let input = DecisionInput {
             t: n as f64,
             xi,
-            unmodelled_accel: [0.0; 6],
+            unmodelled_accel: std::array::from_fn(|j| 0.05 * ((n * 6 + j) as f64).cos()),
         };
         checksum += u64::from(table.decide(&xi, Rule::First).m);
         checksum += u64::from(st.decide(&input).m);
         checksum += u64::from(periodic.decide(&input).m);
         checksum += u64::from(dyn_policy.decide(&input).m);
+        checksum += u64::from(drift.decide(&input).m);
+        checksum += u64::from(floor.decide(&input).m);
     }
     let after = allocs();
     assert_eq!(after - before, 0, "decide allocated");

@@ -7,9 +7,9 @@
 
 use super::common::{CliError, ScenarioArg};
 use clap::{Args, Subcommand};
+use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
-use selftrig_runtime::inproc;
 use selftrig_scheduler::{LinearDesign, LiteralKronecker, Reference, Rule, TriggerTable};
 use serde_json::json;
 use std::hint::black_box;
@@ -24,7 +24,12 @@ pub enum BenchCommand {
     /// Time a whole in-process closed-loop run and print its real-time factor.
     #[command(long_about = SIM_ABOUT)]
     Sim(SimBenchArgs),
-    // `bench latency` (cross-process round trips) joins this enum later.
+    /// Per-hop and end-to-end latency of the process graph vs raw iceoryx2 ping-pong.
+    #[command(long_about = latency::LATENCY_ABOUT)]
+    Latency(latency::LatencyArgs),
+    /// One end of the raw ping-pong (started by `bench latency`).
+    #[command(hide = true)]
+    LatencyPeer(latency::LatencyPeerArgs),
 }
 
 const SCHEDULER_ABOUT: &str = "\
@@ -77,8 +82,13 @@ pub fn run(c: BenchCommand) -> Result<ExitCode, CliError> {
     match c {
         BenchCommand::Scheduler(a) => run_scheduler(a),
         BenchCommand::Sim(a) => run_sim(a),
+        BenchCommand::Latency(a) => latency::run_latency(a),
+        BenchCommand::LatencyPeer(a) => latency::run_peer(a),
     }
 }
+
+/// `bench latency`: the process graph against raw iceoryx2.
+mod latency;
 
 /// The horizons the scheduler benchmark compares.
 const M_MAX: [usize; 2] = [10, 50];
@@ -206,7 +216,11 @@ fn run_scheduler(a: SchedulerArgs) -> Result<ExitCode, CliError> {
     for round in 0..a.rounds {
         // Alternate the order so neither form always runs right after the other.
         let flip = round % 2 == 1;
-        let order: Vec<usize> = if flip { (0..forms.len()).rev().collect() } else { (0..forms.len()).collect() };
+        let order: Vec<usize> = if flip {
+            (0..forms.len()).rev().collect()
+        } else {
+            (0..forms.len()).collect()
+        };
         for &idx in &order {
             let f = &mut forms[idx];
             let (table, literal) = (&f.table, &f.literal);
@@ -249,7 +263,10 @@ fn run_scheduler(a: SchedulerArgs) -> Result<ExitCode, CliError> {
         .collect();
 
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&json!({ "results": results })).expect("json"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({ "results": results })).expect("json")
+        );
     } else {
         println!(
             "trigger decision, cl reference, rule first, {} error vectors, median of {} rounds",
@@ -337,7 +354,10 @@ fn run_sim(a: SimBenchArgs) -> Result<ExitCode, CliError> {
         })
         .collect();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&json!({ "results": results })).expect("json"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({ "results": results })).expect("json")
+        );
     } else {
         println!(
             "inproc::simulate, scenario {}, {} s simulated, median of {} runs (no output written)",

@@ -41,6 +41,22 @@ pub enum PolicyArg {
     SelfTriggered,
     /// Sample every --interval ticks.
     Periodic,
+    /// Hold while the unmodelled acceleration's drift keeps the error within
+    /// --tol-pos / --tol-att (beyond the paper).
+    DriftRate,
+    /// The paper's test, skipped (hold M_max) while V < --v-floor.
+    AbsoluteFloor,
+}
+
+impl From<PolicyArg> for PolicyKind {
+    fn from(p: PolicyArg) -> Self {
+        match p {
+            PolicyArg::SelfTriggered => PolicyKind::SelfTriggered,
+            PolicyArg::Periodic => PolicyKind::Periodic,
+            PolicyArg::DriftRate => PolicyKind::DriftRate,
+            PolicyArg::AbsoluteFloor => PolicyKind::AbsoluteFloor,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -70,7 +86,7 @@ pub enum ActuationArg {
 /// `--scenario`: an embedded name or a TOML file.
 #[derive(Debug, Clone, Args)]
 pub struct ScenarioArg {
-    /// Embedded scenario name (paper-helix, paper-printed) or a TOML file.
+    /// Embedded scenario name (paper-helix, paper-printed, gusty-hover, gusty-slow-helix) or a TOML file.
     #[arg(long, short = 's', default_value = DEFAULT_SCENARIO, value_name = "NAME|FILE")]
     pub scenario: String,
 }
@@ -103,6 +119,18 @@ pub struct PolicyOpts {
     /// Interval of --policy periodic, in ticks [default: 1, i.e. 2 ms].
     #[arg(long, value_name = "TICKS")]
     pub interval: Option<usize>,
+    /// Position tolerance of --policy drift-rate, m [default: 0.002].
+    #[arg(long, value_name = "M")]
+    pub tol_pos: Option<f64>,
+    /// Attitude tolerance of --policy drift-rate, rad [default: 0.003].
+    #[arg(long, value_name = "RAD")]
+    pub tol_att: Option<f64>,
+    /// Decay time of the drift-rate peak estimate, s; 0 keeps no memory [default: 0.02].
+    #[arg(long, value_name = "S")]
+    pub drift_memory: Option<f64>,
+    /// V below which --policy absolute-floor skips the paper's test [default: 5e-6].
+    #[arg(long, value_name = "V")]
+    pub v_floor: Option<f64>,
 }
 
 impl From<ReferenceArg> for ReferenceKind {
@@ -126,10 +154,7 @@ impl From<ActuationArg> for ActuationKind {
 impl PolicyOpts {
     pub fn overrides(&self) -> PolicyOverrides {
         PolicyOverrides {
-            kind: self.policy.map(|p| match p {
-                PolicyArg::SelfTriggered => PolicyKind::SelfTriggered,
-                PolicyArg::Periodic => PolicyKind::Periodic,
-            }),
+            kind: self.policy.map(Into::into),
             reference: self.design.reference.map(Into::into),
             lambda: self.design.lambda,
             m_max: self.design.m_max,
@@ -138,6 +163,10 @@ impl PolicyOpts {
                 RuleArg::Literal => RuleKind::Literal,
             }),
             interval_ticks: self.interval,
+            tol_pos_m: self.tol_pos,
+            tol_att_rad: self.tol_att,
+            drift_memory_s: self.drift_memory,
+            v_floor: self.v_floor,
         }
     }
 

@@ -48,6 +48,7 @@ fn resolve(scenario: &Scenario, d: &DesignOpts, rule: Option<RuleArg>) -> Result
             RuleArg::Literal => selftrig_runtime::scenario::RuleKind::Literal,
         }),
         interval_ticks: None,
+        ..Default::default()
     };
     // A cl reference ignores the scenario's lambda; only exp uses it.
     let mut spec = PolicySpec::resolve(scenario, &o)?;

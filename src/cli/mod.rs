@@ -5,9 +5,11 @@ mod bench;
 mod common;
 mod design;
 mod node;
+mod report;
 mod run;
 mod scenario_cmd;
 mod sim;
+mod soak;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -55,6 +57,10 @@ pub enum Command {
     /// Measure the hot paths: trigger decision, whole simulated run.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Compare finished runs: one table (savings vs both baselines) and plots.
+    Report(report::ReportArgs),
+    /// Run the graph for a long time (optionally under random faults) and check its health.
+    Soak(soak::SoakArgs),
     /// One node of the graph (started by `selftrig run`).
     #[command(hide = true)]
     Node(node::NodeArgs),
@@ -64,11 +70,13 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
         Some(Command::Run(a)) => run::run(a),
         Some(Command::Node(a)) => node::run(a),
+        Some(Command::Soak(a)) => soak::run(a),
         Some(Command::Sim(a)) => sim::run(a),
         Some(Command::Design(a)) => design::run_design(a),
         Some(Command::Decide(a)) => design::run_decide(a),
         Some(Command::Scenario(c)) => scenario_cmd::run(c),
         Some(Command::Bench(c)) => bench::run(c),
+        Some(Command::Report(a)) => report::run(a),
         None => run::run(run::RunArgs::main_job()),
     }
 }

@@ -17,7 +17,8 @@ pub struct NodeArgs {
 }
 
 pub fn run(a: NodeArgs) -> Result<ExitCode, CliError> {
-    let role = Role::parse(&a.role).ok_or_else(|| CliError::Usage(format!("unknown node role `{}` (plant, sampler, controller)", a.role)))?;
+    let role = Role::parse(&a.role)
+        .ok_or_else(|| CliError::Usage(format!("unknown node role `{}` (plant, sampler, controller)", a.role)))?;
     node_main(role, &a.config).map_err(|e| CliError::Run(format!("{} node: {e}", role.name())))?;
     Ok(ExitCode::SUCCESS)
 }

@@ -6,7 +6,7 @@ use super::design::warn_if_degenerate;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
-use selftrig_runtime::launch::{launch, LaunchSpec};
+use selftrig_runtime::launch::{launch, Fault, LaunchSpec};
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::rt::{available_cpus, RtRequest};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
@@ -91,6 +91,10 @@ pub struct RunArgs {
     pub equal_rate_clock: ClockArg,
     #[command(flatten)]
     pub rt: RtArgs,
+    /// Inject a fault (repeatable): kill:controller@5s, kill:sampler@5s,
+    /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s (times since start).
+    #[arg(long, value_name = "FAULT@TIME")]
+    pub inject: Vec<Fault>,
     /// Run directory [default: runs/run-<unix time>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -133,7 +137,9 @@ pub fn rt_requests(a: &RtArgs, clock: Clock, wait: WaitMode) -> Result<BTreeMap<
     if wait == WaitMode::Busy {
         // Busy pollers need a core each: never two on one core.
         if cpus < 2 {
-            return Err(CliError::Usage("--wait busy needs at least 2 CPUs: sampler and controller would busy-poll one core".into()));
+            return Err(CliError::Usage(
+                "--wait busy needs at least 2 CPUs: sampler and controller would busy-poll one core".into(),
+            ));
         }
         if a.cpu_sampler.is_none() && cpu_sampler == cpu_controller {
             cpu_sampler = Some(0);
@@ -155,9 +161,17 @@ pub fn rt_requests(a: &RtArgs, clock: Clock, wait: WaitMode) -> Result<BTreeMap<
     // A busy poller under SCHED_FIFO would be throttled by the kernel's RT
     // limit (~50 ms stalls every second): pollers stay SCHED_OTHER.
     let poller_prio = if wait == WaitMode::Busy { None } else { fifo(prio) };
-    let req = |cpu, fifo_priority| RtRequest { cpu, fifo_priority, mlockall: !a.no_mlockall && !a.no_rt && wall, dma_latency_hold: a.dma_latency_hold };
+    let req = |cpu, fifo_priority| RtRequest {
+        cpu,
+        fifo_priority,
+        mlockall: !a.no_mlockall && !a.no_rt && wall,
+        dma_latency_hold: a.dma_latency_hold,
+    };
     Ok(BTreeMap::from([
-        (Role::Plant.name().to_string(), req(cpu_plant, fifo(prio.saturating_add(10)))),
+        (
+            Role::Plant.name().to_string(),
+            req(cpu_plant, fifo(prio.saturating_add(10))),
+        ),
         (Role::Sampler.name().to_string(), req(cpu_sampler, poller_prio)),
         (Role::Controller.name().to_string(), req(cpu_controller, poller_prio)),
     ]))
@@ -174,19 +188,35 @@ fn progress_bar(label: &str) -> ProgressBar {
     bar
 }
 
+/// How a graph run is launched, beyond scenario and policy.
+pub struct GraphOptions<'a> {
+    pub clock: Clock,
+    pub wait: WaitMode,
+    pub rt: &'a RtArgs,
+    pub faults: &'a [Fault],
+    pub quiet: bool,
+}
+
 /// Run one policy through the graph, with a progress bar.
-pub fn run_one(scenario: &Scenario, policy: PolicySpec, clock: Clock, wait: WaitMode, rt: &RtArgs, dir: PathBuf, quiet: bool) -> Result<Value, CliError> {
+pub fn run_one(scenario: &Scenario, policy: PolicySpec, o: &GraphOptions, dir: PathBuf) -> Result<Value, CliError> {
+    let (clock, wait, quiet) = (o.clock, o.wait, o.quiet);
     let exe = std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?;
     let spec = LaunchSpec {
         scenario: scenario.clone(),
         policy,
         clock,
         wait,
-        rt: rt_requests(rt, clock, wait)?,
+        rt: rt_requests(o.rt, clock, wait)?,
         out_dir: dir,
         exe,
+        faults: o.faults.to_vec(),
+        record_trajectory: true,
     };
-    let bar = if quiet { ProgressBar::hidden() } else { progress_bar(&format!("{} ({})", policy.label(), clock.name())) };
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        progress_bar(&format!("{} ({})", policy.label(), clock.name()))
+    };
     let out = launch(&spec, &mut |f| bar.set_position((f * 1000.0) as u64)).map_err(|e| {
         bar.abandon();
         CliError::Run(e.to_string())
@@ -207,32 +237,46 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     };
     rt_requests(&a.rt, clock, wait)?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);
-    let quiet = a.json;
+    let opts = GraphOptions {
+        clock,
+        wait,
+        rt: &a.rt,
+        faults: &a.inject,
+        quiet: a.json,
+    };
     let mut results: Vec<(String, Value)> = Vec::new();
     if a.policy.policy.is_some() {
-        let s = run_one(&scenario, policy, clock, wait, &a.rt, root.clone(), quiet)?;
+        let s = run_one(&scenario, policy, &opts, root.clone())?;
         results.push((policy.label(), s));
     } else {
-        let st = PolicySpec { kind: PolicyKind::SelfTriggered, ..policy };
-        let s = run_one(&scenario, st, clock, wait, &a.rt, root.join(st.label()), quiet)?;
+        let st = PolicySpec {
+            kind: PolicyKind::SelfTriggered,
+            ..policy
+        };
+        let s = run_one(&scenario, st, &opts, root.join(st.label()))?;
         let mean_ms = s["mean_interval_ms"].as_f64().unwrap_or(2.0);
         results.push((st.label(), s));
         let p1 = policy.periodic(1);
-        let s = run_one(&scenario, p1, clock, wait, &a.rt, root.join(p1.label()), quiet)?;
+        let s = run_one(&scenario, p1, &opts, root.join(p1.label()))?;
         results.push((p1.label(), s));
         let n = equal_rate_interval(mean_ms, scenario.control.dt_s);
         if n > 1 {
             let pn = policy.periodic(n);
-            let c: Clock = a.equal_rate_clock.into();
-            let s = run_one(&scenario, pn, c, wait, &a.rt, root.join(pn.label()), quiet)?;
+            let eq = GraphOptions {
+                clock: a.equal_rate_clock.into(),
+                ..opts
+            };
+            let s = run_one(&scenario, pn, &eq, root.join(pn.label()))?;
             results.push((pn.label(), s));
         }
     }
+    // The report of these runs: table to stdout and root/report.txt, plots
+    // into each run's plots/ directory.
+    super::report::after_run(&root, a.json)?;
     if a.json {
         let obj: serde_json::Map<String, Value> = results.into_iter().collect();
         println!("{}", serde_json::to_string_pretty(&Value::Object(obj)).expect("json"));
     } else {
-        print_comparison(&results);
         println!("run directory: {}", root.display());
     }
     Ok(ExitCode::SUCCESS)
@@ -244,32 +288,9 @@ pub fn equal_rate_interval(mean_interval_ms: f64, dt_s: f64) -> usize {
 }
 
 fn default_run_dir() -> PathBuf {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     PathBuf::from("runs").join(format!("run-{secs}"))
-}
-
-fn print_comparison(results: &[(String, Value)]) {
-    println!();
-    println!(
-        "{:<16} {:>5} {:>8} {:>9} {:>16} {:>12} {:>12} {:>10}",
-        "policy", "clock", "samples", "messages", "cpu smp+ctl ms", "pos rms mm", "att rms mrad", "bounded"
-    );
-    for (label, s) in results {
-        let cpu = match (s["cpu_s"]["sampler"].as_f64(), s["cpu_s"]["controller"].as_f64()) {
-            (Some(a), Some(b)) => format!("{:.1}", (a + b) * 1e3),
-            _ => "-".into(),
-        };
-        println!(
-            "{:<16} {:>5} {:>8} {:>9} {:>16} {:>12.3} {:>12.3} {:>10}",
-            label,
-            s["clock"].as_str().unwrap_or("?"),
-            s["samples"],
-            s["messages"]["total"],
-            cpu,
-            s["perturbed"]["pos_rms_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
-            s["perturbed"]["att_rms_rad"].as_f64().unwrap_or(f64::NAN) * 1e3,
-            s["bounded"]
-        );
-    }
-    println!("(tracking errors over the perturbed window [onset, end])");
 }

@@ -1,0 +1,469 @@
+//! What a run directory holds, read back for the report: summary.json, the
+//! two CSV logs, the node configuration (scenario) and the hdrhistogram
+//! interval logs, plus the Lyapunov function `V` recomputed along the logged
+//! trajectory.
+
+use super::ReportError;
+use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+use hdrhistogram::serialization::Deserializer;
+use hdrhistogram::Histogram;
+use nalgebra::{Matrix2, Vector2, Vector3, Vector4};
+use selftrig_runtime::rundir::{SAMPLES_FILE, SUMMARY_FILE, TRAJECTORY_FILE};
+use selftrig_runtime::scenario::Scenario;
+use selftrig_scheduler::LinearDesign;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// The node processes whose `<node>.hlog` a graph run writes.
+pub const NODES: [&str; 3] = ["plant", "sampler", "controller"];
+
+/// One run directory and its summary.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub dir: PathBuf,
+    pub summary: Value,
+    /// The scenario the run used: from node-config.json (graph runs) or by
+    /// the summary's scenario name (embedded scenarios); `None` otherwise.
+    pub scenario: Option<Scenario>,
+}
+
+impl Run {
+    pub fn load(dir: &Path) -> Result<Self, ReportError> {
+        let path = dir.join(SUMMARY_FILE);
+        let summary = read_json(&path)?;
+        if !summary.is_object() {
+            return Err(ReportError::Parse {
+                path,
+                detail: "not a JSON object".into(),
+            });
+        }
+        let scenario = scenario_of(dir, &summary);
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            summary,
+            scenario,
+        })
+    }
+
+    pub fn label(&self) -> String {
+        self.str("label").unwrap_or("?").to_string()
+    }
+
+    pub fn str(&self, key: &str) -> Option<&str> {
+        self.summary.get(key).and_then(Value::as_str)
+    }
+
+    /// `summary[a][b]...` as f64.
+    pub fn num(&self, path: &[&str]) -> Option<f64> {
+        let mut v = &self.summary;
+        for k in path {
+            v = v.get(k)?;
+        }
+        v.as_f64()
+    }
+
+    pub fn policy_kind(&self) -> &str {
+        self.summary["policy"]["kind"].as_str().unwrap_or("?")
+    }
+
+    pub fn is_periodic(&self) -> bool {
+        self.policy_kind() == "periodic"
+    }
+
+    pub fn interval_ticks(&self) -> Option<u64> {
+        self.summary["policy"]["interval_ticks"].as_u64()
+    }
+
+    /// The control tick in seconds: the scenario's, else duration / ticks.
+    pub fn dt_s(&self) -> f64 {
+        if let Some(s) = &self.scenario {
+            return s.control.dt_s;
+        }
+        match (self.num(&["duration_s"]), self.num(&["all", "ticks"])) {
+            (Some(d), Some(n)) if n > 0.0 => d / n,
+            _ => 0.002,
+        }
+    }
+
+    /// Start of the perturbed window (the scenario's onset), if known.
+    pub fn onset_s(&self) -> Option<f64> {
+        self.scenario.as_ref().map(|s| s.perturbation.onset_s)
+    }
+
+    pub fn settle_s(&self) -> Option<f64> {
+        self.scenario.as_ref().map(|s| s.settle_s)
+    }
+
+    /// The node interval logs present in the run directory.
+    pub fn hlogs(&self) -> Vec<PathBuf> {
+        NODES
+            .iter()
+            .map(|n| self.dir.join(format!("{n}.hlog")))
+            .filter(|p| p.is_file())
+            .collect()
+    }
+
+    /// A one-line description of the policy, e.g. `cl M_max 10 first`.
+    pub fn policy_text(&self) -> String {
+        let p = &self.summary["policy"];
+        match self.policy_kind() {
+            "periodic" => format!("periodic {} tick", p["interval_ticks"]),
+            "self-triggered" => {
+                let reference = p["reference"].as_str().unwrap_or("?");
+                let r = if reference == "exp" {
+                    format!("exp:{}", p["lambda"])
+                } else {
+                    reference.to_string()
+                };
+                format!("{r} M{} {}", p["m_max"], p["rule"].as_str().unwrap_or(""))
+            }
+            other => format!("{other} M{}", p["m_max"]),
+        }
+    }
+}
+
+fn read_json(path: &Path) -> Result<Value, ReportError> {
+    let text = std::fs::read_to_string(path).map_err(ReportError::io(format!("reading {}", path.display())))?;
+    serde_json::from_str(&text).map_err(|e| ReportError::Parse {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })
+}
+
+fn scenario_of(dir: &Path, summary: &Value) -> Option<Scenario> {
+    let cfg = dir.join("node-config.json");
+    if let Ok(v) = read_json(&cfg) {
+        if let Some(text) = v["scenario_toml"].as_str() {
+            if let Ok(s) = Scenario::parse(text, &cfg.display().to_string()) {
+                return Some(s);
+            }
+        }
+    }
+    // An in-process run (`selftrig sim --out`) only names its scenario; an
+    // embedded one can be loaded back. Its duration then comes from the run.
+    let name = summary["scenario"].as_str()?;
+    let mut s = Scenario::load(name).ok()?;
+    if let Some(d) = summary["duration_s"].as_f64() {
+        if (d - s.duration_s).abs() > 1e-9 {
+            s.duration_s = d;
+            s.settle_s = s.settle_s.min(0.5 * d);
+            s.perturbation.onset_s = s.perturbation.onset_s.min(d);
+        }
+    }
+    Some(s)
+}
+
+/// trajectory.csv as columns.
+#[derive(Debug, Clone, Default)]
+pub struct Trajectory {
+    pub t: Vec<f64>,
+    pub q: Vec<[f64; 4]>,
+    pub w: Vec<[f64; 3]>,
+    pub p: Vec<[f64; 3]>,
+    pub v: Vec<[f64; 3]>,
+    pub pd: Vec<[f64; 3]>,
+    pub qd: Vec<[f64; 4]>,
+    pub pos_err: Vec<f64>,
+    pub att_err: Vec<f64>,
+    pub sampled: Vec<bool>,
+}
+
+impl Trajectory {
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    /// Reference velocity: central differences of `pd` (one-sided at the ends).
+    pub fn ref_velocity(&self) -> Vec<[f64; 3]> {
+        finite_difference(&self.t, &self.pd)
+    }
+}
+
+fn finite_difference<const N: usize>(t: &[f64], x: &[[f64; N]]) -> Vec<[f64; N]> {
+    let n = t.len();
+    (0..n)
+        .map(|i| {
+            if n < 2 {
+                return [0.0; N];
+            }
+            if n >= 3 && (i == 0 || i == n - 1) {
+                // Second-order one-sided difference at the ends.
+                // h is negative at the far end, which flips the stencil.
+                let (a, b, c) = if i == 0 { (0, 1, 2) } else { (n - 1, n - 2, n - 3) };
+                let h = 0.5 * (t[c] - t[a]);
+                return std::array::from_fn(|j| {
+                    if h != 0.0 {
+                        (-3.0 * x[a][j] + 4.0 * x[b][j] - x[c][j]) / (2.0 * h)
+                    } else {
+                        0.0
+                    }
+                });
+            }
+            let (a, b) = if i == 0 {
+                (0, 1)
+            } else if i == n - 1 {
+                (n - 2, n - 1)
+            } else {
+                (i - 1, i + 1)
+            };
+            let dt = t[b] - t[a];
+            std::array::from_fn(|c| if dt > 0.0 { (x[b][c] - x[a][c]) / dt } else { 0.0 })
+        })
+        .collect()
+}
+
+/// One row of samples.csv.
+#[derive(Debug, Clone, Copy)]
+pub struct SampleRow {
+    pub tick: u64,
+    pub t: f64,
+    pub m: u32,
+    pub v: f64,
+}
+
+/// Split a CSV file into its header's column index and its data rows.
+fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>), ReportError> {
+    let text = std::fs::read_to_string(path).map_err(ReportError::io(format!("reading {}", path.display())))?;
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or("")
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .collect();
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let row: Result<Vec<f64>, _> = line.split(',').map(|s| s.trim().parse::<f64>()).collect();
+        let row = row.map_err(|e| ReportError::Parse {
+            path: path.to_path_buf(),
+            detail: format!("line {}: {e}", i + 2),
+        })?;
+        if row.len() != header.len() {
+            return Err(ReportError::Parse {
+                path: path.to_path_buf(),
+                detail: format!("line {}: {} fields, header has {}", i + 2, row.len(), header.len()),
+            });
+        }
+        rows.push(row);
+    }
+    Ok((header, rows))
+}
+
+fn column(path: &Path, header: &[String], name: &str) -> Result<usize, ReportError> {
+    header.iter().position(|h| h == name).ok_or_else(|| ReportError::Parse {
+        path: path.to_path_buf(),
+        detail: format!("no column {name}"),
+    })
+}
+
+pub fn read_trajectory(dir: &Path) -> Result<Trajectory, ReportError> {
+    let path = dir.join(TRAJECTORY_FILE);
+    let (h, rows) = read_csv(&path)?;
+    let col = |n: &str| column(&path, &h, n);
+    let cols = |names: &[&str]| names.iter().map(|n| col(n)).collect::<Result<Vec<_>, _>>();
+    let (t, q, w, p, v) = (
+        col("t")?,
+        cols(&["q0", "q1", "q2", "q3"])?,
+        cols(&["wx", "wy", "wz"])?,
+        cols(&["px", "py", "pz"])?,
+        cols(&["vx", "vy", "vz"])?,
+    );
+    let (pd, qd) = (cols(&["pd_x", "pd_y", "pd_z"])?, cols(&["qd0", "qd1", "qd2", "qd3"])?);
+    let (pe, ae, s) = (col("pos_err_m")?, col("att_err_rad")?, col("sampled")?);
+    let mut out = Trajectory::default();
+    for r in &rows {
+        out.t.push(r[t]);
+        out.q.push(std::array::from_fn(|i| r[q[i]]));
+        out.w.push(std::array::from_fn(|i| r[w[i]]));
+        out.p.push(std::array::from_fn(|i| r[p[i]]));
+        out.v.push(std::array::from_fn(|i| r[v[i]]));
+        out.pd.push(std::array::from_fn(|i| r[pd[i]]));
+        out.qd.push(std::array::from_fn(|i| r[qd[i]]));
+        out.pos_err.push(r[pe]);
+        out.att_err.push(r[ae]);
+        out.sampled.push(r[s] != 0.0);
+    }
+    Ok(out)
+}
+
+pub fn read_samples(dir: &Path) -> Result<Vec<SampleRow>, ReportError> {
+    let path = dir.join(SAMPLES_FILE);
+    let (h, rows) = read_csv(&path)?;
+    let (tick, t, m, v) = (
+        column(&path, &h, "tick")?,
+        column(&path, &h, "t")?,
+        column(&path, &h, "m")?,
+        column(&path, &h, "V")?,
+    );
+    Ok(rows
+        .iter()
+        .map(|r| SampleRow {
+            tick: r[tick] as u64,
+            t: r[t],
+            m: r[m] as u32,
+            v: r[v],
+        })
+        .collect())
+}
+
+/// One tagged histogram of an interval log.
+#[derive(Debug, Clone)]
+pub struct TaggedHist {
+    pub tag: String,
+    pub hist: Histogram<u64>,
+}
+
+/// Parse an HdrHistogram interval log (base64 of V2 / V2-deflate payloads).
+pub fn read_hlog(path: &Path) -> Result<Vec<TaggedHist>, ReportError> {
+    let bytes = std::fs::read(path).map_err(ReportError::io(format!("reading {}", path.display())))?;
+    let bad = |detail: String| ReportError::Parse {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut out = Vec::new();
+    let mut de = Deserializer::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        match entry.map_err(|e| bad(format!("{e:?}")))? {
+            LogEntry::Interval(h) => {
+                let raw = base64_decode(h.encoded_histogram()).ok_or_else(|| bad("bad base64 payload".into()))?;
+                let hist: Histogram<u64> = de.deserialize(&mut raw.as_slice()).map_err(|e| bad(format!("{e:?}")))?;
+                let tag = h.tag().map(|t| t.as_str().to_string()).unwrap_or_default();
+                out.push(TaggedHist { tag, hist });
+            }
+            LogEntry::StartTime(_) | LogEntry::BaseTime(_) => {}
+        }
+    }
+    Ok(out)
+}
+
+/// Standard-alphabet base64 (with or without padding).
+pub fn base64_decode(s: &str) -> Option<Vec<u8>> {
+    fn val(c: u8) -> Option<u32> {
+        Some(match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => return None,
+        } as u32)
+    }
+    let s = s.trim().trim_end_matches('=').as_bytes();
+    let mut out = Vec::with_capacity(s.len() * 3 / 4);
+    for chunk in s.chunks(4) {
+        let mut acc = 0u32;
+        for (i, &c) in chunk.iter().enumerate() {
+            acc |= val(c)? << (18 - 6 * i);
+        }
+        let n = match chunk.len() {
+            4 => 3,
+            3 => 2,
+            2 => 1,
+            _ => return None,
+        };
+        out.extend_from_slice(&acc.to_be_bytes()[1..1 + n]);
+    }
+    Some(out)
+}
+
+/// The self-trigger's view of a run, recomputed from the logged trajectory:
+/// the tracking error `xi` and `V = sum_c xi_c^T P2 xi_c` at every tick.
+#[derive(Debug, Clone)]
+pub struct Lyapunov {
+    pub design: LinearDesign,
+    /// `xi` per tick, channel-major `[e1, e1_dot, ..., e6, e6_dot]`.
+    pub xi: Vec<[f64; 12]>,
+    pub v: Vec<f64>,
+    /// Reference velocity per tick (analytic when the scenario is known).
+    pub vd: Vec<[f64; 3]>,
+    /// Whether the reference derivative is analytic (scenario known) or
+    /// finite-differenced from the logged reference.
+    pub analytic_reference: bool,
+}
+
+impl Lyapunov {
+    pub fn from_run(run: &Run, traj: &Trajectory) -> Self {
+        let (k, dt) = run
+            .scenario
+            .as_ref()
+            .map(|s| (s.control.gains, s.control.dt_s))
+            .unwrap_or((selftrig_scheduler::DEFAULT_K, run.dt_s()));
+        let design = LinearDesign::new(k, dt).unwrap_or_default();
+        let reference = run.scenario.as_ref().map(|s| s.trajectory());
+        let fd_p = traj.ref_velocity();
+        let fd_q = finite_difference(&traj.t, &traj.qd);
+        let mut xi = Vec::with_capacity(traj.len());
+        let mut v = Vec::with_capacity(traj.len());
+        let mut vd = Vec::with_capacity(traj.len());
+        for i in 0..traj.len() {
+            let (yd, yd_dot): ([f64; 6], [f64; 6]) = match &reference {
+                Some(r) => {
+                    let pt = r.eval(traj.t[i]);
+                    (std::array::from_fn(|c| pt.y[c]), std::array::from_fn(|c| pt.y_dot[c]))
+                }
+                None => {
+                    let (qd, pd) = (traj.qd[i], traj.pd[i]);
+                    let (dq, dp) = (fd_q[i], fd_p[i]);
+                    (
+                        [qd[1], qd[2], qd[3], pd[0], pd[1], pd[2]],
+                        [dq[1], dq[2], dq[3], dp[0], dp[1], dp[2]],
+                    )
+                }
+            };
+            let mut q = Vector4::from(traj.q[i]);
+            // q and -q are the same attitude: take the one nearer the reference.
+            if q.dot(&Vector4::from(traj.qd[i])) < 0.0 {
+                q = -q;
+            }
+            let qdot = selftrig_plant::quaternion::kinematics(&q, &Vector3::from(traj.w[i]));
+            let y = [q[1], q[2], q[3], traj.p[i][0], traj.p[i][1], traj.p[i][2]];
+            let vel = traj.v[i];
+            let y_dot = [qdot[1], qdot[2], qdot[3], vel[0], vel[1], vel[2]];
+            let x: [f64; 12] = std::array::from_fn(|j| {
+                if j % 2 == 0 {
+                    y[j / 2] - yd[j / 2]
+                } else {
+                    y_dot[j / 2] - yd_dot[j / 2]
+                }
+            });
+            v.push(v_of(&design.p2(), &x));
+            xi.push(x);
+            vd.push([yd_dot[3], yd_dot[4], yd_dot[5]]);
+        }
+        Self {
+            design,
+            xi,
+            v,
+            vd,
+            analytic_reference: reference.is_some(),
+        }
+    }
+}
+
+/// `sum_c xi_c^T M xi_c` over the six channels.
+pub fn v_of(m: &Matrix2<f64>, xi: &[f64; 12]) -> f64 {
+    (0..6)
+        .map(|c| {
+            let x = Vector2::new(xi[2 * c], xi[2 * c + 1]);
+            x.dot(&(m * x))
+        })
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_round_trips_known_strings() {
+        assert_eq!(base64_decode("TWFu").unwrap(), b"Man");
+        assert_eq!(base64_decode("TWE=").unwrap(), b"Ma");
+        assert_eq!(base64_decode("TQ==").unwrap(), b"M");
+        assert_eq!(base64_decode("").unwrap(), b"");
+        assert!(base64_decode("T").is_none());
+        assert!(base64_decode("T!==").is_none());
+    }
+}

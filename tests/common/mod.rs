@@ -1,0 +1,68 @@
+//! Helpers shared by the integration tests that launch the real graph.
+#![allow(dead_code)]
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+pub const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
+
+pub fn selftrig(args: &[&str]) -> Output {
+    Command::new(EXE).args(args).output().expect("run selftrig")
+}
+
+pub fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "selftrig failed ({}):\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+pub fn read_json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+        .expect("valid json")
+}
+
+pub fn pid_alive(pid: u32) -> bool {
+    // A reaped child has no /proc entry; a zombie would still be ours to reap.
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => stat.split_whitespace().nth(2).is_none_or(|s| s != "Z"),
+        Err(_) => false,
+    }
+}
+
+/// No node process the launcher ever started (restarted ones included) is
+/// alive, and no iceoryx2 service or node of the run remains.
+pub fn assert_no_leftovers(dir: &Path) {
+    let pids = read_json(&dir.join("pids.json"));
+    let all: Vec<u64> = pids["all"]
+        .as_array()
+        .expect("all pids")
+        .iter()
+        .map(|p| p.as_u64().unwrap())
+        .collect();
+    assert!(all.len() >= 3, "{pids}");
+    for pid in all {
+        assert!(!pid_alive(pid as u32), "node process {pid} outlived the launcher");
+    }
+    let run_id = pids["run_id"].as_str().expect("run_id");
+    let left = selftrig_runtime::ipc::run_resources(run_id);
+    assert!(
+        left.is_empty(),
+        "iceoryx2 resources of run {run_id} left behind: {left:?}"
+    );
+}
+
+/// `selftrig run --out DIR EXTRA...`, which must succeed and leave nothing behind.
+pub fn run_graph(dir: &Path, extra: &[&str]) -> Value {
+    let d = dir.to_str().unwrap();
+    let mut args = vec!["run", "--out", d];
+    args.extend_from_slice(extra);
+    let out = selftrig(&args);
+    ok(&out);
+    assert_no_leftovers(dir);
+    read_json(&dir.join("summary.json"))
+}
