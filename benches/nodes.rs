@@ -80,12 +80,16 @@ fn controller(c: &mut Criterion) {
     let sc = scenario();
     let spec = policy_spec_st(&sc);
     let (pn, mut sn, mut cn) = nodes_at(&sc, &spec, WARM_TICKS);
-    let sample = sn.read(&pn.registers(), 0, 0);
+    let mut sample = sn.read(&pn.registers(), 0, 0);
     let (mut cmd, mut sched) = (Command::default(), Schedule::default());
     let mut g = c.benchmark_group("node");
     g.measurement_time(Duration::from_secs(3));
     g.bench_function("controller-on-sample/self-triggered-m10", |b| {
-        b.iter(|| cn.on_sample(black_box(&sample), &mut cmd, &mut sched).unwrap())
+        b.iter(|| {
+            // A fresh sequence number each time: the node refuses duplicates.
+            sample.seq += 1;
+            cn.on_sample(black_box(&sample), 0, None, &mut cmd, &mut sched).unwrap()
+        })
     });
     g.bench_function("sampler-read", |b| b.iter(|| sn.read(black_box(&pn.registers()), 0, 0)));
     g.bench_function("plant-registers", |b| b.iter(|| black_box(&pn).registers()));
@@ -106,7 +110,7 @@ fn nodes_at(sc: &Scenario, spec: &PolicySpec, tick: u64) -> (PlantNode, SamplerN
     while plant.tick() < tick {
         if sampler.due(plant.tick()) {
             let s = sampler.read(&plant.registers(), 0, 0);
-            ctrl.on_sample(&s, &mut cmd, &mut sched).unwrap();
+            ctrl.on_sample(&s, 0, None, &mut cmd, &mut sched).unwrap();
             plant.apply_command(&cmd);
             sampler.apply_schedule(&sched);
         }

@@ -240,7 +240,7 @@ fn nodes_loop(sc: &Scenario, spec: &PolicySpec) {
         if sampler.due(plant.tick()) {
             let regs = plant.registers();
             let s = sampler.read(&regs, 0, 0);
-            ctrl.on_sample(&s, &mut cmd, &mut sched).unwrap();
+            ctrl.on_sample(&s, 0, None, &mut cmd, &mut sched).unwrap();
             plant.apply_command(&cmd);
             sampler.apply_schedule(&sched);
         }
@@ -258,7 +258,7 @@ fn nodes_loop(sc: &Scenario, spec: &PolicySpec) {
     let mut c2 = Command::default();
     let mut s2 = Schedule::default();
     assert_no_alloc(&format!("{label}: ControllerNode::on_sample"), || {
-        ctrl.on_sample(&s, &mut c2, &mut s2).unwrap();
+        ctrl.on_sample(&s, 0, None, &mut c2, &mut s2).unwrap();
     });
     // ... then the whole run to its end.
     assert_no_alloc(&label, || {

@@ -442,8 +442,79 @@ fn error_of(x: &State, r: &ReferencePoint) -> [f64; 12] {
 
 /// LU with partial pivoting on the stack; `None` when a pivot is exactly zero.
 /// Callers guard |q0| first, so this only catches what that guard cannot.
+///
+/// This is nalgebra's `b.lu().solve(rhs)` (0.35: `LU::new`, `gauss_step`,
+/// `gauss_step_swap`, `solve_mut`) written out for a fixed 6x6 with the same
+/// operations in the same order, so the result is the same bit for bit (the
+/// test `solve_is_nalgebras_lu_bit_for_bit` holds it to that) at a fraction
+/// of the cost of the generic views.
 fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
-    b.lu().solve(rhs)
+    const N: usize = 6;
+    // Column-major, as nalgebra stores it: a[c][r].
+    let mut a: [[f64; N]; N] = (*b).into();
+    let mut swaps = [(0usize, 0usize); N];
+    let mut n_swaps = 0;
+    for i in 0..N {
+        // icamax: the first largest |a| in column i from row i.
+        let mut piv = i;
+        let mut max = a[i][i].abs();
+        for r in i + 1..N {
+            let v = a[i][r].abs();
+            if v > max {
+                max = v;
+                piv = r;
+            }
+        }
+        let diag = a[i][piv];
+        if diag == 0.0 {
+            continue;
+        }
+        if piv != i {
+            swaps[n_swaps] = (i, piv);
+            n_swaps += 1;
+            for col in a.iter_mut().take(i) {
+                col.swap(i, piv);
+            }
+            a[i].swap(i, piv);
+        }
+        let inv_diag = 1.0 / diag;
+        for r in i + 1..N {
+            a[i][r] *= inv_diag;
+        }
+        let coeffs = a[i];
+        for col in a.iter_mut().skip(i + 1) {
+            if piv != i {
+                col.swap(i, piv);
+            }
+            let p = -col[i];
+            for r in i + 1..N {
+                col[r] = p * coeffs[r] + col[r];
+            }
+        }
+    }
+    let mut x: [f64; N] = (*rhs).into();
+    for &(i, j) in &swaps[..n_swaps] {
+        x.swap(i, j);
+    }
+    // Unit lower triangle (nalgebra divides by the unit diagonal: exact).
+    for i in 0..N - 1 {
+        let coeff = -(x[i] / 1.0);
+        for r in i + 1..N {
+            x[r] = coeff * a[i][r] + x[r];
+        }
+    }
+    for i in (0..N).rev() {
+        let d = a[i][i];
+        if d == 0.0 {
+            return None;
+        }
+        let coeff = x[i] / d;
+        x[i] = coeff;
+        for r in 0..i {
+            x[r] = -coeff * a[i][r] + x[r];
+        }
+    }
+    Some(Output6::from(x))
 }
 
 #[cfg(test)]
@@ -572,6 +643,45 @@ mod tests {
             prop_assert!((output_accel(&flipped, &ob[0], &truth).fixed_rows::<3>(3)
                 - output_accel(&x, &oa[0], &truth).fixed_rows::<3>(3)).amax() < 1e-9);
         }
+    }
+
+    /// The written-out LU is nalgebra's, bit for bit: random matrices,
+    /// matrices shaped like B(x), ties, exact zeros, singular and NaN input.
+    #[test]
+    fn solve_is_nalgebras_lu_bit_for_bit() {
+        let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut u = move || {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            (s.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        };
+        let body = BodyParams::paper_nominal();
+        let inv = body.inertia.try_inverse().unwrap();
+        let bits = |v: &Option<Output6>| v.map(|v| v.map(f64::to_bits));
+        for case in 0..20_000 {
+            let mut b = Matrix6::from_fn(|_, _| u());
+            if case % 4 == 1 {
+                let n = Vector3::new(u(), u(), u()).normalize();
+                let x = State {
+                    q: selftrig_plant::quaternion::from_axis_angle(&n, 3.0 * u()),
+                    omega: Vector3::new(u(), u(), u()),
+                    p: Vector3::zeros(),
+                    v: Vector3::new(u(), u(), u()),
+                };
+                b = output_affine(&x, &body, &inv).1;
+            } else if case % 4 == 2 {
+                // Small integers: ties in the pivot search, exact zeros.
+                b = Matrix6::from_fn(|_, _| (3.0 * u()).round());
+            } else if case % 97 == 3 {
+                b[(2, 4)] = f64::NAN;
+            }
+            let rhs = Output6::from_fn(|_, _| if case % 5 == 0 { (2.0 * u()).round() } else { u() });
+            let want = b.lu().solve(&rhs);
+            let got = solve(&b, &rhs);
+            assert_eq!(bits(&got), bits(&want), "case {case}: {b} {rhs}");
+        }
+        assert!(solve(&Matrix6::zeros(), &Output6::repeat(1.0)).is_none());
     }
 
     #[test]

@@ -10,6 +10,7 @@ mod run;
 mod scenario_cmd;
 mod sim;
 mod soak;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -49,6 +50,9 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Print the self-trigger's linear design: P2, lambda_o, poles, tau_min*.
     Design(design::DesignArgs),
+    /// Sweep every policy setting and the periodic curve (sim clock, all cores):
+    /// CSV, Pareto plots, and each policy's standing at equal sampling rate.
+    Sweep(sweep::SweepArgs),
     /// Decide m_k for error vectors read as JSON from stdin.
     Decide(design::DecideArgs),
     /// List, show or check scenarios.
@@ -72,6 +76,7 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Some(Command::Node(a)) => node::run(a),
         Some(Command::Soak(a)) => soak::run(a),
         Some(Command::Sim(a)) => sim::run(a),
+        Some(Command::Sweep(a)) => sweep::run(a),
         Some(Command::Design(a)) => design::run_design(a),
         Some(Command::Decide(a)) => design::run_decide(a),
         Some(Command::Scenario(c)) => scenario_cmd::run(c),

@@ -159,7 +159,7 @@ fn fmt_num(v: &f64) -> String {
             s
         }
     };
-    if (1e-4..1e5).contains(&a) {
+    if (1e-3..1e5).contains(&a) {
         let decimals = (4 - a.log10().floor() as i32).clamp(0, 9) as usize;
         trim(format!("{v:.decimals$}"))
     } else {
@@ -596,9 +596,13 @@ impl Triggers<'_, '_> {
         let mut all = vec![Line::solid("V_a: V(xi) at every tick", va, C_Z)];
         let mut holds = Vec::new();
         if triggered {
+            let inside = |p: &(f64, f64)| p.0 <= win.end + 1e-9;
             for s in &in_win {
-                if let Some(h) = self.hold_curves(s) {
-                    holds.push(h);
+                if let Some((vb, vp)) = self.hold_curves(s) {
+                    holds.push((
+                        vb.into_iter().filter(inside).collect::<Vec<_>>(),
+                        vp.into_iter().filter(inside).collect::<Vec<_>>(),
+                    ));
                 }
             }
             all.push(Line::solid(
@@ -933,7 +937,7 @@ impl Figure for Intervals<'_, '_> {
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(70)
-            .build_cartesian_2d((1u32..m_max).into_segmented(), 0f64..top * 1.15)?;
+            .build_cartesian_2d((1u32..m_max.max(2)).into_segmented(), 0f64..top * 1.15)?;
         chart
             .configure_mesh()
             .disable_x_mesh()

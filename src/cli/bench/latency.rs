@@ -268,7 +268,12 @@ impl Bench<'_> {
             c.label()
         ));
         raw.add(&self.raw_part(c, rt, b2b_half, 0)?);
-        paced.add(&self.raw_part(c, rt, paced_first, self.period_ns)?);
+        let pp: u64 = std::env::var("PP_PERIOD_US")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .map(|v: u64| v * 1000)
+            .unwrap_or(self.period_ns);
+        paced.add(&self.raw_part(c, rt, paced_first, pp)?);
         self.note(&format!("{}: graph, {n} samples", c.label()));
         let summary = self.graph(c, rt)?;
         self.note(&format!(
@@ -276,7 +281,7 @@ impl Bench<'_> {
             c.label(),
             n - paced_first
         ));
-        paced.add(&self.raw_part(c, rt, n - paced_first, self.period_ns)?);
+        paced.add(&self.raw_part(c, rt, n - paced_first, pp)?);
         raw.add(&self.raw_part(c, rt, b2b_half, 0)?);
 
         let raw_fwd = pingpong::percentiles(&raw.forward);

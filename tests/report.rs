@@ -1,0 +1,272 @@
+//! `selftrig report` and the histogram logs it reads: the .hlog files are
+//! HdrHistogram interval logs that parse back with the hdrhistogram crate and
+//! hold exactly the histograms summary.json summarises; the report prints one
+//! comparison table and writes every plot as PNG and SVG.
+
+use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+use hdrhistogram::serialization::Deserializer;
+use hdrhistogram::Histogram;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Output};
+
+const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
+const PLOTS: [&str; 5] = ["tracking", "attitude", "triggers", "intervals", "latency"];
+
+fn selftrig(args: &[&str]) -> Output {
+    Command::new(EXE).args(args).output().expect("run selftrig")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "selftrig failed ({}):\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+fn read_json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+        .expect("json")
+}
+
+fn base64(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    } as u32;
+    let mut out = Vec::new();
+    for chunk in s.trim().trim_end_matches('=').as_bytes().chunks(4) {
+        let acc = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |a, (i, &c)| a | val(c) << (18 - 6 * i));
+        out.extend_from_slice(&acc.to_be_bytes()[1..chunk.len()]);
+    }
+    out
+}
+
+/// Every tagged histogram of one interval log.
+fn parse_hlog(path: &Path) -> BTreeMap<String, Histogram<u64>> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = String::from_utf8_lossy(&bytes);
+    assert!(
+        text.starts_with("#[Histogram log format version"),
+        "{} does not open with the HdrHistogram log header: {:?}",
+        path.display(),
+        text.lines().next()
+    );
+    let mut de = Deserializer::new();
+    let mut out = BTreeMap::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        if let LogEntry::Interval(h) = entry.unwrap_or_else(|e| panic!("{}: {e:?}", path.display())) {
+            let tag = h.tag().expect("every interval is tagged").as_str().to_string();
+            let raw = base64(h.encoded_histogram());
+            let hist: Histogram<u64> = de
+                .deserialize(&mut raw.as_slice())
+                .unwrap_or_else(|e| panic!("{tag}: {e:?}"));
+            out.insert(tag, hist);
+        }
+    }
+    out
+}
+
+/// The hlogs of a run hold the histograms its summary reports, value for value.
+fn check_hlogs_match_summary(dir: &Path) {
+    let s = read_json(&dir.join("summary.json"));
+    let mut hists = BTreeMap::new();
+    for node in ["plant", "sampler", "controller"] {
+        hists.extend(parse_hlog(&dir.join(format!("{node}.hlog"))));
+    }
+    let lat = s["latency_ns"].as_object().expect("latency_ns");
+    assert_eq!(
+        hists.keys().collect::<Vec<_>>(),
+        lat.keys().collect::<Vec<_>>(),
+        "{}: hlog tags vs summary keys",
+        dir.display()
+    );
+    for (tag, h) in &hists {
+        let p = &lat[tag];
+        assert_eq!(h.len(), p["count"].as_u64().unwrap(), "{tag}: count");
+        if h.len() > 0 {
+            assert_eq!(h.value_at_quantile(0.5), p["p50"].as_u64().unwrap(), "{tag}: p50");
+            assert_eq!(h.value_at_quantile(0.99), p["p99"].as_u64().unwrap(), "{tag}: p99");
+            assert_eq!(h.max(), p["max"].as_u64().unwrap(), "{tag}: max");
+        }
+    }
+}
+
+fn check_plots(dir: &Path, with_latency: bool) {
+    for name in PLOTS {
+        if name == "latency" && !with_latency {
+            assert!(
+                !dir.join("latency.png").exists(),
+                "latency plot without histograms in {}",
+                dir.display()
+            );
+            continue;
+        }
+        let png = std::fs::read(dir.join(format!("{name}.png")))
+            .unwrap_or_else(|e| panic!("{}/{name}.png: {e}", dir.display()));
+        assert!(
+            png.len() > 1000 && png.starts_with(b"\x89PNG"),
+            "{}/{name}.png is not a PNG",
+            dir.display()
+        );
+        let svg = std::fs::read_to_string(dir.join(format!("{name}.svg")))
+            .unwrap_or_else(|e| panic!("{}/{name}.svg: {e}", dir.display()));
+        assert!(
+            svg.len() > 1000 && svg.contains("<svg"),
+            "{}/{name}.svg is not an SVG",
+            dir.display()
+        );
+    }
+}
+
+#[test]
+fn hlogs_parse_back_with_the_summary_counts() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let wall = tmp.path().join("wall");
+    ok(&selftrig(&[
+        "run",
+        "--clock",
+        "wall",
+        "--policy",
+        "self-triggered",
+        "--duration",
+        "1",
+        "--out",
+        wall.to_str().unwrap(),
+    ]));
+    check_hlogs_match_summary(&wall);
+    let sim = tmp.path().join("sim");
+    ok(&selftrig(&[
+        "run",
+        "--clock",
+        "sim",
+        "--policy",
+        "periodic",
+        "--duration",
+        "1",
+        "--out",
+        sim.to_str().unwrap(),
+    ]));
+    check_hlogs_match_summary(&sim);
+}
+
+#[test]
+fn run_writes_report_and_report_compares_against_both_baselines() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let root = tmp.path().join("main");
+    // The main job's three runs, in sim clock to keep the test short.
+    let stdout = ok(&selftrig(&[
+        "run",
+        "--clock",
+        "sim",
+        "--duration",
+        "2",
+        "--out",
+        root.to_str().unwrap(),
+    ]));
+    let report_txt = std::fs::read_to_string(root.join("report.txt")).expect("selftrig run writes report.txt");
+    assert!(
+        stdout.contains(report_txt.lines().next().unwrap()),
+        "the run prints its report"
+    );
+    let labels: Vec<String> = std::fs::read_dir(&root)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("summary.json").is_file())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    assert!(
+        labels.contains(&"self-triggered".to_string()) && labels.contains(&"periodic-1".to_string()),
+        "{labels:?}"
+    );
+    for l in &labels {
+        check_plots(&root.join(l).join("plots"), true);
+    }
+
+    // `selftrig report` on the parent directory: one table, both baselines.
+    let text = ok(&selftrig(&["report", root.to_str().unwrap()]));
+    for want in [
+        "samples",
+        "messages total",
+        "CPU ms sampler+controller",
+        "hop sampler -> controller",
+        "perturbed",
+        "savings vs periodic every tick",
+        "savings vs periodic at the same average rate",
+        "verdict",
+    ] {
+        assert!(text.contains(want), "report lacks {want:?}:\n{text}");
+    }
+    for l in &labels {
+        assert!(
+            text.lines().next().unwrap().contains(l.as_str()),
+            "no column for {l}:\n{text}"
+        );
+    }
+
+    // JSON: the self-triggered run has a comparison against each baseline.
+    let json: Value = serde_json::from_str(&ok(&selftrig(&[
+        "report",
+        "--json",
+        "--no-plots",
+        root.to_str().unwrap(),
+    ])))
+    .expect("json");
+    let comps = json["comparisons"].as_array().expect("comparisons");
+    let kinds: Vec<&str> = comps.iter().map(|c| c["baseline_kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["periodic_every_tick", "periodic_equal_rate"], "{json}");
+    let every_tick = &comps[0];
+    assert_eq!(every_tick["baseline"], "periodic-1");
+    assert!(
+        every_tick["saved_pct"]["samples"].as_f64().unwrap() > 0.0,
+        "{every_tick}"
+    );
+    assert!(every_tick["verdict"].is_string());
+
+    // One run directory, plots elsewhere.
+    let plots = tmp.path().join("plots");
+    ok(&selftrig(&[
+        "report",
+        root.join("self-triggered").to_str().unwrap(),
+        "--out",
+        plots.to_str().unwrap(),
+    ]));
+    check_plots(&plots, true);
+}
+
+#[test]
+fn report_of_an_in_process_run_shows_dashes_and_skips_latency() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path().join("inproc");
+    ok(&selftrig(&["sim", "--duration", "2", "--out", dir.to_str().unwrap()]));
+    let text = ok(&selftrig(&["report", dir.to_str().unwrap()]));
+    let cpu = text
+        .lines()
+        .find(|l| l.starts_with("CPU ms sampler+controller"))
+        .expect("cpu row");
+    assert!(cpu.trim_end().ends_with('-'), "{cpu}");
+    assert!(
+        text.contains("no periodic every tick (2 ms) baseline"),
+        "missing baseline not reported:\n{text}"
+    );
+    check_plots(&dir.join("plots"), false);
+}
+
+#[test]
+fn report_of_a_directory_without_runs_is_a_usage_error() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = selftrig(&["report", tmp.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+}

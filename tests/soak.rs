@@ -1,0 +1,57 @@
+//! `selftrig soak` with real processes in real time: a 60 s soak under random
+//! faults passes its health checks, and a violated check fails by name.
+
+mod common;
+
+use common::*;
+
+#[test]
+fn sixty_second_soak_with_random_faults_passes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().to_str().unwrap();
+    let out = selftrig(&[
+        "soak",
+        "--duration",
+        "60",
+        "--faults",
+        "random",
+        "--seed",
+        "3",
+        "--out",
+        d,
+    ]);
+    ok(&out);
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(report.contains("result: PASS"), "{report}");
+    let csv = std::fs::read_to_string(tmp.path().join("soak.csv")).unwrap();
+    assert!(csv.lines().count() >= 10, "one row per 5 s check:\n{csv}");
+    assert_no_leftovers(tmp.path());
+}
+
+#[test]
+fn soak_fails_naming_the_violated_check() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().to_str().unwrap();
+    let out = selftrig(&[
+        "soak",
+        "--duration",
+        "6",
+        "--check-every",
+        "1",
+        "--max-pos-err",
+        "0.000001",
+        "--out",
+        d,
+    ]);
+    assert!(!out.status.success());
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        report.contains("result: FAIL") && report.contains("check `tracking` failed"),
+        "{report}"
+    );
+    assert!(
+        !tmp.path().join("summary.json").exists(),
+        "a failed soak must not look complete"
+    );
+    assert_no_leftovers(tmp.path());
+}
