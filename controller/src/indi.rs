@@ -31,7 +31,7 @@
 
 use crate::reference::{ReferencePoint, Trajectory, TrajectoryError};
 use nalgebra::{Matrix3, Matrix6, Vector4};
-use selftrig_plant::{output_affine, BodyParams, Forces, Output6, SensorReading, State};
+use selftrig_plant::{output_affine, output_gain, BodyParams, Forces, Output6, SensorReading, State};
 use std::cell::Cell;
 use std::fmt;
 use std::str::FromStr;
@@ -312,7 +312,7 @@ impl IndiController {
         let feedback = self.feedback(xi);
         let nu = r_k.y_ddot + feedback;
 
-        let (_, b) = output_affine(&x, &self.cfg.nominal, &self.inertia_inv);
+        let b = output_gain(&x, &self.cfg.nominal, &self.inertia_inv);
         let delta = solve(&b, &(nu - nu0)).ok_or(ControlError::NearSingular { q0: reading.state.q[0] })?;
         let f0 = reading.applied + delta;
         if !f0.iter().all(|v| v.is_finite()) {

@@ -18,7 +18,7 @@ pub mod quaternion;
 mod simulator;
 pub mod state;
 
-pub use model::{allocation, failsafe_forces, output_accel, output_affine, Allocation};
+pub use model::{allocation, failsafe_forces, output_accel, output_affine, output_gain, Allocation};
 pub use params::{BodyParams, Perturbation, PlantConfig};
 pub use simulator::{Plant, SensorReading};
 pub use state::State;

@@ -48,7 +48,7 @@ fn torque_drift(body: &BodyParams, x: &State, r: &Matrix3<f64>) -> Vector3<f64> 
 
 /// x_dot under force `f` with the parameters in force.
 pub fn derivative(x: &State, f: &Forces, p: &ActiveParams) -> State {
-    let terms = Terms::of(&p.body);
+    let terms = Terms::of(&p.body, &p.inertia_inv);
     let varying = Varying {
         mass: p.body.mass,
         disturbance: p.disturbance,
@@ -56,23 +56,27 @@ pub fn derivative(x: &State, f: &Forces, p: &ActiveParams) -> State {
     derivative_of(x, f, &p.body, &p.inertia_inv, terms, &varying)
 }
 
-/// Which of a body's optional terms (tau_g, C, D_r, D_f) are not exactly zero.
+/// Which of a body's optional terms (tau_g, C, D_r, D_f) are not exactly
+/// zero, and whether the inertia and its inverse are diagonal.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Terms {
     offset_torque: bool,
     velocity_torque: bool,
     drag_torque: bool,
     drag_force: bool,
+    diagonal_inertia: bool,
 }
 
 impl Terms {
-    pub(crate) fn of(body: &BodyParams) -> Self {
+    pub(crate) fn of(body: &BodyParams, inertia_inv: &Matrix3<f64>) -> Self {
         let nonzero = |m: &[f64]| m.iter().any(|&v| v != 0.0);
+        let diagonal = |m: &Matrix3<f64>| (0..3).all(|i| (0..3).all(|j| i == j || m[(i, j)] == 0.0));
         Self {
             offset_torque: nonzero(body.offset_torque.as_slice()),
             velocity_torque: nonzero(body.velocity_torque.as_slice()),
             drag_torque: nonzero(body.drag_torque.as_slice()),
             drag_force: nonzero(body.drag_force.as_slice()),
+            diagonal_inertia: diagonal(&body.inertia) && diagonal(inertia_inv),
         }
     }
 }
@@ -105,7 +109,14 @@ pub(crate) fn derivative_of(
         arm * f[4] - arm * f[1],
     );
     // torque_drift, same order of operations.
-    let mut drift = -x.omega.cross(&(body.inertia * x.omega));
+    let w = &x.omega;
+    let i_omega = if terms.diagonal_inertia {
+        let i = &body.inertia;
+        Vector3::new(i[(0, 0)] * w[0], i[(1, 1)] * w[1], i[(2, 2)] * w[2])
+    } else {
+        body.inertia * w
+    };
+    let mut drift = -w.cross(&i_omega);
     if terms.offset_torque {
         drift -= body.offset_torque;
     }
@@ -116,7 +127,14 @@ pub(crate) fn derivative_of(
         drift -= body.drag_torque * x.omega;
     }
     let d = &p.disturbance;
-    let omega_dot = inertia_inv * (torque_b + drift) + Vector3::new(d[0], d[1], d[2]);
+    let tau = torque_b + drift;
+    let alpha = if terms.diagonal_inertia {
+        let j = inertia_inv;
+        Vector3::new(j[(0, 0)] * tau[0], j[(1, 1)] * tau[1], j[(2, 2)] * tau[2])
+    } else {
+        inertia_inv * tau
+    };
+    let omega_dot = alpha + Vector3::new(d[0], d[1], d[2]);
     let mut force_w = r * force_b;
     if terms.drag_force {
         force_w -= r * body.drag_force * r.transpose() * x.v;
@@ -235,15 +253,35 @@ pub fn output_affine(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -
     // eps_ddot = 1/2 (q0_dot Omega + eps_dot x Omega + G Omega_dot)
     let a_q = (x.omega * qd[0] + eps_dot.cross(&x.omega) + g * (inertia_inv * torque_drift(body, x, &r))) * 0.5;
     let a_p = Vector3::new(0.0, 0.0, GRAVITY) - r * body.drag_force * r.transpose() * x.v / body.mass;
-    let b_q = g * inertia_inv * alloc.torque * 0.5;
-    let b_p = r * alloc.force / body.mass;
     let mut a = Output6::zeros();
     a.fixed_rows_mut::<3>(0).copy_from(&a_q);
     a.fixed_rows_mut::<3>(3).copy_from(&a_p);
+    (a, gain_of(&r, &g, &alloc, body, inertia_inv))
+}
+
+/// B(x) of [`output_affine`] alone (what an INDI increment inverts), the
+/// same bits, without computing A(x).
+pub fn output_gain(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -> Matrix6<f64> {
+    let r = rotation(&x.q);
+    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
+    let g = Matrix3::identity() * x.q[0] + skew(&eps);
+    gain_of(&r, &g, &allocation(body.arm), body, inertia_inv)
+}
+
+/// B = [ 1/2 G I^-1 W_tau ; R W_F / m ] with G = q0 I + [eps]x.
+fn gain_of(
+    r: &Matrix3<f64>,
+    g: &Matrix3<f64>,
+    alloc: &Allocation,
+    body: &BodyParams,
+    inertia_inv: &Matrix3<f64>,
+) -> Matrix6<f64> {
+    let b_q = g * inertia_inv * alloc.torque * 0.5;
+    let b_p = r * alloc.force / body.mass;
     let mut b = Matrix6::zeros();
     b.fixed_view_mut::<3, 6>(0, 0).copy_from(&b_q);
     b.fixed_view_mut::<3, 6>(3, 0).copy_from(&b_p);
-    (a, b)
+    b
 }
 
 /// The measured output acceleration y_ddot under force `f`: what an IMU-based

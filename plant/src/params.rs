@@ -153,8 +153,8 @@ pub(crate) struct ParamSchedule {
     after_inv: Matrix3<f64>,
     perturbation: Perturbation,
     gusts: Vec<Gust>,
-    /// The optional terms of the body (the same before and after the onset).
-    terms: Terms,
+    /// The optional terms and inertia shape before and after the onset.
+    terms: [Terms; 2],
 }
 
 impl ParamSchedule {
@@ -171,7 +171,7 @@ impl ParamSchedule {
             before,
             after,
             perturbation: cfg.perturbation,
-            terms: Terms::of(&cfg.body),
+            terms: [Terms::of(&before, &inv(&before)), Terms::of(&after, &inv(&after))],
             gusts: {
                 let mut g = cfg.gusts.clone();
                 g.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
@@ -209,9 +209,9 @@ impl ParamSchedule {
     /// which optional terms it has.
     pub(crate) fn regime(&self, after_onset: bool) -> (&BodyParams, &Matrix3<f64>, Terms) {
         if after_onset {
-            (&self.after, &self.after_inv, self.terms)
+            (&self.after, &self.after_inv, self.terms[1])
         } else {
-            (&self.before, &self.before_inv, self.terms)
+            (&self.before, &self.before_inv, self.terms[0])
         }
     }
 

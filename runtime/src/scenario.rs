@@ -163,7 +163,7 @@ pub const DEFAULT_TOL_POS_M: f64 = 0.002;
 /// Default drift-rate attitude tolerance, rad.
 pub const DEFAULT_TOL_ATT_RAD: f64 = 0.003;
 /// Default decay time of the drift-rate peak, s.
-pub const DEFAULT_DRIFT_MEMORY_S: f64 = 0.02;
+pub const DEFAULT_DRIFT_MEMORY_S: f64 = 0.0;
 /// Default V floor of the absolute-floor policy (about a 2 mm error on one channel).
 pub const DEFAULT_V_FLOOR: f64 = 5e-6;
 

@@ -25,17 +25,26 @@
 //! gives `tau <= K_p tol_att / J_q`. The hold is the smaller of the two in whole
 //! ticks, clamped to `1..=M_max`.
 //!
-//! The residual also carries a part that does not scale with the hold: the
-//! intent is taken at the last tick's start while `nu0` is measured at its end,
+//! The residual also carries a part `c` that does not scale with the hold:
+//! the intent is the last tick's at its start, `nu0` is measured at its end,
 //! so a body turning at `Omega` under thrust acceleration `a` shows about
-//! `|Omega| |a| dT` (0.05 m/s^2 on the paper's helix, about 0 in hover). Divided
-//! by a short `tau_prev` it inflates `J`; on fast trajectories it makes the
-//! rule sample more than the physics needs.
+//! `|Omega| |a| dT` whatever the hold (0.0375 m/s^2 on the paper's helix, a
+//! quarter of that on the 4x slower helix, 0 in hover). The same intra-tick
+//! drift is what leaves periodic 2 ms sampling with ~2 mm of error on the
+//! helix; no sampling rate removes it. With `r = c + J tau`, the naive rate
+//! `|r| / tau_prev` makes the hold iterate `tau' = B tau / (c + J tau)`
+//! (`B = 2 K_p tol_pos`), whose fixed point `tau = (B - c) / J` is stable for
+//! `c < B`: `c` just uses up part of the tolerance. A tolerance below
+//! `c / (2 K_p)` (3 mm on the paper's helix) cannot be met and drives the hold
+//! to one tick.
 //!
-//! `J` is held as a decaying peak: `J_hat = max(J_new, J_hat exp(-tau_prev /
-//! memory))`, so one quiet sample inside a gust (the residual crosses zero at a
-//! half-sine's crest) does not open a long hold. `memory = 0` uses the latest
-//! estimate alone. The first sample has no estimate and gets one tick.
+//! `J` can be held as a decaying peak: `J_hat = max(J_new, J_hat exp(-tau_prev
+//! / memory))`, so one quiet sample inside a gust (the residual crosses zero at
+//! a half-sine's crest) does not open a long hold. The default `memory = 0`
+//! uses the latest estimate alone: the residual is already the mean drift over
+//! the last hold, and on the shipped scenarios (noise-free) a memory of
+//! 0.01-0.1 s changed the error at equal rate by no more than a few percent,
+//! mostly for the worse. The first sample has no estimate and gets one tick.
 //!
 //! ```
 //! use selftrig_scheduler::{DecisionInput, DriftRate, LinearDesign, TriggerPolicy};

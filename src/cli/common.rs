@@ -125,7 +125,7 @@ pub struct PolicyOpts {
     /// Attitude tolerance of --policy drift-rate, rad [default: 0.003].
     #[arg(long, value_name = "RAD")]
     pub tol_att: Option<f64>,
-    /// Decay time of the drift-rate peak estimate, s; 0 keeps no memory [default: 0.02].
+    /// Decay time of the drift-rate peak estimate, s; 0 keeps no memory [default: 0].
     #[arg(long, value_name = "S")]
     pub drift_memory: Option<f64>,
     /// V below which --policy absolute-floor skips the paper's test [default: 5e-6].

@@ -59,13 +59,13 @@ pub struct SweepArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [1.0, 2.0, 3.0, 5.0])]
     pub lambda: Vec<f64>,
     /// Position tolerances of drift-rate, m (crossed with --tol-att).
-    #[arg(long, value_delimiter = ',', value_name = "M", default_values_t = [0.001, 0.002, 0.004, 0.008])]
+    #[arg(long, value_delimiter = ',', value_name = "M", default_values_t = [0.0005, 0.001, 0.002, 0.004, 0.008, 0.016])]
     pub tol_pos: Vec<f64>,
     /// Attitude tolerances of drift-rate, rad.
-    #[arg(long, value_delimiter = ',', value_name = "RAD", default_values_t = [0.0015, 0.003, 0.006, 0.012])]
+    #[arg(long, value_delimiter = ',', value_name = "RAD", default_values_t = [0.00075, 0.0015, 0.003, 0.006, 0.012, 0.024])]
     pub tol_att: Vec<f64>,
     /// Decay times of drift-rate's peak estimate, s.
-    #[arg(long, value_delimiter = ',', value_name = "S", default_values_t = [0.02])]
+    #[arg(long, value_delimiter = ',', value_name = "S", default_values_t = [0.0])]
     pub drift_memory: Vec<f64>,
     /// V floors of absolute-floor.
     #[arg(long, value_delimiter = ',', value_name = "V", default_values_t = [1e-6, 1e-5, 1e-4])]
