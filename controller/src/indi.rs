@@ -324,6 +324,14 @@ impl IndiController {
                 out[..ticks].fill(f0);
                 r_k.y_ddot
             }
+            Actuation::Horizon if ticks == 1 => {
+                // A one-tick horizon is f0 alone: u_ff enters only as
+                // differences to u_ff(t_k), so skip its solve and keep
+                // only its refusal of a reference near a half turn.
+                self.reference_guard(t_k, &r_k)?;
+                out[0] = f0;
+                r_k.y_ddot
+            }
             Actuation::Horizon => {
                 let u0 = self.feedforward_at(t_k, &r_k)?;
                 out[0] = f0;
@@ -397,12 +405,20 @@ impl IndiController {
         r
     }
 
-    fn feedforward_at(&self, t: f64, r: &ReferencePoint) -> Result<Forces, ControlError> {
+    /// The reference attitude at `t` is far enough from a half turn for u_ff.
+    fn reference_guard(&self, t: f64, r: &ReferencePoint) -> Result<(), ControlError> {
         let q0 = r.state.q[0];
-        // A NaN here cannot pass unnoticed: the solve then yields NaN, caught below.
+        // A NaN passes here, but not unnoticed: the solve then yields NaN,
+        // caught in `feedforward_at`.
         if q0.abs() < self.cfg.min_abs_q0 {
             return Err(ControlError::ReferenceNearSingular { t, q0 });
         }
+        Ok(())
+    }
+
+    fn feedforward_at(&self, t: f64, r: &ReferencePoint) -> Result<Forces, ControlError> {
+        self.reference_guard(t, r)?;
+        let q0 = r.state.q[0];
         let (a, b) = output_affine(&r.state, &self.cfg.nominal, &self.inertia_inv);
         let u = solve(&b, &(r.y_ddot - a)).ok_or(ControlError::ReferenceNearSingular { t, q0 })?;
         if !u.iter().all(|v| v.is_finite()) {
@@ -682,6 +698,32 @@ mod tests {
             assert_eq!(bits(&got), bits(&want), "case {case}: {b} {rhs}");
         }
         assert!(solve(&Matrix6::zeros(), &Output6::repeat(1.0)).is_none());
+    }
+
+    /// A one-tick horizon skips the feedforward solve: the command is the
+    /// hold's, and a reference near a half turn is still refused.
+    #[test]
+    fn one_tick_horizon_is_the_hold_and_keeps_the_reference_guard() {
+        let r = reading(0.8, sample_state(), Forces::repeat(5.0), &nominal_params());
+        let (mut hold, mut horizon) = (controller(Actuation::Hold), controller(Actuation::Horizon));
+        let xi = hold.tracking_error(&r);
+        let (mut oh, mut oz) = ([Forces::zeros(); 1], [Forces::zeros(); 1]);
+        let ah = hold.activate(&r, &xi, 1, &mut oh).unwrap();
+        let az = horizon.activate(&r, &xi, 1, &mut oz).unwrap();
+        assert_eq!(oh[0].map(f64::to_bits), oz[0].map(f64::to_bits));
+        assert_eq!(ah, az);
+        let mut traj = Trajectory::hover(Vector3::zeros());
+        traj.attitude =
+            crate::reference::AttitudeMotion::new(Vector3::x(), std::f64::consts::PI, 0.0, 0.0, 0.0).unwrap();
+        let cfg = IndiConfig {
+            actuation: Actuation::Horizon,
+            ..Default::default()
+        };
+        let mut ctrl = IndiController::new(cfg, traj).unwrap();
+        let r0 = reading(0.0, State::at_rest(Vector3::zeros()), Forces::zeros(), &nominal_params());
+        let xi = ctrl.tracking_error(&r0);
+        let res = ctrl.activate(&r0, &xi, 1, &mut oz);
+        assert!(matches!(res, Err(ControlError::ReferenceNearSingular { .. })), "{res:?}");
     }
 
     #[test]

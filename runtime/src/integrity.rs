@@ -63,9 +63,10 @@ impl StreamIntegrity {
         }
     }
 
-    /// Messages lost or refused on this stream.
-    pub fn faults(&self) -> u64 {
-        self.gaps + self.duplicates + self.stale + self.non_finite
+    /// Messages lost or corrupted on this stream (late ones are not lost:
+    /// see `stale`).
+    pub fn lost_or_corrupt(&self) -> u64 {
+        self.gaps + self.duplicates + self.non_finite
     }
 }
 

@@ -779,14 +779,15 @@ fn apply_and_note(plant: &mut PlantNode, c: &Command, events: &mut EventLog) {
     }
 }
 
-/// `HB <tick> <max pos err m> <max att err rad> <failsafe 0|1> <integrity faults>`
+/// `HB <tick> <max pos err m> <max att err rad> <failsafe 0|1> <commands lost or corrupt> <commands late>`
 fn plant_heartbeat(plant: &mut PlantNode) {
     let (pos, att) = plant.take_interval_max();
     let failsafe = u8::from(plant.mode() == crate::nodes::ActuatorMode::Failsafe);
     say(&format!(
-        "HB {} {pos:.6} {att:.6} {failsafe} {}",
+        "HB {} {pos:.6} {att:.6} {failsafe} {} {}",
         plant.tick(),
-        plant.command_integrity().faults()
+        plant.command_integrity().lost_or_corrupt(),
+        plant.command_integrity().stale
     ));
 }
 

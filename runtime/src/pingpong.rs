@@ -442,10 +442,6 @@ fn run_ping(
         }
         if spec.period_ns > 0 {
             sleep_until(t0 + seq * spec.period_ns);
-            if let Some(spin) = std::env::var("PP_SPIN_US").ok().and_then(|v| v.parse::<u64>().ok()) {
-                let until = now_ns() + spin * 1000;
-                while now_ns() < until {}
-            }
         }
         msg.seq = seq;
         msg.tick = seq;

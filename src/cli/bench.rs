@@ -54,7 +54,9 @@ Time inproc::simulate (the three nodes in lockstep in one thread, sim clock)
 on a scenario for the periodic baseline (every tick) and the self-triggered
 policy, median of --runs runs after one warm-up. Writing output files is not
 part of it (nothing is written). real-time factor = simulated seconds /
-median wall seconds; the target is at least 1000.";
+median wall seconds; the target is at least 1000. The same factor from the
+thread's CPU time is shown too: on a loaded machine the wall figure also
+counts time other processes took the core.";
 
 #[derive(Debug, Clone, Args)]
 pub struct SchedulerArgs {
@@ -316,29 +318,35 @@ fn run_sim(a: SimBenchArgs) -> Result<ExitCode, CliError> {
         )?,
     ];
     let sim_s = scenario.ticks() as f64 * scenario.control.dt_s;
-    let simulate = |p: &PolicySpec| -> Result<(Duration, usize), CliError> {
-        let start = Instant::now();
+    // Wall time, and this thread's CPU time (what a loaded machine steals
+    // shows in the first only).
+    let simulate = |p: &PolicySpec| -> Result<(f64, f64, usize), CliError> {
+        let (start, cpu0) = (Instant::now(), thread_cpu_s());
         let out = inproc::simulate(&scenario, p).map_err(|e| CliError::Run(e.to_string()))?;
-        let el = start.elapsed();
-        Ok((el, black_box(out).samples.len()))
+        let (el, cpu) = (start.elapsed().as_secs_f64(), thread_cpu_s() - cpu0);
+        Ok((el, cpu, black_box(out).samples.len()))
     };
     let mut samples = [0usize; 2];
     for (i, p) in policies.iter().enumerate() {
-        samples[i] = simulate(p)?.1; // warm-up
+        samples[i] = simulate(p)?.2; // warm-up
     }
     // Interleave the policies run by run.
     let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut cpu: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for _ in 0..a.runs {
         for (i, p) in policies.iter().enumerate() {
-            times[i].push(simulate(p)?.0.as_secs_f64());
+            let (wall, c, _) = simulate(p)?;
+            times[i].push(wall);
+            cpu[i].push(c);
         }
     }
     let results: Vec<_> = policies
         .iter()
-        .zip(times.iter_mut())
+        .zip(times.iter_mut().zip(cpu.iter_mut()))
         .zip(samples)
-        .map(|((p, t), n)| {
+        .map(|((p, (t, c)), n)| {
             let med = median(t);
+            let cpu_med = median(c);
             json!({
                 "policy": p.label(),
                 "scenario": scenario.name,
@@ -349,6 +357,8 @@ fn run_sim(a: SimBenchArgs) -> Result<ExitCode, CliError> {
                 "median_s": med,
                 "min_s": t[0],
                 "rtf": sim_s / med,
+                "cpu_median_s": cpu_med,
+                "cpu_rtf": sim_s / cpu_med,
                 "us_per_tick": med * 1e6 / scenario.ticks() as f64,
             })
         })
@@ -364,23 +374,36 @@ fn run_sim(a: SimBenchArgs) -> Result<ExitCode, CliError> {
             scenario.name, sim_s, a.runs
         );
         println!(
-            "{:<16} {:>8} {:>11} {:>11} {:>10} {:>12}",
-            "policy", "samples", "median ms", "min ms", "us/tick", "real-time x"
+            "{:<16} {:>8} {:>11} {:>9} {:>9} {:>12} {:>9}",
+            "policy", "samples", "median ms", "min ms", "us/tick", "real-time x", "(cpu) x"
         );
         for r in &results {
             let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
             println!(
-                "{:<16} {:>8} {:>11.2} {:>11.2} {:>10.3} {:>12.0}",
+                "{:<16} {:>8} {:>11.2} {:>9.2} {:>9.3} {:>12.0} {:>9.0}",
                 r["policy"].as_str().unwrap_or("?"),
                 r["samples"].as_u64().unwrap_or(0),
                 f("median_s") * 1e3,
                 f("min_s") * 1e3,
                 f("us_per_tick"),
                 f("rtf"),
+                f("cpu_rtf"),
             );
         }
+        println!("real-time x = simulated s / median wall s; (cpu) x uses this thread's CPU time instead");
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// CPU time consumed by the calling thread, s.
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID always exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 #[cfg(test)]

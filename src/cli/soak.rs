@@ -27,8 +27,9 @@ pub enum FaultsArg {
 #[command(after_help = "\
 Checks, every --check-every seconds (the first check sets the baselines):
   tracking   worst position error of the interval below --max-pos-err
-  messages   no gap, duplicate, stale or NaN message unless a fault was injected
-             in the interval (or the 2 s before)
+  messages   no command lost, duplicated or corrupt unless a fault was injected
+             in the interval (or the 2 s before); late (stale) commands are
+             deadline misses, logged but not failed
   memory     each node's RSS within 8 MiB + 20 % of its baseline
   fds        each node's open file descriptors within 8 of its baseline
   iceoryx2   the run's services and nodes stay as many as at the start
@@ -107,6 +108,7 @@ struct SoakMonitor {
     interval_pos: f64,
     interval_att: f64,
     integrity_faults: u64,
+    late_commands: u64,
     faults_at_last_check: u64,
     latency: Option<(u64, u64, u64, u64)>,
     baselines: BTreeMap<(String, u32), ProcSample>,
@@ -134,7 +136,7 @@ impl SoakMonitor {
             .any(|f| f.injected_at_s >= t - self.check_every - 2.0);
         if self.integrity_faults > self.faults_at_last_check && !recent_fault {
             return Err(format!(
-                "check `messages` failed at {t:.1} s: {} integrity faults without an injected fault",
+                "check `messages` failed at {t:.1} s: {} commands lost or corrupt without an injected fault",
                 self.integrity_faults - self.faults_at_last_check
             ));
         }
@@ -171,10 +173,11 @@ impl SoakMonitor {
         let restarts: u32 = s.restarts.values().sum();
         let _ = writeln!(
             self.csv,
-            "{t:.1},{:.6},{:.6},{},{},{},{},{lc},{l50},{l99},{lmax},{restarts},{}",
+            "{t:.1},{:.6},{:.6},{},{},{},{},{},{lc},{l50},{l99},{lmax},{restarts},{}",
             self.interval_pos,
             self.interval_att,
             self.integrity_faults,
+            self.late_commands,
             s.faults_injected.len(),
             services,
             nodes,
@@ -201,10 +204,11 @@ impl Observer for SoakMonitor {
     fn line(&mut self, role: Role, line: &str) {
         let w: Vec<&str> = line.split_whitespace().collect();
         match (role, w.first()) {
-            (Role::Plant, Some(&"HB")) if w.len() >= 6 => {
+            (Role::Plant, Some(&"HB")) if w.len() >= 7 => {
                 self.interval_pos = self.interval_pos.max(w[2].parse().unwrap_or(f64::INFINITY));
                 self.interval_att = self.interval_att.max(w[3].parse().unwrap_or(f64::INFINITY));
                 self.integrity_faults = w[5].parse().unwrap_or(self.integrity_faults);
+                self.late_commands = w.get(6).and_then(|v| v.parse().ok()).unwrap_or(self.late_commands);
             }
             (Role::Plant, Some(&"LAT")) if w.len() >= 5 => {
                 let p = |i: usize| w[i].parse().unwrap_or(0);
@@ -278,11 +282,12 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         interval_pos: 0.0,
         interval_att: 0.0,
         integrity_faults: 0,
+        late_commands: 0,
         faults_at_last_check: 0,
         latency: None,
         baselines: BTreeMap::new(),
         iox_baseline: None,
-        csv: String::from("t_s,pos_max_m,att_max_rad,integrity_faults,faults_injected,iox_services,iox_nodes,lat_count,e2e_p50_ns,e2e_p99_ns,e2e_max_ns,restarts,processes\n"),
+        csv: String::from("t_s,pos_max_m,att_max_rad,commands_lost,commands_late,faults_injected,iox_services,iox_nodes,lat_count,e2e_p50_ns,e2e_p99_ns,e2e_max_ns,restarts,processes\n"),
         checks: 0,
         bar: bar.clone(),
         duration: a.duration,

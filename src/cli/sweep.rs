@@ -704,7 +704,7 @@ type PlotResult = Result<(), Box<dyn std::error::Error>>;
 fn pareto(stem: &Path, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult {
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
-    let size = (1500, 650);
+    let size = (1500, 800);
     {
         let root = BitMapBackend::new(&png, size).into_drawing_area();
         draw_pareto(&root, s, si, rows)?;
@@ -718,23 +718,69 @@ fn pareto(stem: &Path, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult {
     Ok(())
 }
 
+/// Families in drawing order: the floored variant (often identical to the
+/// paper's test) under the paper's test, drift-rate on top.
 const FAMILY_COLORS: [(&str, RGBColor); 5] = [
+    ("absolute-floor exp", RGBColor(148, 103, 189)),
+    ("absolute-floor cl", RGBColor(31, 119, 180)),
     ("self-triggered exp", RGBColor(214, 39, 40)),
     ("self-triggered cl", RGBColor(255, 127, 14)),
-    ("absolute-floor exp", RGBColor(148, 103, 189)),
-    ("absolute-floor cl", RGBColor(140, 86, 75)),
     ("drift-rate", RGBColor(44, 160, 44)),
 ];
 
-/// A tick label without float noise: 0.05, 0.3, 12.
-fn short(v: f64) -> String {
-    let s = format!("{v:.3}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s.is_empty() || s == "-" {
-        format!("{v:.1e}")
+/// One marker shape per family: triangles for the paper's test, crosses for
+/// its floored variant, dots for drift-rate.
+#[derive(Clone, Copy)]
+enum Shape {
+    Triangle,
+    Cross,
+    Dot,
+}
+
+fn shape(family: &str) -> Shape {
+    if family.starts_with("self-triggered") {
+        Shape::Triangle
+    } else if family.starts_with("absolute-floor") {
+        Shape::Cross
     } else {
-        s.to_string()
+        Shape::Dot
     }
+}
+
+/// Draws `points` with the family's marker on a drawing area in any
+/// coordinate system (a chart's plotting area or the legend strip).
+macro_rules! draw_markers {
+    ($area:expr, $shape:expr, $color:expr, $points:expr) => {{
+        let color: RGBColor = $color;
+        let area = $area;
+        for c in $points {
+            match $shape {
+                Shape::Triangle => area.draw(&TriangleMarker::new(c, 6, color.mix(0.8).filled()))?,
+                Shape::Cross => area.draw(&Cross::new(c, 5, color.stroke_width(2)))?,
+                Shape::Dot => area.draw(&Circle::new(c, 4, color.mix(0.8).filled()))?,
+            }
+        }
+    }};
+}
+
+/// 1-2-5 key points spanning `lo..hi`.
+fn key_points(lo: f64, hi: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut decade = 10f64.powf(lo.log10().floor());
+    while decade <= hi {
+        for m in [1.0, 2.0, 5.0] {
+            let v = m * decade;
+            if v >= lo && v <= hi {
+                out.push(v);
+            }
+        }
+        decade *= 10.0;
+    }
+    if out.len() < 3 {
+        // A narrow range: a few evenly spaced points on the log axis.
+        out = (0..=4).map(|k| lo * (hi / lo).powf(k as f64 / 4.0)).collect();
+    }
+    out
 }
 
 fn draw_pareto<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult
@@ -743,11 +789,13 @@ where
 {
     root.fill(&WHITE)?;
     let title = format!(
-        "{}: sample fraction vs tracking error in [{:.1} s, end), same actuation",
+        "{}: sample fraction vs RMS tracking error over [{:.1} s, end), same actuation",
         s.name, s.perturbation.onset_s
     );
     let root = root.titled(&title, ("sans-serif", 22))?;
-    let (left, right) = root.split_horizontally(size_half(&root));
+    let (h_w, h_h) = root.dim_in_pixel();
+    let (charts, legend) = root.split_vertically(h_h - 130);
+    let (left, right) = charts.split_horizontally(h_w / 2);
     let ticks = s.ticks() as f64;
     struct Pt {
         x: f64,
@@ -787,6 +835,11 @@ where
             [o.perturbed.pos_rms_m * 1e3, o.perturbed.att_rms_rad * 1e3],
         ))
     };
+    let present: Vec<(&str, RGBColor)> = FAMILY_COLORS
+        .iter()
+        .copied()
+        .filter(|(f, _)| pts.iter().any(|p| p.family == *f))
+        .collect();
     for (panel, area, unit) in [(0usize, &left, "position RMS (mm)"), (1, &right, "attitude RMS (mrad)")] {
         let all_y: Vec<f64> = pts
             .iter()
@@ -800,77 +853,85 @@ where
         }
         let (y0, y1) = bounds(&all_y);
         let (x0, x1) = bounds(&all_x);
+        let (x0, x1) = (x0 / 1.15, (x1 * 1.15).min(1.2));
+        let (y0, y1) = (y0 / 1.2, y1 * 1.2);
         let mut chart = ChartBuilder::on(area)
             .margin(12)
             .x_label_area_size(45)
             .y_label_area_size(70)
             .build_cartesian_2d(
-                ((x0 / 1.15)..(x1 * 1.15).min(1.2)).log_scale(),
-                ((y0 / 1.2)..(y1 * 1.2)).log_scale(),
+                (x0..x1).log_scale().with_key_points(key_points(x0, x1)),
+                (y0..y1).log_scale().with_key_points(key_points(y0, y1)),
             )?;
         chart
             .configure_mesh()
-            .x_labels(12)
-            .y_labels(12)
             .x_label_formatter(&|v| short(*v))
             .y_label_formatter(&|v| short(*v))
             .x_desc("sample fraction (samples / ticks)")
             .y_desc(unit)
             .label_style(("sans-serif", 14))
             .axis_desc_style(("sans-serif", 16))
+            .light_line_style(WHITE)
             .draw()?;
-        chart
-            .draw_series(LineSeries::new(
-                periodic.iter().map(|p| (p.0, p.1[panel])),
-                BLACK.stroke_width(2),
-            ))?
-            .label("periodic, every whole-tick interval")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        chart.draw_series(LineSeries::new(
+            periodic.iter().map(|p| (p.0, p.1[panel])),
+            BLACK.stroke_width(2),
+        ))?;
         chart.draw_series(
             periodic
                 .iter()
                 .map(|p| Circle::new((p.0, p.1[panel]), 2, BLACK.filled())),
         )?;
         for p in periodic.iter().filter(|p| matches!(p.2, 1 | 2 | 5 | 10 | 25 | 50)) {
-            chart.draw_series(std::iter::once(Text::new(
-                format!("{}", p.2),
-                (p.0, p.1[panel]),
-                ("sans-serif", 12).into_font().color(&BLACK),
-            )))?;
+            chart.draw_series(std::iter::once(
+                EmptyElement::at((p.0, p.1[panel]))
+                    + Text::new(format!("{}", p.2), (-4, 6), ("sans-serif", 13).into_font().color(&BLACK)),
+            ))?;
         }
-        for (f, color) in FAMILY_COLORS {
-            let fam: Vec<&Pt> = pts.iter().filter(|p| p.family == f).collect();
-            if fam.is_empty() {
-                continue;
-            }
-            let label = match best_of(f) {
-                Some((setting, pct, ..)) => format!("{f}; best (circled): {setting}, {pct:+.1}% vs periodic"),
-                None => f.to_string(),
-            };
-            chart
-                .draw_series(
-                    fam.iter()
-                        .map(|p| TriangleMarker::new((p.x, p.y[panel]), 5, color.mix(0.75).filled())),
-                )?
-                .label(label)
-                .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 5, color.filled()));
+        for (f, color) in &present {
+            draw_markers!(
+                chart.plotting_area(),
+                shape(f),
+                *color,
+                pts.iter().filter(|p| p.family == *f).map(|p| (p.x, p.y[panel]))
+            );
             if let Some((_, _, x, y)) = best_of(f) {
-                chart.draw_series(std::iter::once(Circle::new((x, y[panel]), 9, color.stroke_width(2))))?;
+                chart.draw_series(std::iter::once(Circle::new((x, y[panel]), 10, color.stroke_width(2))))?;
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()?;
+    }
+    // The shared legend under both panels.
+    let font = ("sans-serif", 14).into_font();
+    let mut y = 14;
+    legend.draw(&PathElement::new([(40, y), (70, y)], BLACK.stroke_width(2)))?;
+    legend.draw(&Text::new(
+        "periodic, every whole-tick interval (labels: interval in ticks)",
+        (80, y - 8),
+        font.clone(),
+    ))?;
+    for (k, (f, color)) in present.iter().enumerate() {
+        y = 14 + 20 * (k as i32 + 1);
+        draw_markers!(&legend, shape(f), *color, std::iter::once((55, y)));
+        let text = match best_of(f) {
+            Some((setting, pct, ..)) => {
+                format!("{f}; circled: its best, {setting}, {pct:+.1}% position RMS vs periodic at equal rate")
+            }
+            None => f.to_string(),
+        };
+        legend.draw(&Text::new(text, (80, y - 8), font.clone().color(color)))?;
     }
     Ok(())
 }
 
-fn size_half<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>) -> u32 {
-    area.dim_in_pixel().0 / 2
+/// A tick label without float noise: 0.05, 0.3, 12.
+fn short(v: f64) -> String {
+    let s = if v >= 10.0 { format!("{v:.0}") } else { format!("{v:.3}") };
+    let s = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
+    if s.is_empty() || s == "0" {
+        format!("{v:.1e}")
+    } else {
+        s
+    }
 }
 
 fn bounds(v: &[f64]) -> (f64, f64) {

@@ -531,8 +531,16 @@ impl Triggers<'_, '_> {
         let a0 = (onset - 1.0).max(settle).min(end - w).max(0.0);
         let mut out = vec![(a0..a0 + w, "before the onset")];
         if onset < end - 1e-9 {
-            let b0 = (onset + 1.0).min(end - w).max(onset.min(end - w));
-            out.push((b0..b0 + w, "after the onset"));
+            // Where the hold length first drops after the onset (a burst of
+            // short holds starts: the trigger's test fails there), else 1 s in.
+            let m_max = d.samples.iter().map(|s| s.m).max().unwrap_or(1);
+            let first_short = d.samples.windows(2).find(|p| p[1].t > onset + 0.05 && p[1].m < m_max && p[0].m == m_max);
+            let (b0, what) = match first_short {
+                Some(p) if m_max > 1 => (p[1].t - 0.1, "after the onset, where holds shorten"),
+                _ => (onset + 1.0, "after the onset"),
+            };
+            let b0 = b0.min(end - w).max(onset.min(end - w));
+            out.push((b0..b0 + w, what));
         } else {
             let b0 = (end - w).max(0.0);
             out.push((b0..b0 + w, "end of run"));

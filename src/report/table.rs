@@ -336,6 +336,7 @@ pub fn render(runs: &[Run]) -> Rendered {
             }
         }
     }
+    let mut any_latency = false;
     for (key, desc) in &names {
         let present = runs
             .iter()
@@ -343,6 +344,7 @@ pub fn render(runs: &[Run]) -> Rendered {
         if !present {
             continue;
         }
+        any_latency = true;
         let us = |r: &Run, p: &str| r.num(&["latency_ns", key, p]).map(|v| v / 1e3);
         let cell = |r: &Run| {
             if r.num(&["latency_ns", key, "count"]).unwrap_or(0.0) <= 0.0 {
@@ -360,6 +362,9 @@ pub fn render(runs: &[Run]) -> Rendered {
             };
             rows.push(Row::Data("  e2e p99.9/max".into(), runs.iter().map(tail).collect()));
         }
+    }
+    if !any_latency {
+        rows.push(Row::Data("  none recorded".into(), runs.iter().map(|_| dash()).collect()));
     }
     let first = runs.first();
     rows.push(Row::Section("tracking error per window: rms/max".into()));

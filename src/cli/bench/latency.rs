@@ -61,6 +61,9 @@ pub struct LatencyArgs {
     /// raw ping-pong this many round trips at the same period.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(20..=1_000_000))]
     pub samples: u64,
+    /// Period of the paced raw ping-pong in us [default: the graph's tick, 2000].
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub raw_period_us: Option<u64>,
     /// Only this wait strategy [default: block and busy].
     #[arg(long, value_enum)]
     pub wait: Option<WaitArg>,
@@ -209,6 +212,7 @@ struct Bench<'a> {
     root: &'a Path,
     samples: u64,
     period_ns: u64,
+    paced_ns: u64,
     quiet: bool,
 }
 
@@ -268,12 +272,7 @@ impl Bench<'_> {
             c.label()
         ));
         raw.add(&self.raw_part(c, rt, b2b_half, 0)?);
-        let pp: u64 = std::env::var("PP_PERIOD_US")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .map(|v: u64| v * 1000)
-            .unwrap_or(self.period_ns);
-        paced.add(&self.raw_part(c, rt, paced_first, pp)?);
+        paced.add(&self.raw_part(c, rt, paced_first, self.paced_ns)?);
         self.note(&format!("{}: graph, {n} samples", c.label()));
         let summary = self.graph(c, rt)?;
         self.note(&format!(
@@ -281,7 +280,7 @@ impl Bench<'_> {
             c.label(),
             n - paced_first
         ));
-        paced.add(&self.raw_part(c, rt, n - paced_first, pp)?);
+        paced.add(&self.raw_part(c, rt, n - paced_first, self.paced_ns)?);
         raw.add(&self.raw_part(c, rt, b2b_half, 0)?);
 
         let raw_fwd = pingpong::percentiles(&raw.forward);
@@ -329,6 +328,7 @@ impl Bench<'_> {
             "hop_ratios": hop_ratios,
             "samples": n,
             "period_ns": self.period_ns,
+            "raw_paced_period_ns": self.paced_ns,
             "graph": {
                 "activations": summary["activations"],
                 "deadline_misses": summary["deadline_misses"],
@@ -371,6 +371,7 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
         root: &root,
         samples: a.samples,
         period_ns: (dt_s * 1e9).round() as u64,
+        paced_ns: a.raw_period_us.map(|us| us * 1000).unwrap_or((dt_s * 1e9).round() as u64),
         quiet: a.json,
     };
 
@@ -381,63 +382,57 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
     };
     let dma_refusal = dma_hold_refusal();
     let mut configurations = Vec::new();
-    let mut failure = None;
+    let mut failures = Vec::new();
     for wait in waits {
         for hold in [false, true] {
             let c = Config { wait, hold };
-            let skip = |reason: String| json!({ "wait": c.wait_name(), "dma_latency_hold": hold, "skipped": true, "reason": reason });
+            let entry = |skipped: bool, key: &str, msg: String| {
+                json!({ "wait": c.wait_name(), "dma_latency_hold": hold, "skipped": skipped, key: msg })
+            };
             if hold {
                 if let Some(r) = &dma_refusal {
-                    configurations.push(skip(r.clone()));
+                    configurations.push(entry(true, "reason", r.clone()));
                     continue;
                 }
             }
-            let rt_args = RtArgs {
-                dma_latency_hold: hold,
-                ..RtArgs::default()
-            };
+            let rt_args = RtArgs { dma_latency_hold: hold, ..RtArgs::default() };
             let rt = match rt_requests(&rt_args, Clock::Wall, wait) {
                 Ok(rt) => rt,
                 Err(e) => {
-                    configurations.push(skip(e.to_string()));
+                    configurations.push(entry(true, "reason", e.to_string()));
                     continue;
                 }
             };
+            // A failed configuration is reported and the others still run.
             match bench.measure(&c, &rt) {
                 Ok(v) => configurations.push(v),
                 Err(e) => {
-                    failure = Some(e);
-                    break;
+                    eprintln!("error: {}: {e}", c.label());
+                    configurations.push(entry(false, "error", e.to_string()));
+                    failures.push(c.label());
                 }
             }
-        }
-        if failure.is_some() {
-            break;
+            if selftrig_runtime::ipc::stop_requested() {
+                break;
+            }
         }
     }
     if temp {
         let _ = std::fs::remove_dir_all(&root);
     }
-    if let Some(e) = failure {
-        return Err(e);
-    }
     if a.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json!({ "configurations": configurations })).expect("json")
-        );
+        println!("{}", serde_json::to_string_pretty(&json!({ "configurations": configurations })).expect("json"));
     } else {
-        print_table(
-            &configurations,
-            a.samples,
-            bench.period_ns,
-            started.elapsed().as_secs_f64(),
-        );
+        print_table(&configurations, a.samples, bench.period_ns, started.elapsed().as_secs_f64());
         if let Some(d) = &a.out {
             println!("graph run directories: {}", d.display());
         }
     }
-    Ok(ExitCode::SUCCESS)
+    if failures.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        Err(CliError::Run(format!("bench latency: configuration(s) failed: {}", failures.join(", "))))
+    }
 }
 
 fn us(v: &Value) -> String {
@@ -513,7 +508,7 @@ graph hop = {GRAPH_HOP}; raw = ping-pong Sample one-way, back to back; raw paced
         "{:<5} {:>3} | {:>24} | {:>24} | {:>24} | {:>11}",
         "wait", "dma", HOPS[0], HOPS[1], HOPS[2], "raw Command"
     );
-    for c in configs.iter().filter(|c| !skipped(c)) {
+    for c in configs.iter().filter(|c| !skipped(c) && c["error"].is_null()) {
         let cell = |h: &str| {
             let p = &c["graph_hops"][h];
             let r = &c["hop_ratios"][h];
