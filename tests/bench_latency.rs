@@ -24,7 +24,10 @@ fn bench(extra: &[&str]) -> Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("stdout is not one JSON object ({e}):\n{}", String::from_utf8_lossy(&out.stdout))
+        panic!(
+            "stdout is not one JSON object ({e}):\n{}",
+            String::from_utf8_lossy(&out.stdout)
+        )
     })
 }
 
@@ -34,8 +37,16 @@ fn assert_percentiles(c: &Value, key: &str) {
         let v = p[k].as_u64().unwrap_or_else(|| panic!("{key}.{k} missing in {c}"));
         assert!(v > 0, "{key}.{k} is 0 in {c}");
     }
-    let (p50, p99, p999, max) = (p["p50_ns"].as_u64(), p["p99_ns"].as_u64(), p["p999_ns"].as_u64(), p["max_ns"].as_u64());
-    assert!(p50 <= p99 && p99 <= p999 && p999 <= max, "{key}: percentiles out of order in {c}");
+    let (p50, p99, p999, max) = (
+        p["p50_ns"].as_u64(),
+        p["p99_ns"].as_u64(),
+        p["p999_ns"].as_u64(),
+        p["max_ns"].as_u64(),
+    );
+    assert!(
+        p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{key}: percentiles out of order in {c}"
+    );
 }
 
 /// Every entry is either measured with all documented keys or skipped with a reason.
@@ -43,14 +54,20 @@ fn check_entry(c: &Value) {
     assert!(matches!(c["wait"].as_str(), Some("block" | "busy")), "bad wait in {c}");
     assert!(c["dma_latency_hold"].is_boolean(), "dma_latency_hold missing in {c}");
     if c["skipped"].as_bool() == Some(true) {
-        assert!(!c["reason"].as_str().unwrap_or("").is_empty(), "skipped without a reason: {c}");
+        assert!(
+            !c["reason"].as_str().unwrap_or("").is_empty(),
+            "skipped without a reason: {c}"
+        );
         return;
     }
     for key in ["graph_hop", "graph_e2e", "raw", "raw_paced", "raw_rtt"] {
         assert_percentiles(c, key);
     }
     for hop in ["sampler_to_controller", "controller_to_plant", "controller_to_sampler"] {
-        assert!(c["graph_hops"][hop]["p50_ns"].as_u64().unwrap_or(0) > 0, "hop {hop} missing in {c}");
+        assert!(
+            c["graph_hops"][hop]["p50_ns"].as_u64().unwrap_or(0) > 0,
+            "hop {hop} missing in {c}"
+        );
     }
     for key in ["ratio_p50", "ratio_p99"] {
         let r = c[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {c}"));
@@ -73,7 +90,10 @@ fn block_configurations_report_graph_and_raw_percentiles() {
         check_entry(c);
     }
     // Without the hold the block configuration always runs.
-    let plain = configs.iter().find(|c| c["dma_latency_hold"] == false).expect("block without hold");
+    let plain = configs
+        .iter()
+        .find(|c| c["dma_latency_hold"] == false)
+        .expect("block without hold");
     assert_eq!(plain["skipped"], false, "{plain}");
     assert_eq!(plain["graph_hop_name"], "sampler_to_controller");
     assert_eq!(plain["raw_lost"], 0, "{plain}");

@@ -8,6 +8,7 @@ use common::*;
 use serde_json::Value;
 
 fn faulty_run(fault: &str, duration: &str) -> (tempfile::TempDir, Value) {
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
     let s = run_graph(
         tmp.path(),
@@ -152,6 +153,7 @@ fn dropped_command_is_counted_as_a_gap() {
 
 #[test]
 fn plant_death_ends_the_run_and_keeps_it_incomplete() {
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().to_str().unwrap();
     let out = selftrig(&[

@@ -73,6 +73,7 @@ fn graph_is_three_processes() {
 
 #[test]
 fn wall_clock_run_completes_and_tracks_like_sim() {
+    let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let wall = run_graph(
         &tmp.path().join("wall"),
@@ -84,7 +85,14 @@ fn wall_clock_run_completes_and_tracks_like_sim() {
     );
     assert_eq!(wall["clock"], "wall");
     assert!(wall["bounded"].as_bool().unwrap());
-    assert_eq!(wall["samples"].as_u64().unwrap(), 1500, "periodic 2 ms for 3 s");
+    // Periodic 2 ms for 3 s: one sample per tick, except ticks the sampler
+    // woke too late for (a real deadline miss, counted).
+    let missed = wall["missed_sample_ticks"].as_u64().unwrap();
+    assert_eq!(
+        wall["samples"].as_u64().unwrap() + missed,
+        1500,
+        "samples + missed ticks"
+    );
     let (w, s) = (
         wall["all"]["pos_rms_m"].as_f64().unwrap(),
         sim["all"]["pos_rms_m"].as_f64().unwrap(),
@@ -107,6 +115,7 @@ fn wall_clock_run_completes_and_tracks_like_sim() {
 
 #[test]
 fn sigterm_to_launcher_stops_graph_cleanly() {
+    let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let dir = tmp.path().to_path_buf();
     let mut launcher = Command::new(EXE)

@@ -142,11 +142,12 @@ fn wall_clock_runs_measure_everything_and_self_triggering_sends_less() {
     assert_eq!(st["clock"], "wall");
     check_summary(&st_dir, &st, "self-triggered");
     check_summary(&pe_dir, &pe, "periodic");
-    // Periodic 2 ms samples at most every tick (in real time a late sampler
-    // wake-up can miss one; the summary counts those as deadline misses).
-    assert!(
-        u(&pe, &["samples"]) <= u(&pe, &["all", "ticks"]),
-        "periodic sampled more often than every tick"
+    // Periodic 2 ms samples every tick, except ticks a late sampler wake-up
+    // skipped (a real deadline miss, which the summary counts).
+    assert_eq!(
+        u(&pe, &["samples"]) + u(&pe, &["missed_sample_ticks"]),
+        u(&pe, &["all", "ticks"]),
+        "periodic: samples + missed ticks must cover every tick"
     );
     let (m_st, m_pe) = (u(&st, &["messages", "total"]), u(&pe, &["messages", "total"]));
     assert!(m_st < m_pe, "self-triggered sent {m_st} messages, periodic {m_pe}");

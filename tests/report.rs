@@ -96,7 +96,7 @@ fn check_hlogs_match_summary(dir: &Path) {
     for (tag, h) in &hists {
         let p = &lat[tag];
         assert_eq!(h.len(), p["count"].as_u64().unwrap(), "{tag}: count");
-        if h.len() > 0 {
+        if !h.is_empty() {
             assert_eq!(h.value_at_quantile(0.5), p["p50"].as_u64().unwrap(), "{tag}: p50");
             assert_eq!(h.value_at_quantile(0.99), p["p99"].as_u64().unwrap(), "{tag}: p99");
             assert_eq!(h.max(), p["max"].as_u64().unwrap(), "{tag}: max");

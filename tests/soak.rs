@@ -7,6 +7,7 @@ use common::*;
 
 #[test]
 fn sixty_second_soak_with_random_faults_passes() {
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().to_str().unwrap();
     let out = selftrig(&[
@@ -30,6 +31,7 @@ fn sixty_second_soak_with_random_faults_passes() {
 
 #[test]
 fn soak_fails_naming_the_violated_check() {
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().to_str().unwrap();
     let out = selftrig(&[

@@ -474,10 +474,9 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
         // icamax: the first largest |a| in column i from row i.
         let mut piv = i;
         let mut max = a[i][i].abs();
-        for r in i + 1..N {
-            let v = a[i][r].abs();
-            if v > max {
-                max = v;
+        for (r, v) in a[i].iter().enumerate().skip(i + 1) {
+            if v.abs() > max {
+                max = v.abs();
                 piv = r;
             }
         }
@@ -494,17 +493,19 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
             a[i].swap(i, piv);
         }
         let inv_diag = 1.0 / diag;
-        for r in i + 1..N {
-            a[i][r] *= inv_diag;
+        for v in &mut a[i][i + 1..] {
+            *v *= inv_diag;
         }
         let coeffs = a[i];
         for col in a.iter_mut().skip(i + 1) {
             if piv != i {
                 col.swap(i, piv);
             }
+            // nalgebra's axpy computes p * c + y; `y += p * c` is the same
+            // sum (IEEE addition is commutative, bit for bit).
             let p = -col[i];
-            for r in i + 1..N {
-                col[r] = p * coeffs[r] + col[r];
+            for (y, c) in col.iter_mut().zip(&coeffs).skip(i + 1) {
+                *y += p * c;
             }
         }
     }
@@ -515,8 +516,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
     // Unit lower triangle (nalgebra divides by the unit diagonal: exact).
     for i in 0..N - 1 {
         let coeff = -(x[i] / 1.0);
-        for r in i + 1..N {
-            x[r] = coeff * a[i][r] + x[r];
+        for (y, l) in x.iter_mut().zip(&a[i]).skip(i + 1) {
+            *y += coeff * l;
         }
     }
     for i in (0..N).rev() {
@@ -526,8 +527,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
         }
         let coeff = x[i] / d;
         x[i] = coeff;
-        for r in 0..i {
-            x[r] = -coeff * a[i][r] + x[r];
+        for (y, u) in x[..i].iter_mut().zip(&a[i][..i]) {
+            *y += -coeff * u;
         }
     }
     Some(Output6::from(x))
@@ -720,10 +721,18 @@ mod tests {
             ..Default::default()
         };
         let mut ctrl = IndiController::new(cfg, traj).unwrap();
-        let r0 = reading(0.0, State::at_rest(Vector3::zeros()), Forces::zeros(), &nominal_params());
+        let r0 = reading(
+            0.0,
+            State::at_rest(Vector3::zeros()),
+            Forces::zeros(),
+            &nominal_params(),
+        );
         let xi = ctrl.tracking_error(&r0);
         let res = ctrl.activate(&r0, &xi, 1, &mut oz);
-        assert!(matches!(res, Err(ControlError::ReferenceNearSingular { .. })), "{res:?}");
+        assert!(
+            matches!(res, Err(ControlError::ReferenceNearSingular { .. })),
+            "{res:?}"
+        );
     }
 
     #[test]

@@ -148,6 +148,84 @@ pub(crate) fn derivative_of(
     }
 }
 
+/// A(x) and B(x) of y_ddot = A(x) + B(x) f (no disturbance), with
+/// B(x) = [ 1/2 (q0 I + [eps]x) I^-1 W_tau ; R(q) W_F / m ].
+pub fn output_affine(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -> (Output6, Matrix6<f64>) {
+    let r = rotation(&x.q);
+    let alloc = allocation(body.arm);
+    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
+    let g = Matrix3::identity() * x.q[0] + skew(&eps);
+    let qd = kinematics(&x.q, &x.omega);
+    let eps_dot = Vector3::new(qd[1], qd[2], qd[3]);
+    // eps_ddot = 1/2 (q0_dot Omega + eps_dot x Omega + G Omega_dot)
+    let a_q = (x.omega * qd[0] + eps_dot.cross(&x.omega) + g * (inertia_inv * torque_drift(body, x, &r))) * 0.5;
+    let a_p = Vector3::new(0.0, 0.0, GRAVITY) - r * body.drag_force * r.transpose() * x.v / body.mass;
+    let mut a = Output6::zeros();
+    a.fixed_rows_mut::<3>(0).copy_from(&a_q);
+    a.fixed_rows_mut::<3>(3).copy_from(&a_p);
+    (a, gain_of(&r, &g, &alloc, body, inertia_inv))
+}
+
+/// B(x) of [`output_affine`] alone (what an INDI increment inverts), the
+/// same bits, without computing A(x).
+pub fn output_gain(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -> Matrix6<f64> {
+    let r = rotation(&x.q);
+    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
+    let g = Matrix3::identity() * x.q[0] + skew(&eps);
+    gain_of(&r, &g, &allocation(body.arm), body, inertia_inv)
+}
+
+/// B = [ 1/2 G I^-1 W_tau ; R W_F / m ] with G = q0 I + [eps]x.
+fn gain_of(
+    r: &Matrix3<f64>,
+    g: &Matrix3<f64>,
+    alloc: &Allocation,
+    body: &BodyParams,
+    inertia_inv: &Matrix3<f64>,
+) -> Matrix6<f64> {
+    let b_q = g * inertia_inv * alloc.torque * 0.5;
+    let b_p = r * alloc.force / body.mass;
+    let mut b = Matrix6::zeros();
+    b.fixed_view_mut::<3, 6>(0, 0).copy_from(&b_q);
+    b.fixed_view_mut::<3, 6>(3, 0).copy_from(&b_p);
+    b
+}
+
+/// The measured output acceleration y_ddot under force `f`: what an IMU-based
+/// INDI loop reads as nu0 (true parameters, disturbance included).
+pub fn output_accel(x: &State, f: &Forces, p: &ActiveParams) -> Output6 {
+    let (a, b) = output_affine(x, &p.body, &p.inertia_inv);
+    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
+    let g = Matrix3::identity() * x.q[0] + skew(&eps);
+    let d_ang = Vector3::new(p.disturbance[0], p.disturbance[1], p.disturbance[2]);
+    let mut d = SVector::<f64, 6>::zeros();
+    d.fixed_rows_mut::<3>(0).copy_from(&(g * d_ang * 0.5));
+    for i in 0..3 {
+        d[3 + i] = p.disturbance[3 + i];
+    }
+    a + b * f + d
+}
+
+/// The actuator failsafe: the thrust that carries the nominal weight at the
+/// current attitude, plus a torque that damps the body rates
+/// (tau = -rate_damping I_n Omega). It keeps the vehicle upright and
+/// airborne without any sensor message; it does not hold position.
+pub fn failsafe_forces(x: &State, nominal: &BodyParams, rate_damping: f64) -> Forces {
+    let r = rotation(&x.q);
+    let f_b = r.transpose() * Vector3::new(0.0, 0.0, -nominal.mass * GRAVITY);
+    let tau = -(nominal.inertia * x.omega) * rate_damping;
+    let l = nominal.arm;
+    // Invert F_B = -[f2+f5, f1+f4, f3+f6], tau_B = l [f4-f1, f6-f3, f5-f2] pair by pair.
+    Forces::from([
+        0.5 * (-f_b[1] - tau[0] / l),
+        0.5 * (-f_b[0] - tau[2] / l),
+        0.5 * (-f_b[2] - tau[1] / l),
+        0.5 * (-f_b[1] + tau[0] / l),
+        0.5 * (-f_b[0] + tau[2] / l),
+        0.5 * (-f_b[2] + tau[1] / l),
+    ])
+}
+
 #[cfg(test)]
 mod derivative_tests {
     use super::*;
@@ -239,82 +317,4 @@ mod derivative_tests {
             assert_eq!(bits(&derivative(&x, &f, &p)), bits(&want), "case {case}");
         }
     }
-}
-
-/// A(x) and B(x) of y_ddot = A(x) + B(x) f (no disturbance), with
-/// B(x) = [ 1/2 (q0 I + [eps]x) I^-1 W_tau ; R(q) W_F / m ].
-pub fn output_affine(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -> (Output6, Matrix6<f64>) {
-    let r = rotation(&x.q);
-    let alloc = allocation(body.arm);
-    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
-    let g = Matrix3::identity() * x.q[0] + skew(&eps);
-    let qd = kinematics(&x.q, &x.omega);
-    let eps_dot = Vector3::new(qd[1], qd[2], qd[3]);
-    // eps_ddot = 1/2 (q0_dot Omega + eps_dot x Omega + G Omega_dot)
-    let a_q = (x.omega * qd[0] + eps_dot.cross(&x.omega) + g * (inertia_inv * torque_drift(body, x, &r))) * 0.5;
-    let a_p = Vector3::new(0.0, 0.0, GRAVITY) - r * body.drag_force * r.transpose() * x.v / body.mass;
-    let mut a = Output6::zeros();
-    a.fixed_rows_mut::<3>(0).copy_from(&a_q);
-    a.fixed_rows_mut::<3>(3).copy_from(&a_p);
-    (a, gain_of(&r, &g, &alloc, body, inertia_inv))
-}
-
-/// B(x) of [`output_affine`] alone (what an INDI increment inverts), the
-/// same bits, without computing A(x).
-pub fn output_gain(x: &State, body: &BodyParams, inertia_inv: &Matrix3<f64>) -> Matrix6<f64> {
-    let r = rotation(&x.q);
-    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
-    let g = Matrix3::identity() * x.q[0] + skew(&eps);
-    gain_of(&r, &g, &allocation(body.arm), body, inertia_inv)
-}
-
-/// B = [ 1/2 G I^-1 W_tau ; R W_F / m ] with G = q0 I + [eps]x.
-fn gain_of(
-    r: &Matrix3<f64>,
-    g: &Matrix3<f64>,
-    alloc: &Allocation,
-    body: &BodyParams,
-    inertia_inv: &Matrix3<f64>,
-) -> Matrix6<f64> {
-    let b_q = g * inertia_inv * alloc.torque * 0.5;
-    let b_p = r * alloc.force / body.mass;
-    let mut b = Matrix6::zeros();
-    b.fixed_view_mut::<3, 6>(0, 0).copy_from(&b_q);
-    b.fixed_view_mut::<3, 6>(3, 0).copy_from(&b_p);
-    b
-}
-
-/// The measured output acceleration y_ddot under force `f`: what an IMU-based
-/// INDI loop reads as nu0 (true parameters, disturbance included).
-pub fn output_accel(x: &State, f: &Forces, p: &ActiveParams) -> Output6 {
-    let (a, b) = output_affine(x, &p.body, &p.inertia_inv);
-    let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
-    let g = Matrix3::identity() * x.q[0] + skew(&eps);
-    let d_ang = Vector3::new(p.disturbance[0], p.disturbance[1], p.disturbance[2]);
-    let mut d = SVector::<f64, 6>::zeros();
-    d.fixed_rows_mut::<3>(0).copy_from(&(g * d_ang * 0.5));
-    for i in 0..3 {
-        d[3 + i] = p.disturbance[3 + i];
-    }
-    a + b * f + d
-}
-
-/// The actuator failsafe: the thrust that carries the nominal weight at the
-/// current attitude, plus a torque that damps the body rates
-/// (tau = -rate_damping I_n Omega). It keeps the vehicle upright and
-/// airborne without any sensor message; it does not hold position.
-pub fn failsafe_forces(x: &State, nominal: &BodyParams, rate_damping: f64) -> Forces {
-    let r = rotation(&x.q);
-    let f_b = r.transpose() * Vector3::new(0.0, 0.0, -nominal.mass * GRAVITY);
-    let tau = -(nominal.inertia * x.omega) * rate_damping;
-    let l = nominal.arm;
-    // Invert F_B = -[f2+f5, f1+f4, f3+f6], tau_B = l [f4-f1, f6-f3, f5-f2] pair by pair.
-    Forces::from([
-        0.5 * (-f_b[1] - tau[0] / l),
-        0.5 * (-f_b[0] - tau[2] / l),
-        0.5 * (-f_b[2] - tau[1] / l),
-        0.5 * (-f_b[1] + tau[0] / l),
-        0.5 * (-f_b[0] + tau[2] / l),
-        0.5 * (-f_b[2] + tau[1] / l),
-    ])
 }

@@ -591,6 +591,8 @@ pub struct NodeReport {
     pub control_refusals: u64,
     /// Samples re-sent because no schedule answered in time (sampler).
     pub resyncs: u64,
+    /// Scheduled ticks skipped because the sampler woke after them (sampler).
+    pub missed_ticks: u64,
     pub events: Vec<NodeEvent>,
 }
 
@@ -953,7 +955,7 @@ fn run_sampler(
     let mut sampler = SamplerNode::with_epoch(epoch as u32);
     let mut hop = LatencyHist::new("controller_to_sampler");
     let mut lateness = LatencyHist::new("sampler_wakeup_lateness");
-    let (mut late_wakeups, mut deadline_misses, mut resyncs) = (0u64, 0u64, 0u64);
+    let (mut late_wakeups, mut deadline_misses, mut resyncs, mut missed_ticks) = (0u64, 0u64, 0u64, 0u64);
     let mut events = EventLog::new(t0);
     let mut heartbeat = Heartbeat::new();
     // How long to wait for the schedule answering a sample before reading
@@ -999,7 +1001,9 @@ fn run_sampler(
                 late_wakeups += 1;
             }
             if regs.tick > due {
+                // Woke too late for the scheduled tick: the sample is of a later one.
                 deadline_misses += 1;
+                missed_ticks += regs.tick - due;
             }
         }
         let mut s = sampler.read(&regs, scheduled_ns, read_ns);
@@ -1054,6 +1058,7 @@ fn run_sampler(
         epoch,
         integrity,
         resyncs,
+        missed_ticks,
         events: events.into_events(),
         ..NodeReport::default()
     };

@@ -168,7 +168,7 @@ pub trait Observer {
     fn progress(&mut self, _fraction: f64) {}
     /// A line a node printed (`HB ...`, `LAT ...`).
     fn line(&mut self, _role: Role, _line: &str) {}
-    /// Called about every 100 ms; an Err aborts the run with that message.
+    /// Called about every 20 ms; an Err aborts the run with that message.
     fn poll(&mut self, _status: &GraphStatus) -> Result<(), String> {
         Ok(())
     }
@@ -496,7 +496,7 @@ impl Supervisor<'_> {
                 });
             }
             // Lines from the nodes.
-            let deadline = now_ns() + 100_000_000;
+            let deadline = now_ns() + 20_000_000;
             while let Ok((role, gen, line)) = self
                 .rx
                 .recv_timeout(Duration::from_nanos(deadline.saturating_sub(now_ns())))
@@ -806,6 +806,7 @@ fn merge_reports(spec: &LaunchSpec, pids: &BTreeMap<String, u32>, run_id: &str) 
     obj.insert("max_rss_kib".into(), per_node(&|r| json!(r.usage.max_rss_kib)));
     obj.insert("deadline_misses".into(), per_node(&|r| json!(r.deadline_misses)));
     obj.insert("late_wakeups".into(), json!({ "sampler": sampler.late_wakeups }));
+    obj.insert("missed_sample_ticks".into(), json!(sampler.missed_ticks));
     obj.insert("rt".into(), per_node(&|r| serde_json::to_value(&r.rt).expect("rt")));
     obj.insert("latency_ns".into(), Value::Object(latency));
     obj.insert(

@@ -229,3 +229,116 @@ impl PolicySpec {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn helix() -> Scenario {
+        Scenario::load("paper-helix").unwrap()
+    }
+
+    #[test]
+    fn drift_rate_resolves_with_overrides_and_builds() {
+        let s = helix();
+        let o = PolicyOverrides {
+            kind: Some(PolicyKind::DriftRate),
+            tol_pos_m: Some(0.004),
+            tol_att_rad: Some(0.006),
+            m_max: Some(25),
+            ..Default::default()
+        };
+        let spec = PolicySpec::resolve(&s, &o).unwrap();
+        assert_eq!(spec.label(), "drift-rate");
+        assert_eq!(spec.setting(), "drift-rate 4mm/6mrad M25");
+        assert_eq!(spec.drift_memory_s, DEFAULT_DRIFT_MEMORY_S);
+        let p = spec.build(&s).unwrap();
+        assert_eq!(p.name(), "drift-rate");
+        assert_eq!(p.m_max(), 25);
+        let floor = PolicySpec {
+            kind: PolicyKind::AbsoluteFloor,
+            ..spec
+        };
+        assert_eq!(floor.build(&s).unwrap().name(), "absolute-floor");
+        assert_eq!(floor.label(), "absolute-floor");
+        // The existing names are unchanged.
+        assert_eq!(spec.periodic(5).label(), "periodic-5");
+        assert_eq!(
+            PolicySpec {
+                kind: PolicyKind::SelfTriggered,
+                ..spec
+            }
+            .label(),
+            "self-triggered"
+        );
+    }
+
+    #[test]
+    fn bad_tolerances_are_refused() {
+        let s = helix();
+        for (o, key) in [
+            (
+                PolicyOverrides {
+                    tol_pos_m: Some(0.0),
+                    ..Default::default()
+                },
+                "--tol-pos",
+            ),
+            (
+                PolicyOverrides {
+                    tol_att_rad: Some(f64::NAN),
+                    ..Default::default()
+                },
+                "--tol-att",
+            ),
+            (
+                PolicyOverrides {
+                    drift_memory_s: Some(-1.0),
+                    ..Default::default()
+                },
+                "--drift-memory",
+            ),
+            (
+                PolicyOverrides {
+                    v_floor: Some(-1.0),
+                    ..Default::default()
+                },
+                "--v-floor",
+            ),
+        ] {
+            let e = PolicySpec::resolve(&s, &o).unwrap_err().to_string();
+            assert!(e.contains(key), "{e}");
+        }
+    }
+
+    #[test]
+    fn specs_written_before_the_new_fields_still_parse() {
+        let old =
+            r#"{"kind":"self-triggered","reference":"cl","lambda":null,"m_max":10,"rule":"first","interval_ticks":1}"#;
+        let spec: PolicySpec = serde_json::from_str(old).unwrap();
+        assert_eq!(spec.tol_pos_m, DEFAULT_TOL_POS_M);
+        assert_eq!(spec.v_floor, DEFAULT_V_FLOOR);
+        let json = serde_json::to_string(&PolicySpec {
+            kind: PolicyKind::DriftRate,
+            ..spec
+        })
+        .unwrap();
+        assert!(json.contains(r#""kind":"drift-rate""#), "{json}");
+        let back: PolicySpec = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.kind, PolicyKind::DriftRate);
+    }
+
+    #[test]
+    fn scenario_trigger_section_takes_the_new_keys() {
+        let text = crate::scenario::embedded_text("paper-helix").unwrap().replace(
+            "policy = \"self-triggered\"",
+            "policy = \"drift-rate\"\ntol_pos_m = 0.005",
+        );
+        let s = Scenario::parse(&text, "x.toml").unwrap();
+        let spec = PolicySpec::resolve(&s, &PolicyOverrides::default()).unwrap();
+        assert_eq!((spec.kind, spec.tol_pos_m), (PolicyKind::DriftRate, 0.005));
+        let bad = text.replace("tol_pos_m = 0.005", "tol_pos_m = -0.005");
+        let e = Scenario::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("trigger.tol_pos_m"), "{e}");
+    }
+}

@@ -158,10 +158,12 @@ pub struct TriggerSection {
     pub v_floor: f64,
 }
 
-/// Default drift-rate position tolerance, m.
-pub const DEFAULT_TOL_POS_M: f64 = 0.002;
-/// Default drift-rate attitude tolerance, rad.
-pub const DEFAULT_TOL_ATT_RAD: f64 = 0.003;
+/// Default drift-rate position tolerance, m: the best on `paper-helix` in
+/// `selftrig sweep` (its intra-tick residual alone uses 3 mm of the budget,
+/// see `selftrig_scheduler::drift`). The gust scenarios set their own.
+pub const DEFAULT_TOL_POS_M: f64 = 0.016;
+/// Default drift-rate attitude tolerance, rad (see [`DEFAULT_TOL_POS_M`]).
+pub const DEFAULT_TOL_ATT_RAD: f64 = 0.012;
 /// Default decay time of the drift-rate peak, s.
 pub const DEFAULT_DRIFT_MEMORY_S: f64 = 0.0;
 /// Default V floor of the absolute-floor policy (about a 2 mm error on one channel).
@@ -351,7 +353,7 @@ fn default_max_restarts() -> u32 {
     5
 }
 fn default_backoff() -> f64 {
-    0.05
+    0.01
 }
 fn default_grace() -> f64 {
     0.02

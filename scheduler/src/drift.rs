@@ -223,8 +223,8 @@ impl TriggerPolicy for DriftRate {
         let v = ErrorSums::from_xi(&input.xi).quad(&self.p2);
         let elapsed = input.t - self.last_t;
         self.last_t = input.t;
-        // `!(elapsed > 0)` also catches the first sample (NaN).
-        if !(elapsed > 0.0) {
+        // Also catches the first sample (elapsed NaN).
+        if elapsed.is_nan() || elapsed <= 0.0 {
             return Decision {
                 m: 1,
                 v,

@@ -254,7 +254,8 @@ impl TriggerTable {
         let mut m = i;
         while i < n {
             let s = sigma(i);
-            if !(s <= 0.0) {
+            // A violation, or NaN (which fails every test).
+            if s > 0.0 || s.is_nan() {
                 break;
             }
             worst = worst.max(s);

@@ -119,10 +119,10 @@ pub struct PolicyOpts {
     /// Interval of --policy periodic, in ticks [default: 1, i.e. 2 ms].
     #[arg(long, value_name = "TICKS")]
     pub interval: Option<usize>,
-    /// Position tolerance of --policy drift-rate, m [default: 0.002].
+    /// Position tolerance of --policy drift-rate, m [default: the scenario's, else 0.016].
     #[arg(long, value_name = "M")]
     pub tol_pos: Option<f64>,
-    /// Attitude tolerance of --policy drift-rate, rad [default: 0.003].
+    /// Attitude tolerance of --policy drift-rate, rad [default: the scenario's, else 0.012].
     #[arg(long, value_name = "RAD")]
     pub tol_att: Option<f64>,
     /// Decay time of the drift-rate peak estimate, s; 0 keeps no memory [default: 0].

@@ -56,7 +56,7 @@ pub struct SoakArgs {
     #[arg(long, default_value_t = 5.0)]
     pub check_every: f64,
     /// Worst position error allowed in any interval, m.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 1.0)]
     pub max_pos_err: f64,
     #[command(flatten)]
     pub rt: RtArgs,

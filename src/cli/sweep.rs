@@ -128,16 +128,15 @@ struct Row {
 struct Comparison {
     /// `ticks / samples`.
     mean_interval: f64,
-    /// Periodic position / attitude RMS interpolated at `mean_interval`.
-    eq_pos_rms: f64,
-    eq_att_rms: f64,
-    /// `100 (run / periodic - 1)`: negative = the policy wins.
-    pos_pct: f64,
-    att_pct: f64,
+    /// The periodic curve at `mean_interval` (perturbed window: position RMS,
+    /// attitude RMS, position max, attitude max).
+    eq: [f64; 4],
+    /// `100 (run / periodic - 1)` of each: negative = the policy wins.
+    pct: [f64; 4],
     /// The whole-tick interval nearest `mean_interval`.
     nearest: usize,
-    /// The longest periodic interval with no more samples... and no larger
-    /// position RMS, if any (a periodic setting that dominates the run).
+    /// The longest periodic interval with no more samples and no larger
+    /// position RMS (a periodic setting that dominates the run), if any.
     dominated_by: Option<usize>,
 }
 
@@ -409,40 +408,52 @@ fn run_one(s: &Scenario, spec: &PolicySpec) -> Result<Outcome, String> {
     })
 }
 
-/// The periodic curve of scenario `si`: `(interval, pos rms, att rms, samples)`.
-fn periodic_curve(si: usize, rows: &[Row]) -> Vec<(usize, f64, f64, u64)> {
+/// One point of the periodic curve.
+#[derive(Debug, Clone, Copy)]
+struct CurvePt {
+    interval: usize,
+    /// Perturbed window: position RMS, attitude RMS, position max, attitude max.
+    err: [f64; 4],
+    samples: u64,
+}
+
+fn errors(w: &WindowStats) -> [f64; 4] {
+    [w.pos_rms_m, w.att_rms_rad, w.pos_max_m, w.att_max_rad]
+}
+
+/// The bounded periodic runs of scenario `si`, by interval.
+fn periodic_curve(si: usize, rows: &[Row]) -> Vec<CurvePt> {
     let mut c: Vec<_> = rows
         .iter()
         .filter(|r| r.scenario == si && r.spec.kind == PolicyKind::Periodic)
         .filter_map(|r| {
             let o = r.result.as_ref().ok()?;
-            o.bounded.then_some((
-                r.spec.interval_ticks,
-                o.perturbed.pos_rms_m,
-                o.perturbed.att_rms_rad,
-                o.samples,
-            ))
+            o.bounded.then_some(CurvePt {
+                interval: r.spec.interval_ticks,
+                err: errors(&o.perturbed),
+                samples: o.samples,
+            })
         })
         .collect();
-    c.sort_by_key(|p| p.0);
+    c.sort_by_key(|p| p.interval);
     c
 }
 
 /// Interpolates the periodic curve linearly in the interval at `n` ticks.
-fn interpolate(curve: &[(usize, f64, f64, u64)], n: f64) -> Option<(f64, f64)> {
+fn interpolate(curve: &[CurvePt], n: f64) -> Option<[f64; 4]> {
     let first = curve.first()?;
-    if n < first.0 as f64 - 1e-9 {
+    if n < first.interval as f64 - 1e-9 {
         return None;
     }
     for w in curve.windows(2) {
         let (a, b) = (&w[0], &w[1]);
-        if n <= b.0 as f64 + 1e-9 {
-            let x = ((n - a.0 as f64) / (b.0 - a.0) as f64).clamp(0.0, 1.0);
-            return Some((a.1 + x * (b.1 - a.1), a.2 + x * (b.2 - a.2)));
+        if n <= b.interval as f64 + 1e-9 {
+            let x = ((n - a.interval as f64) / (b.interval - a.interval) as f64).clamp(0.0, 1.0);
+            return Some(std::array::from_fn(|k| a.err[k] + x * (b.err[k] - a.err[k])));
         }
     }
     let last = curve.last()?;
-    ((n - last.0 as f64).abs() < 1e-9).then_some((last.1, last.2))
+    ((n - last.interval as f64).abs() < 1e-9).then_some(last.err)
 }
 
 fn compare(rows: &mut [Row], scenarios: &[Scenario]) {
@@ -455,28 +466,23 @@ fn compare(rows: &mut [Row], scenarios: &[Scenario]) {
         let curve = &curves[r.scenario];
         let ticks = scenarios[r.scenario].ticks() as f64;
         let n = ticks / o.samples as f64;
-        let Some((eq_pos, eq_att)) = interpolate(curve, n) else {
+        let Some(eq) = interpolate(curve, n) else {
             continue;
         };
+        let mine = errors(&o.perturbed);
         let nearest = curve
             .iter()
-            .min_by(|a, b| (a.0 as f64 - n).abs().total_cmp(&(b.0 as f64 - n).abs()))
-            .map_or(1, |p| p.0);
-        let dominated_by = if o.bounded {
-            curve
-                .iter()
-                .rev()
-                .find(|p| p.3 <= o.samples && p.1 <= o.perturbed.pos_rms_m)
-                .map(|p| p.0)
-        } else {
-            curve.iter().rev().find(|p| p.3 <= o.samples).map(|p| p.0)
-        };
+            .min_by(|a, b| (a.interval as f64 - n).abs().total_cmp(&(b.interval as f64 - n).abs()))
+            .map_or(1, |p| p.interval);
+        let dominated_by = curve
+            .iter()
+            .rev()
+            .find(|p| p.samples <= o.samples && (!o.bounded || p.err[0] <= mine[0]))
+            .map(|p| p.interval);
         r.cmp = Some(Comparison {
             mean_interval: n,
-            eq_pos_rms: eq_pos,
-            eq_att_rms: eq_att,
-            pos_pct: 100.0 * (o.perturbed.pos_rms_m / eq_pos - 1.0),
-            att_pct: 100.0 * (o.perturbed.att_rms_rad / eq_att - 1.0),
+            eq,
+            pct: std::array::from_fn(|k| 100.0 * (mine[k] / eq[k] - 1.0)),
             nearest,
             dominated_by,
         });
@@ -490,7 +496,8 @@ all_pos_rms_m,all_pos_max_m,all_att_rms_rad,all_att_max_rad,\
 steady_pos_rms_m,steady_pos_max_m,steady_att_rms_rad,steady_att_max_rad,\
 perturbed_pos_rms_m,perturbed_pos_max_m,perturbed_att_rms_rad,perturbed_att_max_rad,\
 rate_steady_hz,rate_perturbed_hz,rate_gusts_hz,rate_calm_hz,\
-mean_interval_ticks,periodic_eq_pos_rms_m,periodic_eq_att_rms_rad,pos_vs_periodic_pct,att_vs_periodic_pct,\
+mean_interval_ticks,periodic_eq_pos_rms_m,periodic_eq_att_rms_rad,periodic_eq_pos_max_m,periodic_eq_att_max_rad,\
+pos_rms_vs_periodic_pct,att_rms_vs_periodic_pct,pos_max_vs_periodic_pct,att_max_vs_periodic_pct,\
 nearest_periodic_ticks,dominated_by_periodic_ticks,error";
 
 fn csv(rows: &[Row], scenarios: &[Scenario]) -> String {
@@ -532,11 +539,13 @@ fn csv(rows: &[Row], scenarios: &[Scenario]) -> String {
                 f.extend([o.rate_steady_hz, o.rate_perturbed_hz, o.rate_gusts_hz, o.rate_calm_hz].map(num));
                 match &r.cmp {
                     Some(c) => {
-                        f.extend([c.mean_interval, c.eq_pos_rms, c.eq_att_rms, c.pos_pct, c.att_pct].map(num));
+                        f.push(num(c.mean_interval));
+                        f.extend(c.eq.map(num));
+                        f.extend(c.pct.map(num));
                         f.push(c.nearest.to_string());
                         f.push(c.dominated_by.map_or(String::new(), |n| n.to_string()));
                     }
-                    None => f.extend(std::iter::repeat_n(String::new(), 7)),
+                    None => f.extend(std::iter::repeat_n(String::new(), 11)),
                 }
                 f.push(String::new());
             }
@@ -590,7 +599,7 @@ fn best_per_family(si: usize, rows: &[Row]) -> Vec<(String, Option<&Row>)> {
                 .iter()
                 .filter(|r| r.scenario == si && family(&r.spec) == f && !constant_interval(r))
                 .filter(|r| r.result.as_ref().is_ok_and(|o| o.bounded) && r.cmp.is_some())
-                .min_by(|a, b| a.cmp.unwrap().pos_pct.total_cmp(&b.cmp.unwrap().pos_pct));
+                .min_by(|a, b| a.cmp.unwrap().pct[0].total_cmp(&b.cmp.unwrap().pct[0]));
             (f, best)
         })
         .collect()
@@ -618,7 +627,7 @@ fn print_verdict(si: usize, s: &Scenario, rows: &[Row]) {
         .count();
     let wins = mine
         .iter()
-        .filter(|r| r.cmp.is_some_and(|c| c.pos_pct < 0.0) && !constant_interval(r))
+        .filter(|r| r.cmp.is_some_and(|c| c.pct[0] < 0.0) && !constant_interval(r))
         .count();
     let dominated = mine
         .iter()
@@ -630,16 +639,18 @@ fn print_verdict(si: usize, s: &Scenario, rows: &[Row]) {
         s.name,
         s.perturbation.onset_s,
         s.duration_s,
-        curve.last().map_or(0, |p| p.0),
+        curve.last().map_or(0, |p| p.interval),
         curve.len(),
     );
     if let Some(p1) = curve.first() {
         println!(
-            "  periodic-{}: {} samples, pos rms {:.3} mm, att rms {:.3} mrad",
-            p1.0,
-            p1.3,
-            p1.1 * 1e3,
-            p1.2 * 1e3
+            "  periodic-{}: {} samples, pos rms {:.3} mm (max {:.3}), att rms {:.3} mrad (max {:.3})",
+            p1.interval,
+            p1.samples,
+            p1.err[0] * 1e3,
+            p1.err[2] * 1e3,
+            p1.err[1] * 1e3,
+            p1.err[3] * 1e3
         );
     }
     println!(
@@ -647,49 +658,60 @@ fn print_verdict(si: usize, s: &Scenario, rows: &[Row]) {
          periodic interval, {constant} never varied their hold (periodic in disguise, not ranked)"
     );
     println!(
-        "  {:<20} {:<34} {:>7} {:>6} {:>9} {:>9} {:>8} {:>9} {:>8}  dominated by",
-        "family", "best setting", "samples", "frac", "pos mm", "per. mm", "pos", "att mrad", "att"
+        "  {:<19} {:<33} {:>7} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  dominated by",
+        "family",
+        "best setting (vs periodic, =rate)",
+        "samples",
+        "frac",
+        "pos mm",
+        "periodic",
+        "pos rms",
+        "pos max",
+        "att rms",
+        "att max"
     );
     let mut overall: Option<&Row> = None;
     for (f, best) in best_per_family(si, rows) {
         let Some(b) = best else {
-            println!("  {f:<20} (no bounded run with a varying hold within the periodic curve's range)");
+            println!("  {f:<19} (no bounded run with a varying hold within the periodic curve's range)");
             continue;
         };
         let (o, c) = (b.result.as_ref().unwrap(), b.cmp.unwrap());
         println!(
-            "  {:<20} {:<34} {:>7} {:>6.3} {:>9.3} {:>9.3} {:>+7.1}% {:>9.3} {:>+7.1}%  {}",
+            "  {:<19} {:<33} {:>7} {:>6.3} {:>8.3} {:>8.3} {:>+7.1}% {:>+7.1}% {:>+7.1}% {:>+7.1}%  {}",
             f,
             b.spec.setting(),
             o.samples,
             o.samples as f64 / ticks,
             o.perturbed.pos_rms_m * 1e3,
-            c.eq_pos_rms * 1e3,
-            c.pos_pct,
-            o.perturbed.att_rms_rad * 1e3,
-            c.att_pct,
+            c.eq[0] * 1e3,
+            c.pct[0],
+            c.pct[2],
+            c.pct[1],
+            c.pct[3],
             c.dominated_by.map_or("-".to_string(), |n| format!("periodic-{n}"))
         );
-        if overall.is_none_or(|w| c.pos_pct < w.cmp.unwrap().pos_pct) {
+        if overall.is_none_or(|w| c.pct[0] < w.cmp.unwrap().pct[0]) {
             overall = Some(b);
         }
     }
     if let Some(b) = overall {
         let (o, c) = (b.result.as_ref().unwrap(), b.cmp.unwrap());
-        let near = curve.iter().find(|p| p.0 == c.nearest);
+        let near = curve.iter().find(|p| p.interval == c.nearest);
         println!(
             "  best: {} ({} samples, mean interval {:.2} ticks) {} position RMS at equal rate \
-             ({:.3} vs {:.3} mm), attitude {}; nearest whole-tick periodic-{}: {} samples, {:.3} mm{}",
+             ({:.3} vs {:.3} mm; max {}), attitude RMS {}; nearest whole-tick periodic-{}: {} samples, {:.3} mm{}",
             b.spec.setting(),
             o.samples,
             c.mean_interval,
-            verdict_word(c.pos_pct),
+            verdict_word(c.pct[0]),
             o.perturbed.pos_rms_m * 1e3,
-            c.eq_pos_rms * 1e3,
-            verdict_word(c.att_pct),
+            c.eq[0] * 1e3,
+            verdict_word(c.pct[2]),
+            verdict_word(c.pct[1]),
             c.nearest,
-            near.map_or(0, |p| p.3),
-            near.map_or(f64::NAN, |p| p.1 * 1e3),
+            near.map_or(0, |p| p.samples),
+            near.map_or(f64::NAN, |p| p.err[0] * 1e3),
             c.dominated_by.map_or(String::new(), |n| format!(
                 "; dominated by periodic-{n} (no more samples, no larger error)"
             )),
@@ -830,7 +852,7 @@ where
         let c = b.cmp?;
         Some((
             b.spec.setting(),
-            c.pos_pct,
+            c.pct[0],
             o.samples as f64 / ticks,
             [o.perturbed.pos_rms_m * 1e3, o.perturbed.att_rms_rad * 1e3],
         ))
@@ -885,7 +907,11 @@ where
         for p in periodic.iter().filter(|p| matches!(p.2, 1 | 2 | 5 | 10 | 25 | 50)) {
             chart.draw_series(std::iter::once(
                 EmptyElement::at((p.0, p.1[panel]))
-                    + Text::new(format!("{}", p.2), (-4, 6), ("sans-serif", 13).into_font().color(&BLACK)),
+                    + Text::new(
+                        format!("{}", p.2),
+                        (-4, 6),
+                        ("sans-serif", 13).into_font().color(&BLACK),
+                    ),
             ))?;
         }
         for (f, color) in &present {
@@ -925,8 +951,16 @@ where
 
 /// A tick label without float noise: 0.05, 0.3, 12.
 fn short(v: f64) -> String {
-    let s = if v >= 10.0 { format!("{v:.0}") } else { format!("{v:.3}") };
-    let s = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
+    let s = if v >= 10.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.3}")
+    };
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    };
     if s.is_empty() || s == "0" {
         format!("{v:.1e}")
     } else {

@@ -26,6 +26,8 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 pub type PlotError = Box<dyn std::error::Error>;
+/// A polyline in data coordinates.
+type Curve = Vec<(f64, f64)>;
 type Res = Result<(), PlotError>;
 
 /// A figure that can be drawn on any plotters backend.
@@ -534,7 +536,10 @@ impl Triggers<'_, '_> {
             // Where the hold length first drops after the onset (a burst of
             // short holds starts: the trigger's test fails there), else 1 s in.
             let m_max = d.samples.iter().map(|s| s.m).max().unwrap_or(1);
-            let first_short = d.samples.windows(2).find(|p| p[1].t > onset + 0.05 && p[1].m < m_max && p[0].m == m_max);
+            let first_short = d
+                .samples
+                .windows(2)
+                .find(|p| p[1].t > onset + 0.05 && p[1].m < m_max && p[0].m == m_max);
             let (b0, what) = match first_short {
                 Some(p) if m_max > 1 => (p[1].t - 0.1, "after the onset, where holds shorten"),
                 _ => (onset + 1.0, "after the onset"),
@@ -549,7 +554,7 @@ impl Triggers<'_, '_> {
     }
 
     /// V_b and the predicted V along the hold that starts at sample `s`.
-    fn hold_curves(&self, s: &SampleRow) -> Option<(Vec<(f64, f64)>, Vec<(f64, f64)>)> {
+    fn hold_curves(&self, s: &SampleRow) -> Option<(Curve, Curve)> {
         let d = self.0;
         let xi = d.lyap.xi.get(s.tick as usize)?;
         let design = &d.lyap.design;

@@ -364,7 +364,10 @@ pub fn render(runs: &[Run]) -> Rendered {
         }
     }
     if !any_latency {
-        rows.push(Row::Data("  none recorded".into(), runs.iter().map(|_| dash()).collect()));
+        rows.push(Row::Data(
+            "  none recorded".into(),
+            runs.iter().map(|_| dash()).collect(),
+        ));
     }
     let first = runs.first();
     rows.push(Row::Section("tracking error per window: rms/max".into()));

@@ -7,6 +7,13 @@ use std::process::{Command, Output};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
 
+/// Real-time graphs of one test binary take turns: two graphs pinned to the
+/// same CPUs at SCHED_FIFO would measure each other, not themselves.
+pub fn wall_clock_turn() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 pub fn selftrig(args: &[&str]) -> Output {
     Command::new(EXE).args(args).output().expect("run selftrig")
 }

@@ -41,24 +41,33 @@ raw    Two processes, ping placed as the sampler and pong as the
        controller (same CPU, priority, mlockall and hold), plain iceoryx2 with
        nothing between receive and send, waiting exactly as the graph does
        (block: notify + Listener::timed_wait; busy: spin on receive). ping
-       sends a Sample every 2 ms like the sampler, pong answers with a
-       Command. Half of the --samples round trips run before the graph and
-       half after it (histograms merged), so drift hits both sides alike.
+       sends a Sample, pong answers with a Command (the graph's payloads).
+         raw        back to back, 4 x --samples round trips;
+         raw_paced  one exchange per 2 ms tick like the graph (--raw-period-us),
+                    --samples round trips: the same message rate, idle gaps
+                    and exposure to machine noise as the graph.
+       Measured in the order raw, raw_paced, graph, raw_paced, raw (halves
+       merged), so drift hits both sides alike.
 
 One-way latency is the sender's CLOCK_MONOTONIC stamp just before send() to
 the receiver's clock right after receive(), as in the graph; raw RTT/2 is
 given for reference. graph_hop is sampler_to_controller: the hop whose
 sender, receiver, placement and payload (Sample) are exactly ping -> pong's.
-ratio_p50 / ratio_p99 = graph_hop / raw (targets: <= 1.3 and <= 1.5). All
-three hops' ratios to raw are reported too (hop_ratios). Percentiles from
-hdrhistogram (3 significant digits). The default run takes about 30 s.";
+ratio_p50 / ratio_p99 = graph_hop / raw (targets: <= 1.3 and <= 1.5);
+ratio_p50_paced / ratio_p99_paced the same against raw_paced. All three
+hops' ratios are reported too (hop_ratios). With blocking waits a wake-up
+after an idle gap is slower (cold caches, a halted vCPU), so raw_paced is
+slower than raw at p50 and the fair figure for a periodic loop lies between
+them. Percentiles from hdrhistogram (3 significant digits). Skipped and failed
+configurations carry \"skipped\": true and a \"reason\" (or an \"error\") and no numbers.
+The default run takes about 30 s.";
 
 #[derive(Debug, Clone, Args)]
 pub struct LatencyArgs {
     #[command(flatten)]
     pub scenario: ScenarioArg,
     /// Samples per configuration: the graph runs this many 2 ms ticks, the
-    /// raw ping-pong this many round trips at the same period.
+    /// paced raw ping-pong this many round trips, the back-to-back one 4x.
     #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(20..=1_000_000))]
     pub samples: u64,
     /// Period of the paced raw ping-pong in us [default: the graph's tick, 2000].
@@ -371,7 +380,10 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
         root: &root,
         samples: a.samples,
         period_ns: (dt_s * 1e9).round() as u64,
-        paced_ns: a.raw_period_us.map(|us| us * 1000).unwrap_or((dt_s * 1e9).round() as u64),
+        paced_ns: a
+            .raw_period_us
+            .map(|us| us * 1000)
+            .unwrap_or((dt_s * 1e9).round() as u64),
         quiet: a.json,
     };
 
@@ -386,16 +398,17 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
     for wait in waits {
         for hold in [false, true] {
             let c = Config { wait, hold };
-            let entry = |skipped: bool, key: &str, msg: String| {
-                json!({ "wait": c.wait_name(), "dma_latency_hold": hold, "skipped": skipped, key: msg })
-            };
+            let entry = |skipped: bool, key: &str, msg: String| json!({ "wait": c.wait_name(), "dma_latency_hold": hold, "skipped": skipped, key: msg });
             if hold {
                 if let Some(r) = &dma_refusal {
                     configurations.push(entry(true, "reason", r.clone()));
                     continue;
                 }
             }
-            let rt_args = RtArgs { dma_latency_hold: hold, ..RtArgs::default() };
+            let rt_args = RtArgs {
+                dma_latency_hold: hold,
+                ..RtArgs::default()
+            };
             let rt = match rt_requests(&rt_args, Clock::Wall, wait) {
                 Ok(rt) => rt,
                 Err(e) => {
@@ -421,9 +434,17 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
         let _ = std::fs::remove_dir_all(&root);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&json!({ "configurations": configurations })).expect("json"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({ "configurations": configurations })).expect("json")
+        );
     } else {
-        print_table(&configurations, a.samples, bench.period_ns, started.elapsed().as_secs_f64());
+        print_table(
+            &configurations,
+            a.samples,
+            bench.period_ns,
+            started.elapsed().as_secs_f64(),
+        );
         if let Some(d) = &a.out {
             println!("graph run directories: {}", d.display());
         }
@@ -431,7 +452,10 @@ pub fn run_latency(a: LatencyArgs) -> Result<ExitCode, CliError> {
     if failures.is_empty() {
         Ok(ExitCode::SUCCESS)
     } else {
-        Err(CliError::Run(format!("bench latency: configuration(s) failed: {}", failures.join(", "))))
+        Err(CliError::Run(format!(
+            "bench latency: configuration(s) failed: {}",
+            failures.join(", ")
+        )))
     }
 }
 
@@ -466,7 +490,7 @@ graph hop = {GRAPH_HOP}; raw = ping-pong Sample one-way, back to back; raw paced
     };
     let skipped = |c: &Value| c["skipped"].as_bool().unwrap_or(false);
     println!(
-        "{:<5} {:>3} | {:>26} | {:>26} | {:>5} {:>5} | {:>14} | {:>11} | {:>14} | {:>9}",
+        "{:<5} {:>3} | {:>27} | {:>26} | {:>5} {:>7} | {:>17} | {:>11} | {:>17} | {:>9}",
         "wait",
         "dma",
         "graph hop p50/p99/p999/max",
@@ -488,8 +512,12 @@ graph hop = {GRAPH_HOP}; raw = ping-pong Sample one-way, back to back; raw paced
             );
             continue;
         }
+        if let Some(e) = c["error"].as_str() {
+            println!("{wait:<5} {:>3} | failed: {e}", dma(c));
+            continue;
+        }
         println!(
-            "{:<5} {:>3} | {:>26} | {:>26} | {:>5} {:>5} | {:>14} | {:>11} | {:>14} | {:>9}",
+            "{:<5} {:>3} | {:>27} | {:>26} | {:>5} {:>7} | {:>17} | {:>11} | {:>17} | {:>9}",
             wait,
             dma(c),
             quad(&c["graph_hop"]),
@@ -505,7 +533,7 @@ graph hop = {GRAPH_HOP}; raw = ping-pong Sample one-way, back to back; raw paced
     println!();
     println!("every graph hop p50/p99 us (ratio to raw p50/p99); raw Command one-way (the reverse direction)");
     println!(
-        "{:<5} {:>3} | {:>24} | {:>24} | {:>24} | {:>11}",
+        "{:<5} {:>3} | {:>28} | {:>28} | {:>28} | {:>11}",
         "wait", "dma", HOPS[0], HOPS[1], HOPS[2], "raw Command"
     );
     for c in configs.iter().filter(|c| !skipped(c) && c["error"].is_null()) {
@@ -521,7 +549,7 @@ graph hop = {GRAPH_HOP}; raw = ping-pong Sample one-way, back to back; raw paced
             )
         };
         println!(
-            "{:<5} {:>3} | {:>24} | {:>24} | {:>24} | {:>11}",
+            "{:<5} {:>3} | {:>28} | {:>28} | {:>28} | {:>11}",
             c["wait"].as_str().unwrap_or("?"),
             dma(c),
             cell(HOPS[0]),

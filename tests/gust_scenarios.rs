@@ -1,0 +1,100 @@
+//! The gust scenarios: they load by name, have nothing but gusts to reject,
+//! stay bounded under periodic and drift-rate sampling, and drift-rate spends
+//! its samples inside the gusts.
+
+use selftrig_runtime::inproc;
+use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+use selftrig_runtime::scenario::{PolicyKind, Scenario};
+
+fn spec(s: &Scenario, kind: PolicyKind, interval: usize) -> PolicySpec {
+    PolicySpec::resolve(
+        s,
+        &PolicyOverrides {
+            kind: Some(kind),
+            interval_ticks: Some(interval),
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn gust_scenarios_are_calm_but_for_gusts() {
+    for name in ["gusty-hover", "gusty-slow-helix"] {
+        let s = Scenario::load(name).unwrap();
+        assert_eq!(s.name, name);
+        assert_eq!(s.trigger.policy, PolicyKind::DriftRate, "{name}");
+        // True parameters are the nominal ones and nothing changes at the onset.
+        assert_eq!(s.plant.mass, s.nominal.mass);
+        assert_eq!(s.plant.inertia_diag, s.nominal.inertia_diag);
+        assert!(s.perturbation.mass.is_none() && s.perturbation.inertia_diag.is_none());
+        assert!(s.perturbation.disturbance.is_none());
+        assert!(s.gusts.len() >= 5, "{name}");
+        let mut last_start: Option<f64> = None;
+        for g in &s.gusts {
+            assert_eq!(g.duration_s, 0.5);
+            let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            assert!((norm(g.linear) - 0.5).abs() < 1e-12 && (norm(g.angular) - 0.5).abs() < 1e-12);
+            assert!(g.start_s >= s.perturbation.onset_s, "gusts lie in the perturbed window");
+            if let Some(prev) = last_start {
+                let gap = g.start_s - prev;
+                assert!((2.9..=5.0).contains(&gap), "{name}: gusts every 3-5 s, got {gap}");
+            }
+            last_start = Some(g.start_s);
+        }
+    }
+}
+
+#[test]
+fn bounded_under_periodic_and_drift_rate_which_samples_in_the_gusts() {
+    for name in ["gusty-hover", "gusty-slow-helix"] {
+        let s = Scenario::load(name).unwrap();
+        let periodic = inproc::simulate(&s, &spec(&s, PolicyKind::Periodic, 1)).unwrap();
+        let drift = inproc::simulate(&s, &spec(&s, PolicyKind::DriftRate, 1)).unwrap();
+        let slow = inproc::simulate(&s, &spec(&s, PolicyKind::Periodic, 10)).unwrap();
+        for (what, r) in [
+            ("periodic-1", &periodic),
+            ("drift-rate", &drift),
+            ("periodic-10", &slow),
+        ] {
+            assert!(r.summary.bounded, "{name} {what}");
+            assert!(
+                r.summary.perturbed.pos_max_m < 0.01,
+                "{name} {what}: {:?}",
+                r.summary.perturbed
+            );
+            assert!(
+                r.summary.perturbed.att_max_rad < 0.01,
+                "{name} {what}: {:?}",
+                r.summary.perturbed
+            );
+        }
+        assert_eq!(periodic.summary.samples, s.ticks());
+        // Drift-rate holds M_max between gusts and samples fast inside them.
+        assert!(
+            drift.summary.samples < s.ticks() / 4,
+            "{name}: {}",
+            drift.summary.samples
+        );
+        assert_eq!(drift.summary.max_interval_ticks as usize, s.trigger.m_max);
+        let in_gust = |t: f64| s.gusts.iter().any(|g| t >= g.start_s && t < g.start_s + g.duration_s);
+        let after = |t: f64| t >= s.perturbation.onset_s;
+        let gust_s: f64 = s.gusts.iter().map(|g| g.duration_s).sum();
+        let calm_s = s.duration_s - s.perturbation.onset_s - gust_s;
+        let n_gust = drift.samples.iter().filter(|r| after(r.t) && in_gust(r.t)).count() as f64;
+        let n_calm = drift.samples.iter().filter(|r| after(r.t) && !in_gust(r.t)).count() as f64;
+        let (rate_gust, rate_calm) = (n_gust / gust_s, n_calm / calm_s);
+        assert!(
+            rate_gust > 1.5 * rate_calm,
+            "{name}: {rate_gust:.0}/s in gusts, {rate_calm:.0}/s between"
+        );
+        // And it is no worse than periodic-10 with fewer than twice its samples.
+        assert!(drift.summary.samples < 2 * slow.summary.samples);
+        assert!(
+            drift.summary.perturbed.pos_rms_m < slow.summary.perturbed.pos_rms_m,
+            "{name}: {:?} vs {:?}",
+            drift.summary.perturbed,
+            slow.summary.perturbed
+        );
+    }
+}
