@@ -529,6 +529,16 @@ impl Supervisor<'_> {
                     break;
                 }
             }
+            // The plant is the run: once it is done, so are the others (a
+            // controller waiting for a sample that will never come stops now).
+            if self.procs.iter().any(|p| p.role == Role::Plant && p.state == NodeState::Done) {
+                for p in self.procs.iter_mut().filter(|p| p.state != NodeState::Done) {
+                    if p.stdin.is_some() {
+                        let _ = Self::send_line(p, "STOP");
+                        p.stdin.take();
+                    }
+                }
+            }
             // Failures: exits without DONE, and hangs.
             let now = now_ns();
             let mut failed = Vec::new();

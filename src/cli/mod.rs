@@ -70,7 +70,22 @@ pub enum Command {
     Node(node::NodeArgs),
 }
 
+/// Commands that only print may die quietly of SIGPIPE (`selftrig design |
+/// head`), as Unix tools do; commands that talk to node processes over pipes
+/// keep it ignored so a dead child is an error to handle, not a dead launcher.
+fn quiet_on_broken_pipe(command: &Option<Command>) {
+    let prints_only = matches!(
+        command,
+        Some(Command::Sim(_) | Command::Design(_) | Command::Decide(_) | Command::Scenario(_) | Command::Report(_) | Command::Sweep(_))
+    );
+    if prints_only {
+        // SAFETY: restoring the default disposition of one signal at start-up, before any thread exists.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
+}
+
 pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
+    quiet_on_broken_pipe(&cli.command);
     match cli.command {
         Some(Command::Run(a)) => run::run(a),
         Some(Command::Node(a)) => node::run(a),

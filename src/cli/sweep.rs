@@ -785,24 +785,28 @@ macro_rules! draw_markers {
     }};
 }
 
-/// 1-2-5 key points spanning `lo..hi`.
+/// 1-2-5 key points spanning `lo..hi` (a finer 1-1.5-2-3-5-7 sequence when
+/// the range is too narrow for three of them).
 fn key_points(lo: f64, hi: f64) -> Vec<f64> {
-    let mut out = Vec::new();
-    let mut decade = 10f64.powf(lo.log10().floor());
-    while decade <= hi {
-        for m in [1.0, 2.0, 5.0] {
-            let v = m * decade;
-            if v >= lo && v <= hi {
-                out.push(v);
-            }
+    let within = |mantissas: &[f64]| {
+        let mut out = Vec::new();
+        let mut decade = 10f64.powf(lo.log10().floor());
+        while decade <= hi {
+            out.extend(mantissas.iter().map(|m| m * decade).filter(|v| *v >= lo && *v <= hi));
+            decade *= 10.0;
         }
-        decade *= 10.0;
+        out
+    };
+    let coarse = within(&[1.0, 2.0, 5.0]);
+    if coarse.len() >= 3 {
+        return coarse;
     }
-    if out.len() < 3 {
-        // A narrow range: a few evenly spaced points on the log axis.
-        out = (0..=4).map(|k| lo * (hi / lo).powf(k as f64 / 4.0)).collect();
+    let fine = within(&[1.0, 1.5, 2.0, 3.0, 5.0, 7.0]);
+    if fine.len() >= 3 {
+        fine
+    } else {
+        (0..=4).map(|k| lo * (hi / lo).powf(k as f64 / 4.0)).collect()
     }
-    out
 }
 
 fn draw_pareto<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult
