@@ -531,7 +531,11 @@ impl Supervisor<'_> {
             }
             // The plant is the run: once it is done, so are the others (a
             // controller waiting for a sample that will never come stops now).
-            if self.procs.iter().any(|p| p.role == Role::Plant && p.state == NodeState::Done) {
+            if self
+                .procs
+                .iter()
+                .any(|p| p.role == Role::Plant && p.state == NodeState::Done)
+            {
                 for p in self.procs.iter_mut().filter(|p| p.state != NodeState::Done) {
                     if p.stdin.is_some() {
                         let _ = Self::send_line(p, "STOP");

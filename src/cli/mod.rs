@@ -76,7 +76,14 @@ pub enum Command {
 fn quiet_on_broken_pipe(command: &Option<Command>) {
     let prints_only = matches!(
         command,
-        Some(Command::Sim(_) | Command::Design(_) | Command::Decide(_) | Command::Scenario(_) | Command::Report(_) | Command::Sweep(_))
+        Some(
+            Command::Sim(_)
+                | Command::Design(_)
+                | Command::Decide(_)
+                | Command::Scenario(_)
+                | Command::Report(_)
+                | Command::Sweep(_)
+        )
     );
     if prints_only {
         // SAFETY: restoring the default disposition of one signal at start-up, before any thread exists.

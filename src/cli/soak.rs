@@ -253,7 +253,10 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
     };
     // Every injected kill is a restart the soak asks for: the cap is for
     // failures beyond those.
-    let kills = faults.iter().filter(|f| matches!(f.kind, FaultKind::Kill { .. })).count() as u32;
+    let kills = faults
+        .iter()
+        .filter(|f| matches!(f.kind, FaultKind::Kill { .. }))
+        .count() as u32;
     scenario.graph.max_restarts = scenario.graph.max_restarts.saturating_add(kills);
     let dir = a.out.clone().unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
