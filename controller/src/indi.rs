@@ -464,6 +464,9 @@ fn error_of(x: &State, r: &ReferencePoint) -> [f64; 12] {
 /// operations in the same order, so the result is the same bit for bit (the
 /// test `solve_is_nalgebras_lu_bit_for_bit` holds it to that) at a fraction
 /// of the cost of the generic views.
+// Index loops on purpose: they mirror nalgebra's loops one for one, and the
+// iterator forms (zip/skip over the shrinking ranges) compile to slower code.
+#[allow(clippy::needless_range_loop)]
 fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
     const N: usize = 6;
     // Column-major, as nalgebra stores it: a[c][r].
@@ -474,9 +477,10 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
         // icamax: the first largest |a| in column i from row i.
         let mut piv = i;
         let mut max = a[i][i].abs();
-        for (r, v) in a[i].iter().enumerate().skip(i + 1) {
-            if v.abs() > max {
-                max = v.abs();
+        for r in i + 1..N {
+            let v = a[i][r].abs();
+            if v > max {
+                max = v;
                 piv = r;
             }
         }
@@ -493,8 +497,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
             a[i].swap(i, piv);
         }
         let inv_diag = 1.0 / diag;
-        for v in &mut a[i][i + 1..] {
-            *v *= inv_diag;
+        for r in i + 1..N {
+            a[i][r] *= inv_diag;
         }
         let coeffs = a[i];
         for col in a.iter_mut().skip(i + 1) {
@@ -504,8 +508,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
             // nalgebra's axpy computes p * c + y; `y += p * c` is the same
             // sum (IEEE addition is commutative, bit for bit).
             let p = -col[i];
-            for (y, c) in col.iter_mut().zip(&coeffs).skip(i + 1) {
-                *y += p * c;
+            for r in i + 1..N {
+                col[r] += p * coeffs[r];
             }
         }
     }
@@ -516,8 +520,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
     // Unit lower triangle (nalgebra divides by the unit diagonal: exact).
     for i in 0..N - 1 {
         let coeff = -(x[i] / 1.0);
-        for (y, l) in x.iter_mut().zip(&a[i]).skip(i + 1) {
-            *y += coeff * l;
+        for r in i + 1..N {
+            x[r] += coeff * a[i][r];
         }
     }
     for i in (0..N).rev() {
@@ -527,8 +531,8 @@ fn solve(b: &Matrix6<f64>, rhs: &Output6) -> Option<Output6> {
         }
         let coeff = x[i] / d;
         x[i] = coeff;
-        for (y, u) in x[..i].iter_mut().zip(&a[i][..i]) {
-            *y += -coeff * u;
+        for r in 0..i {
+            x[r] += -coeff * a[i][r];
         }
     }
     Some(Output6::from(x))

@@ -195,12 +195,16 @@ impl ParamSchedule {
     /// onset keeps the pre-onset parameters at its end point (the one-sided
     /// limit), instead of mixing regimes inside one RK4 step.
     pub(crate) fn at_regime(&self, t: f64, after_onset: bool) -> ActiveParams {
+        self.with_varying(after_onset, &self.varying(t, after_onset))
+    }
+
+    /// The parameters of a regime with its time-varying part `v`.
+    pub(crate) fn with_varying(&self, after_onset: bool, v: &Varying) -> ActiveParams {
         let (body, inertia_inv, _) = self.regime(after_onset);
-        let Varying { mass, disturbance } = self.varying(t, after_onset);
         ActiveParams {
-            body: BodyParams { mass, ..*body },
+            body: BodyParams { mass: v.mass, ..*body },
             inertia_inv: *inertia_inv,
-            disturbance,
+            disturbance: v.disturbance,
         }
     }
 

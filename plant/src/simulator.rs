@@ -111,7 +111,15 @@ impl Plant {
     /// The sensor registers now: state, and y_ddot under the force being applied.
     pub fn sensor(&self) -> SensorReading {
         let t = self.time();
-        let p = self.schedule.at(t);
+        let after_onset = t >= self.schedule.onset();
+        // The last RK4 step usually ended at exactly this time and regime:
+        // reuse its mass and disturbance (same function of the same t).
+        let p = match self.last_end {
+            Some((bits, regime, v)) if bits == t.to_bits() && regime == after_onset => {
+                self.schedule.with_varying(after_onset, &v)
+            }
+            _ => self.schedule.at(t),
+        };
         SensorReading {
             t,
             state: self.state,

@@ -220,6 +220,9 @@ struct NodeProc {
 
 type Line = (Role, u32, Option<String>);
 
+/// Failures of one node further apart than this do not grow its restart backoff.
+const BACKOFF_RESET_S: f64 = 10.0;
+
 /// A short id unique on this machine for the launcher's lifetime.
 pub fn new_run_id() -> String {
     use std::sync::atomic::{AtomicU32, Ordering};
@@ -613,10 +616,18 @@ impl Supervisor<'_> {
                 detail: format!("{reason}; gave up after {done} restarts (graph.max_restarts)"),
             });
         }
-        // Backoff doubles per restart of the same node.
-        std::thread::sleep(Duration::from_secs_f64(
-            graph.restart_backoff_s * f64::from(1u32 << done.min(10)),
-        ));
+        // Backoff doubles with each failure of the same node in the last
+        // BACKOFF_RESET_S: a node that keeps crashing waits longer, one that
+        // ran well since starts over.
+        let in_a_row = self
+            .restart_log
+            .iter()
+            .rev()
+            .filter(|r| r.node == role.name())
+            .skip(1)
+            .take_while(|r| at - r.failed_at_s < BACKOFF_RESET_S)
+            .count() as u32;
+        std::thread::sleep(Duration::from_secs_f64(graph.restart_backoff_s * f64::from(1u32 << in_a_row.min(10))));
         crate::ipc::cleanup_dead_nodes();
         let fresh = self.spawn(role, generation)?;
         let old = self.proc_mut(role);
