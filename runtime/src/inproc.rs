@@ -6,7 +6,7 @@ use crate::nodes::{ControllerNode, PlantNode, SamplerNode};
 use crate::policy::PolicySpec;
 use crate::record::{SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
-use crate::summary::{Sampling, Summary, Tracking};
+use crate::summary::{Sampling, Summary};
 use crate::NodeError;
 
 /// Everything a finished run produced.
@@ -35,11 +35,11 @@ pub fn simulate(scenario: &Scenario, policy: &PolicySpec) -> Result<RunOutput, N
         }
         plant.step();
     }
-    let tracking = Tracking::from_rows(plant.log().rows(), scenario);
+    let tracking = plant.tracking();
     let sampling = Sampling::from_rows(controller.log().rows(), scenario);
     Ok(RunOutput {
         summary: Summary::new(scenario, policy, "inproc", &tracking, &sampling),
-        trajectory: plant.log().rows().to_vec(),
-        samples: controller.log().rows().to_vec(),
+        trajectory: plant.into_log().into_rows(),
+        samples: controller.into_log().into_rows(),
     })
 }

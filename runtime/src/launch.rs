@@ -627,7 +627,9 @@ impl Supervisor<'_> {
             .skip(1)
             .take_while(|r| at - r.failed_at_s < BACKOFF_RESET_S)
             .count() as u32;
-        std::thread::sleep(Duration::from_secs_f64(graph.restart_backoff_s * f64::from(1u32 << in_a_row.min(10))));
+        std::thread::sleep(Duration::from_secs_f64(
+            graph.restart_backoff_s * f64::from(1u32 << in_a_row.min(10)),
+        ));
         crate::ipc::cleanup_dead_nodes();
         let fresh = self.spawn(role, generation)?;
         let old = self.proc_mut(role);

@@ -210,6 +210,10 @@ impl PlantNode {
         &self.log
     }
 
+    pub fn into_log(self) -> Log<TrajectoryRow> {
+        self.log
+    }
+
     /// Failsafe engagements so far.
     pub fn failsafe_spans(&self) -> &[FailsafeSpan] {
         self.failsafe.rows()
@@ -459,6 +463,10 @@ impl ControllerNode {
 
     pub fn log(&self) -> &Log<SampleRow> {
         &self.log
+    }
+
+    pub fn into_log(self) -> Log<SampleRow> {
+        self.log
     }
 
     pub fn policy_name(&self) -> &'static str {

@@ -68,6 +68,11 @@ impl<T> Log<T> {
         &mut self.rows
     }
 
+    /// The rows, moved out without a copy.
+    pub fn into_rows(self) -> Vec<T> {
+        self.rows
+    }
+
     /// Rows refused because the reserved capacity was exhausted.
     pub fn dropped(&self) -> u64 {
         self.dropped
