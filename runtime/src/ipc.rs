@@ -340,7 +340,8 @@ fn iox_config() -> Config {
     Config::default()
 }
 
-fn create_node(name: &str) -> Result<Node<Svc>, IpcError> {
+/// A node with our signal handling and the run-wide config (shared with `pingpong`).
+pub(crate) fn create_node(name: &str) -> Result<Node<Svc>, IpcError> {
     NodeBuilder::new()
         .name(&NodeName::new(name).map_err(iox("node name"))?)
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -349,7 +350,8 @@ fn create_node(name: &str) -> Result<Node<Svc>, IpcError> {
         .map_err(iox("node"))
 }
 
-fn pubsub<T: Debug + ZeroCopySend + 'static>(
+/// A pub-sub service with the graph's settings (shared with `pingpong`).
+pub(crate) fn pubsub<T: Debug + ZeroCopySend + 'static>(
     node: &Node<Svc>,
     names: &ServiceNames,
     service: &str,
@@ -366,7 +368,11 @@ fn pubsub<T: Debug + ZeroCopySend + 'static>(
         .map_err(iox("publish-subscribe service"))
 }
 
-fn event_service(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<event::PortFactory<Svc>, IpcError> {
+pub(crate) fn event_service(
+    node: &Node<Svc>,
+    names: &ServiceNames,
+    service: &str,
+) -> Result<event::PortFactory<Svc>, IpcError> {
     node.service_builder(&names.name(service)?)
         .event()
         .max_notifiers(2)

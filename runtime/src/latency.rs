@@ -26,6 +26,24 @@ pub struct Percentiles {
     pub mean: f64,
 }
 
+impl Percentiles {
+    /// The summary of any nanosecond histogram.
+    pub fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Percentiles::default();
+        }
+        Percentiles {
+            count: h.len(),
+            p50: h.value_at_quantile(0.50),
+            p90: h.value_at_quantile(0.90),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+            mean: h.mean(),
+        }
+    }
+}
+
 impl LatencyHist {
     pub fn new(name: &'static str) -> Self {
         let hist = Histogram::new_with_bounds(1, MAX_NS, 3).expect("static bounds are valid");
@@ -54,18 +72,6 @@ impl LatencyHist {
     }
 
     pub fn percentiles(&self) -> Percentiles {
-        let h = &self.hist;
-        if h.is_empty() {
-            return Percentiles::default();
-        }
-        Percentiles {
-            count: h.len(),
-            p50: h.value_at_quantile(0.50),
-            p90: h.value_at_quantile(0.90),
-            p99: h.value_at_quantile(0.99),
-            p999: h.value_at_quantile(0.999),
-            max: h.max(),
-            mean: h.mean(),
-        }
+        Percentiles::of(&self.hist)
     }
 }

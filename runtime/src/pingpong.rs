@@ -26,7 +26,7 @@
 //! does in the graph's periodic policy), otherwise back to back.
 
 use crate::clock::{now_ns, sleep_until};
-use crate::ipc::{install_stop_handlers, stop_requested, ServiceNames, WaitMode};
+use crate::ipc::{self as graph, install_stop_handlers, stop_requested, ServiceNames, WaitMode};
 use crate::latency::Percentiles;
 use crate::messages::{Command, Sample, LAYOUT_VERSION};
 use crate::rt::{RtApplied, RtRequest};
@@ -123,18 +123,7 @@ fn record(h: &mut Histogram<u64>, earlier: u64, later: u64) {
 
 /// The graph's percentile summary of a histogram.
 pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
-    if h.is_empty() {
-        return Percentiles::default();
-    }
-    Percentiles {
-        count: h.len(),
-        p50: h.value_at_quantile(0.50),
-        p90: h.value_at_quantile(0.90),
-        p99: h.value_at_quantile(0.99),
-        p999: h.value_at_quantile(0.999),
-        max: h.max(),
-        mean: h.mean(),
-    }
+    Percentiles::of(h)
 }
 
 fn encode(h: &Histogram<u64>) -> String {
@@ -197,31 +186,18 @@ pub struct PingPongOutcome {
 
 // ------------------------------------------------------------------ ports
 
+// Ports are built exactly as the graph builds them (ipc.rs), so the
+// baseline differs from a graph hop only in what runs between messages.
 fn create_node(name: &str) -> Result<Node<Svc>, PingPongError> {
-    NodeBuilder::new()
-        .name(&NodeName::new(name).map_err(iox("node name"))?)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .config(&Config::default())
-        .create::<Svc>()
-        .map_err(iox("node"))
+    graph::create_node(name).map_err(|e| PingPongError::Iceoryx(e.to_string()))
 }
 
-/// The same service settings as the graph's (`ipc.rs`).
 fn pubsub<T: Debug + ZeroCopySend + 'static>(
     node: &Node<Svc>,
     names: &ServiceNames,
     service: &str,
 ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, PingPongError> {
-    node.service_builder(&names.name(service).map_err(iox("service name"))?)
-        .publish_subscribe::<T>()
-        .max_publishers(2)
-        .max_subscribers(3)
-        .max_nodes(8)
-        .history_size(0)
-        .subscriber_max_buffer_size(4)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(iox("publish-subscribe service"))
+    graph::pubsub::<T>(node, names, service).map_err(|e| PingPongError::Iceoryx(e.to_string()))
 }
 
 fn event_service(
@@ -229,13 +205,7 @@ fn event_service(
     names: &ServiceNames,
     service: &str,
 ) -> Result<event::PortFactory<Svc>, PingPongError> {
-    node.service_builder(&names.name(service).map_err(iox("service name"))?)
-        .event()
-        .max_notifiers(2)
-        .max_listeners(3)
-        .max_nodes(8)
-        .open_or_create()
-        .map_err(iox("event service"))
+    graph::event_service(node, names, service).map_err(|e| PingPongError::Iceoryx(e.to_string()))
 }
 
 struct Tx<T: Debug + ZeroCopySend + 'static> {
