@@ -165,6 +165,36 @@ impl Command {
         Some(Forces::from(self.forces[j]))
     }
 
+    /// Copy `other`'s header and its valid forces only (a one-tick command
+    /// moves 48 bytes of forces, not the whole 3 KB array). Entries past
+    /// `ticks` keep stale values that nothing reads.
+    pub fn copy_valid_from(&mut self, other: &Command) {
+        let Command {
+            layout,
+            ticks,
+            epoch,
+            _pad,
+            seq,
+            sample_seq,
+            first_tick,
+            sample_read_ns,
+            sent_ns,
+            forces,
+        } = other;
+        // Destructured so that a new field cannot be forgotten here.
+        let n = (*ticks as usize).min(MAX_HORIZON);
+        self.layout = *layout;
+        self.ticks = *ticks;
+        self.epoch = *epoch;
+        self._pad = *_pad;
+        self.seq = *seq;
+        self.sample_seq = *sample_seq;
+        self.first_tick = *first_tick;
+        self.sample_read_ns = *sample_read_ns;
+        self.sent_ns = *sent_ns;
+        self.forces[..n].copy_from_slice(&forces[..n]);
+    }
+
     /// Every force finite and the horizon within the message's capacity.
     pub fn is_valid(&self) -> bool {
         self.ticks >= 1

@@ -124,7 +124,7 @@ impl PlantNode {
         if !accepted {
             return false;
         }
-        self.command = *c;
+        self.command.copy_valid_from(c);
         if let Some(row) = self.log.rows_mut().get_mut(c.first_tick as usize) {
             row.sampled = true;
         }
