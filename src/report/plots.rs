@@ -30,6 +30,23 @@ pub type PlotError = Box<dyn std::error::Error>;
 type Curve = Vec<(f64, f64)>;
 type Res = Result<(), PlotError>;
 
+/// The legend every chart here uses, at `pos`.
+fn draw_legend<'a, DB, CT>(chart: &mut ChartContext<'a, DB, CT>, pos: SeriesLabelPosition) -> Res
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: plotters::coord::CoordTranslate,
+{
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(C_GRAY)
+        .label_font((FONT, 13))
+        .draw()?;
+    Ok(())
+}
+
 /// A figure that can be drawn on any plotters backend.
 pub trait Figure {
     fn name(&self) -> &'static str;
@@ -228,13 +245,7 @@ where
                     .label(*name)
                     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], C_GRAY.stroke_width(1)));
             }
-            chart
-                .configure_series_labels()
-                .position(legend)
-                .background_style(WHITE.mix(0.85))
-                .border_style(C_GRAY)
-                .label_font((FONT, 13))
-                .draw()?;
+            draw_legend(&mut chart, legend)?;
         }};
     }
     if log {
@@ -700,13 +711,7 @@ impl Triggers<'_, '_> {
             )?
             .label("samples: V_k = V(xi_k) from samples.csv")
             .legend(|(x, y)| Circle::new((x + 10, y), 4, C_X.filled()));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(C_GRAY)
-            .label_font((FONT, 13))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     }
 }
@@ -812,13 +817,7 @@ impl Figure for Triggers<'_, '_> {
                 )?
                 .label("zoom windows (panels below)")
                 .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], C_ORANGE.mix(0.4).filled()));
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(C_GRAY)
-                .label_font((FONT, 13))
-                .draw()?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
         let zooms = mid.split_evenly((1, 2));
         for ((w, what), a) in self.windows().into_iter().zip(&zooms) {
@@ -882,13 +881,7 @@ impl Figure for Triggers<'_, '_> {
                 .label(*name)
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], C_GRAY.stroke_width(1)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(C_GRAY)
-            .label_font((FONT, 13))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     }
 }
@@ -1085,13 +1078,7 @@ impl Latency<'_, '_> {
                 .label(l.name.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(C_GRAY)
-            .label_font((FONT, 13))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         Ok(())
     }
 }
