@@ -38,6 +38,7 @@ pub mod literal;
 pub mod policy;
 pub mod reference;
 pub mod table;
+pub mod workload;
 pub mod zeno;
 
 pub use design::{sym2_lambda_max, DesignError, LinearDesign, DEFAULT_DT, DEFAULT_K};

@@ -10,6 +10,7 @@ use clap::{Args, Subcommand};
 use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_scheduler::workload::error_vectors;
 use selftrig_scheduler::{LinearDesign, LiteralKronecker, Reference, Rule, TriggerTable};
 use serde_json::json;
 use std::hint::black_box;
@@ -101,36 +102,7 @@ const HOT_BATCH: Duration = Duration::from_millis(20);
 /// Wall time one literal batch should take (a few decisions of ~1-20 ms each).
 const LITERAL_BATCH: Duration = Duration::from_millis(60);
 
-/// A fixed, pseudo-random set of error vectors `[e1, e1_dot, ..., e6, e6_dot]`
-/// (errors up to 2 cm / 2 crad per channel, rates about -r times the error with
-/// r in [0, 2.5] per vector, plus noise), so that both short and long holds
-/// occur: the same set on every machine and every run (xorshift64*, fixed seed).
-pub fn xi_set(n: usize) -> Vec<[f64; 12]> {
-    let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
-    let mut uniform = move || {
-        s ^= s >> 12;
-        s ^= s << 25;
-        s ^= s >> 27;
-        let r = s.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        // 53 random bits to [-1, 1).
-        (r >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    };
-    (0..n)
-        .map(|_| {
-            // Decaying errors have e_dot about -r e; the trigger fires (m = 1)
-            // when the rates lean that way strongly enough, so r varies.
-            let r = 1.25 * (uniform() + 1.0);
-            let mut xi = [0.0; 12];
-            for c in xi.chunks_exact_mut(2) {
-                c[0] = 0.02 * uniform();
-                c[1] = -r * c[0] + 0.002 * uniform();
-            }
-            xi
-        })
-        .collect()
-}
-
-fn median(v: &mut [f64]) -> f64 {
+pub fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 {
@@ -180,7 +152,7 @@ fn run_scheduler(a: SchedulerArgs) -> Result<ExitCode, CliError> {
     let design = LinearDesign::default();
     let reference = Reference::ClosedLoop;
     let rule = Rule::First;
-    let xis = xi_set(XI_COUNT);
+    let xis = error_vectors(XI_COUNT);
     let run_err = |e: selftrig_scheduler::DesignError| CliError::Run(e.to_string());
 
     let mut forms = Vec::new();
@@ -411,9 +383,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn xi_set_is_fixed_and_mixed() {
-        let a = xi_set(XI_COUNT);
-        assert_eq!(a, xi_set(XI_COUNT));
+    fn error_vectors_are_fixed_and_mixed() {
+        let a = error_vectors(XI_COUNT);
+        assert_eq!(a, error_vectors(XI_COUNT));
         assert!(a.iter().flatten().all(|v| v.abs() <= 0.1));
         // The set exercises both short and long holds.
         let table = TriggerTable::new(&LinearDesign::default(), Reference::ClosedLoop, 10).unwrap();
