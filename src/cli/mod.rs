@@ -33,6 +33,9 @@ Start here:
   selftrig sim                      closed loop in one process, default scenario
   selftrig sim --policy periodic    the 2 ms periodic baseline
   selftrig design                   the trigger's linear design and Zeno bound
+  selftrig report runs/run-*        compare runs: savings against both baselines, plots
+  selftrig sweep                    every policy setting against the periodic curve
+  selftrig run --inject kill:controller@5s       a fault, supervised and recovered
   selftrig scenario show paper-helix > my.toml   a scenario to edit";
 
 #[derive(Debug, Parser)]
@@ -58,7 +61,7 @@ pub enum Command {
     /// List, show or check scenarios.
     #[command(subcommand)]
     Scenario(scenario_cmd::ScenarioCommand),
-    /// Measure the hot paths: trigger decision, whole simulated run.
+    /// Measure the hot paths: trigger decision, simulated run, graph latency against raw iceoryx2.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
     /// Compare finished runs: one table (savings vs both baselines) and plots.
