@@ -525,10 +525,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 
 /// Wait until every outbox has its reader connected, so that no first
 /// message is lost to a late subscriber (history is 0).
-fn await_readers(
-    outs: &[(usize, usize, &'static str)],
-    check: impl Fn() -> Vec<(usize, usize)>,
-) -> Result<(), IpcError> {
+/// `readers` names each outbox's reader; `check` returns, per outbox, its
+/// (subscribers, listeners).
+fn await_readers(readers: &[&'static str], check: impl Fn() -> Vec<(usize, usize)>) -> Result<(), IpcError> {
     let limit = Duration::from_secs(20);
     let start = now_ns();
     loop {
@@ -540,11 +539,11 @@ fn await_readers(
             return Err(IpcError::Stopped);
         }
         if now_ns() - start > limit.as_nanos() as u64 {
-            let missing = outs
+            let missing = readers
                 .iter()
                 .zip(&counts)
                 .find(|(_, c)| c.0 == 0 || c.1 == 0)
-                .map(|(o, _)| o.2)
+                .map(|(name, _)| *name)
                 .unwrap_or("?");
             return Err(IpcError::Timeout(limit, missing));
         }
@@ -815,7 +814,7 @@ fn run_plant(
         ),
         Clock::Wall => (None, Some(CommandReceiver::spawn(cfg)?)),
     };
-    await_readers(&[(1, 1, "sampler on registers")], || vec![registers.readers()])?;
+    await_readers(&["sampler on registers"], || vec![registers.readers()])?;
     say("READY");
     let t0 = await_start()?;
     let ticks = scenario.ticks();
@@ -952,7 +951,7 @@ fn run_sampler(
     let mut registers = Inbox::<Registers>::open(node, names, "registers", cfg.wait)?;
     let mut schedules = Inbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
     let mut samples = Outbox::<Sample>::open(node, names, "sample", cfg.wait)?;
-    await_readers(&[(1, 1, "controller on sample")], || vec![samples.readers()])?;
+    await_readers(&["controller on sample"], || vec![samples.readers()])?;
     say("READY");
     let t0 = await_start()?;
     let epoch = EPOCH.load(Ordering::Acquire);
@@ -1087,7 +1086,7 @@ fn run_controller(
     // busy-polls), so commands are notified even with `--wait busy`.
     let mut commands = Outbox::<Command>::open(node, names, "command", WaitMode::Block)?;
     let mut schedules = Outbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
-    await_readers(&[(1, 1, "plant on command"), (1, 1, "sampler on schedule")], || {
+    await_readers(&["plant on command", "sampler on schedule"], || {
         vec![commands.readers(), schedules.readers()]
     })?;
     say("READY");
