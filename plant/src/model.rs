@@ -5,7 +5,7 @@
 use crate::params::{ActiveParams, BodyParams, Varying};
 use crate::quaternion::{kinematics, rotation, skew};
 use crate::{Forces, Output6, State, GRAVITY};
-use nalgebra::{Matrix3, Matrix3x6, Matrix6, SVector, Vector3};
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3};
 
 /// Force and torque allocation W_F, W_tau (body frame) of the six signed forces.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -193,17 +193,17 @@ fn gain_of(
 
 /// The measured output acceleration y_ddot under force `f`: what an IMU-based
 /// INDI loop reads as nu0 (true parameters, disturbance included).
+///
+/// Computed from the state derivative (eps_ddot = 1/2 (q0_dot Omega +
+/// eps_dot x Omega + (q0 I + [eps]x) Omega_dot), p_ddot = v_dot): the same
+/// value as A(x) + B(x) f plus the disturbance, without forming B.
 pub fn output_accel(x: &State, f: &Forces, p: &ActiveParams) -> Output6 {
-    let (a, b) = output_affine(x, &p.body, &p.inertia_inv);
+    let d = derivative(x, f, p);
     let eps = Vector3::new(x.q[1], x.q[2], x.q[3]);
+    let eps_dot = Vector3::new(d.q[1], d.q[2], d.q[3]);
     let g = Matrix3::identity() * x.q[0] + skew(&eps);
-    let d_ang = Vector3::new(p.disturbance[0], p.disturbance[1], p.disturbance[2]);
-    let mut d = SVector::<f64, 6>::zeros();
-    d.fixed_rows_mut::<3>(0).copy_from(&(g * d_ang * 0.5));
-    for i in 0..3 {
-        d[3 + i] = p.disturbance[3 + i];
-    }
-    a + b * f + d
+    let eps_ddot = (x.omega * d.q[0] + eps_dot.cross(&x.omega) + g * d.omega) * 0.5;
+    Output6::new(eps_ddot[0], eps_ddot[1], eps_ddot[2], d.v[0], d.v[1], d.v[2])
 }
 
 /// The actuator failsafe: the thrust that carries the nominal weight at the
