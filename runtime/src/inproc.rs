@@ -6,7 +6,7 @@ use crate::nodes::{ControllerNode, PlantNode, SamplerNode};
 use crate::policy::PolicySpec;
 use crate::record::{SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
-use crate::summary::{Sampling, Summary};
+use crate::summary::Summary;
 use crate::NodeError;
 
 /// Everything a finished run produced.
@@ -36,7 +36,7 @@ pub fn simulate(scenario: &Scenario, policy: &PolicySpec) -> Result<RunOutput, N
         plant.step();
     }
     let tracking = plant.tracking();
-    let sampling = Sampling::from_rows(controller.log().rows(), scenario);
+    let sampling = controller.sampling(scenario);
     Ok(RunOutput {
         summary: Summary::new(scenario, policy, "inproc", &tracking, &sampling),
         trajectory: plant.into_log().into_rows(),

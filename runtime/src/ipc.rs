@@ -116,7 +116,8 @@ pub struct NodeConfig {
     pub clock: Clock,
     pub wait: WaitMode,
     pub rt: BTreeMap<String, RtRequest>,
-    /// Keep every tick in trajectory.csv (a long soak keeps only statistics).
+    /// Keep every tick in trajectory.csv and every activation in samples.csv
+    /// (a long soak keeps only statistics, so memory stays flat).
     #[serde(default = "yes")]
     pub record_trajectory: bool,
 }
@@ -1092,7 +1093,12 @@ fn run_controller(
     say("READY");
     let t0 = await_start()?;
     let epoch = EPOCH.load(Ordering::Acquire);
-    let mut controller = ControllerNode::with_epoch(scenario, &cfg.policy, scenario.ticks() as usize, epoch as u32)?;
+    let log_rows = if cfg.record_trajectory {
+        scenario.ticks() as usize
+    } else {
+        0
+    };
+    let mut controller = ControllerNode::with_epoch(scenario, &cfg.policy, log_rows, epoch as u32)?;
     let mut hop = LatencyHist::new("sampler_to_controller");
     let mut compute = LatencyHist::new("controller_compute");
     let mut decision = LatencyHist::new("scheduler_decision");
@@ -1175,7 +1181,7 @@ fn run_controller(
         ]),
         latency_ns: percentiles(&hists),
         activations,
-        sampling: Some(Sampling::from_rows(controller.log().rows(), scenario)),
+        sampling: Some(controller.sampling(scenario)),
         epoch,
         integrity: BTreeMap::from([("sample".to_string(), *controller.sample_integrity())]),
         control_refusals: controller.control_refusals(),

@@ -35,7 +35,8 @@ pub struct LaunchSpec {
     pub exe: PathBuf,
     /// Faults to inject, at wall times since the start.
     pub faults: Vec<Fault>,
-    /// Keep every tick in trajectory.csv (false for long soaks).
+    /// Keep every tick and activation in trajectory.csv and samples.csv (false
+    /// for long soaks: statistics only, flat memory).
     pub record_trajectory: bool,
 }
 
@@ -855,7 +856,7 @@ fn merge_reports(spec: &LaunchSpec, pids: &BTreeMap<String, u32>, run_id: &str) 
         "failsafe".into(),
         json!({
             "engagements": engagements.len(),
-            "total_s": plant.failsafe.iter().map(|f| f.end_s.unwrap_or(spec.scenario.duration_s) - f.start_s).sum::<f64>(),
+            "total_s": plant.failsafe.iter().map(|f| f.end_s.unwrap_or(spec.scenario.duration_s) - f.start_s).fold(0.0, |a, d| a + d),
             "spans": engagements,
         }),
     );

@@ -11,7 +11,7 @@ use crate::messages::{Command, Registers, Sample, Schedule, LAYOUT_VERSION, MAX_
 use crate::policy::PolicySpec;
 use crate::record::{Log, SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
-use crate::summary::{Tracking, TrackingAccumulator};
+use crate::summary::{Sampling, SamplingAccumulator, Tracking, TrackingAccumulator};
 use selftrig_controller::{ControlError, IndiController, Trajectory};
 use selftrig_plant::{failsafe_forces, quaternion, BodyParams, Forces, Plant};
 use selftrig_scheduler::{DecisionInput, TriggerPolicy};
@@ -338,6 +338,7 @@ pub struct ControllerNode {
     max_age_ns: u64,
     integrity: StreamIntegrity,
     control_refusals: u64,
+    sampling: SamplingAccumulator,
     log: Log<SampleRow>,
 }
 
@@ -372,6 +373,7 @@ impl ControllerNode {
             max_age_ns: (scenario.graph.max_sample_age_s * 1e9) as u64,
             integrity: StreamIntegrity::default(),
             control_refusals: 0,
+            sampling: SamplingAccumulator::default(),
             log: Log::with_capacity(capacity),
         })
     }
@@ -450,6 +452,7 @@ impl ControllerNode {
             sample_read_ns: s.read_ns,
             sent_ns: 0,
         };
+        self.sampling.add(m);
         self.log.push(SampleRow {
             k: self.seq - 1,
             tick: s.tick,
@@ -467,6 +470,11 @@ impl ControllerNode {
 
     pub fn into_log(self) -> Log<SampleRow> {
         self.log
+    }
+
+    /// Sampling statistics of every activation so far (also when the log keeps no rows).
+    pub fn sampling(&self, scenario: &Scenario) -> Sampling {
+        self.sampling.finish(scenario)
     }
 
     pub fn policy_name(&self) -> &'static str {

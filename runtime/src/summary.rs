@@ -126,16 +126,41 @@ pub struct Sampling {
 
 impl Sampling {
     pub fn from_rows(rows: &[SampleRow], scenario: &Scenario) -> Self {
-        let n = rows.len() as u64;
-        Self {
+        let mut acc = SamplingAccumulator::default();
+        for r in rows {
+            acc.add(r.m);
+        }
+        acc.finish(scenario)
+    }
+}
+
+/// Sampling statistics built activation by activation, so a run that keeps
+/// no sample rows (a long soak) still reports them. Allocation-free.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SamplingAccumulator {
+    samples: u64,
+    min_m: Option<u32>,
+    max_m: u32,
+}
+
+impl SamplingAccumulator {
+    pub fn add(&mut self, m: u32) {
+        self.samples += 1;
+        self.min_m = Some(self.min_m.map_or(m, |x| x.min(m)));
+        self.max_m = self.max_m.max(m);
+    }
+
+    pub fn finish(&self, scenario: &Scenario) -> Sampling {
+        let n = self.samples;
+        Sampling {
             samples: n,
             mean_interval_ms: if n == 0 {
                 0.0
             } else {
                 scenario.duration_s * 1e3 / n as f64
             },
-            min_interval_ticks: rows.iter().map(|r| r.m).min().unwrap_or(0),
-            max_interval_ticks: rows.iter().map(|r| r.m).max().unwrap_or(0),
+            min_interval_ticks: self.min_m.unwrap_or(0),
+            max_interval_ticks: self.max_m,
         }
     }
 }
