@@ -211,6 +211,11 @@ fn stopped() -> bool {
     STOP.load(Ordering::Relaxed)
 }
 
+/// Ask this process's loops to stop (as SIGTERM or a closed stdin would).
+pub(crate) fn request_stop() {
+    STOP.store(true, Ordering::Relaxed);
+}
+
 /// Whether SIGINT/SIGTERM (or, in a node, the launcher) asked to stop.
 pub fn stop_requested() -> bool {
     stopped()
@@ -393,7 +398,7 @@ pub struct Traffic {
 }
 
 /// A publisher and the notifier that wakes its reader.
-struct Outbox<T: Debug + ZeroCopySend + 'static> {
+pub(crate) struct Outbox<T: Debug + ZeroCopySend + 'static> {
     publisher: Publisher<Svc, T, ()>,
     notifier: Notifier<Svc>,
     wait: WaitMode,
@@ -403,7 +408,12 @@ struct Outbox<T: Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
-    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str, wait: WaitMode) -> Result<Self, IpcError> {
+    pub(crate) fn open(
+        node: &Node<Svc>,
+        names: &ServiceNames,
+        service: &str,
+        wait: WaitMode,
+    ) -> Result<Self, IpcError> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
@@ -417,7 +427,7 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
     }
 
     /// Fill a loaned sample in place, stamp and send it, wake the reader.
-    fn send(&mut self, fill: impl FnOnce(&mut T)) -> Result<(), IpcError> {
+    pub(crate) fn send(&mut self, fill: impl FnOnce(&mut T)) -> Result<(), IpcError> {
         self.try_send(|m| {
             fill(m);
             Ok::<(), IpcError>(())
@@ -442,7 +452,7 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
         Ok(Ok(r))
     }
 
-    fn readers(&self) -> (usize, usize) {
+    pub(crate) fn readers(&self) -> (usize, usize) {
         (
             self._service.dynamic_config().number_of_subscribers(),
             self._event.dynamic_config().number_of_listeners(),
@@ -451,7 +461,7 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
 }
 
 /// A subscriber and the listener that wakes on its notifications.
-struct Inbox<T: Debug + ZeroCopySend + 'static> {
+pub(crate) struct Inbox<T: Debug + ZeroCopySend + 'static> {
     subscriber: Subscriber<Svc, T, ()>,
     listener: Listener<Svc>,
     wait: WaitMode,
@@ -461,7 +471,12 @@ struct Inbox<T: Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
-    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str, wait: WaitMode) -> Result<Self, IpcError> {
+    pub(crate) fn open(
+        node: &Node<Svc>,
+        names: &ServiceNames,
+        service: &str,
+        wait: WaitMode,
+    ) -> Result<Self, IpcError> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
@@ -490,7 +505,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// The next message, waiting at most `timeout` (or until stopped).
-    fn next(&mut self, timeout: Duration) -> Result<Option<T>, IpcError> {
+    pub(crate) fn next(&mut self, timeout: Duration) -> Result<Option<T>, IpcError> {
         let deadline = now_ns() + timeout.as_nanos() as u64;
         loop {
             if let Some(m) = self.try_next()? {

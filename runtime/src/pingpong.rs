@@ -26,23 +26,19 @@
 //! does in the graph's periodic policy), otherwise back to back.
 
 use crate::clock::{now_ns, sleep_until};
-use crate::ipc::{self as graph, install_stop_handlers, stop_requested, ServiceNames, WaitMode};
+use crate::ipc::{
+    self as graph, install_stop_handlers, stop_requested, Inbox, IpcError, Outbox, ServiceNames, WaitMode,
+};
 use crate::latency::Percentiles;
 use crate::messages::{Command, Sample, LAYOUT_VERSION};
 use crate::rt::{RtApplied, RtRequest};
 use hdrhistogram::Histogram;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::{event, publish_subscribe};
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Child, Command as Process, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
@@ -106,8 +102,8 @@ pub enum PingPongError {
     Io(#[from] std::io::Error),
 }
 
-fn iox<E: Debug>(what: &'static str) -> impl Fn(E) -> PingPongError {
-    move |e| PingPongError::Iceoryx(format!("{what}: {e:?}"))
+fn ipc_err(e: IpcError) -> PingPongError {
+    PingPongError::Iceoryx(e.to_string())
 }
 
 /// A latency histogram with the same bounds as the graph's.
@@ -192,111 +188,7 @@ fn create_node(name: &str) -> Result<Node<Svc>, PingPongError> {
     graph::create_node(name).map_err(|e| PingPongError::Iceoryx(e.to_string()))
 }
 
-fn pubsub<T: Debug + ZeroCopySend + 'static>(
-    node: &Node<Svc>,
-    names: &ServiceNames,
-    service: &str,
-) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, PingPongError> {
-    graph::pubsub::<T>(node, names, service).map_err(|e| PingPongError::Iceoryx(e.to_string()))
-}
-
-fn event_service(
-    node: &Node<Svc>,
-    names: &ServiceNames,
-    service: &str,
-) -> Result<event::PortFactory<Svc>, PingPongError> {
-    graph::event_service(node, names, service).map_err(|e| PingPongError::Iceoryx(e.to_string()))
-}
-
-struct Tx<T: Debug + ZeroCopySend + 'static> {
-    publisher: Publisher<Svc, T, ()>,
-    notifier: Notifier<Svc>,
-    service: publish_subscribe::PortFactory<Svc, T, ()>,
-    event: event::PortFactory<Svc>,
-}
-
-struct Rx<T: Debug + ZeroCopySend + 'static> {
-    subscriber: Subscriber<Svc, T, ()>,
-    listener: Listener<Svc>,
-    _service: publish_subscribe::PortFactory<Svc, T, ()>,
-    _event: event::PortFactory<Svc>,
-}
-
-impl<T: Debug + ZeroCopySend + 'static> Tx<T> {
-    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, PingPongError> {
-        let s = pubsub::<T>(node, names, service)?;
-        let e = event_service(node, names, &format!("{service}.ready"))?;
-        Ok(Self {
-            publisher: s.publisher_builder().create().map_err(iox("publisher"))?,
-            notifier: e.notifier_builder().create().map_err(iox("notifier"))?,
-            service: s,
-            event: e,
-        })
-    }
-
-    /// Loan, write, send; notify when the reader blocks.
-    #[inline]
-    fn send(&self, msg: T, wait: WaitMode) -> Result<(), PingPongError> {
-        let sample = self.publisher.loan_uninit().map_err(iox("loan"))?;
-        sample.write_payload(msg).send().map_err(iox("send"))?;
-        if wait == WaitMode::Block {
-            self.notifier.notify().map_err(iox("notify"))?;
-        }
-        Ok(())
-    }
-
-    fn reader_connected(&self) -> bool {
-        self.service.dynamic_config().number_of_subscribers() >= 1
-            && self.event.dynamic_config().number_of_listeners() >= 1
-    }
-}
-
-impl<T: Debug + ZeroCopySend + Copy + 'static> Rx<T> {
-    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, PingPongError> {
-        let s = pubsub::<T>(node, names, service)?;
-        let e = event_service(node, names, &format!("{service}.ready"))?;
-        Ok(Self {
-            subscriber: s
-                .subscriber_builder()
-                .buffer_size(4)
-                .create()
-                .map_err(iox("subscriber"))?,
-            listener: e.listener_builder().create().map_err(iox("listener"))?,
-            _service: s,
-            _event: e,
-        })
-    }
-
-    /// The next message within `timeout`, waiting as the graph's `Inbox::next`.
-    #[inline]
-    fn next(&self, wait: WaitMode, timeout: Duration) -> Result<Option<T>, PingPongError> {
-        let deadline = now_ns() + timeout.as_nanos() as u64;
-        loop {
-            if let Some(s) = self.subscriber.receive().map_err(iox("receive"))? {
-                return Ok(Some(*s.payload()));
-            }
-            let now = now_ns();
-            if now >= deadline || peer_stopped() {
-                return Ok(None);
-            }
-            match wait {
-                WaitMode::Block => {
-                    let slice = Duration::from_nanos((deadline - now).min(50_000_000));
-                    self.listener.timed_wait(|_| {}, slice).map_err(iox("wait"))?;
-                }
-                WaitMode::Busy => std::hint::spin_loop(),
-            }
-        }
-    }
-}
-
 // ------------------------------------------------------------------ peers
-
-static PEER_STOP: AtomicBool = AtomicBool::new(false);
-
-fn peer_stopped() -> bool {
-    PEER_STOP.load(Ordering::Relaxed) || stop_requested()
-}
 
 fn say(line: &str) {
     let mut out = std::io::stdout().lock();
@@ -317,7 +209,7 @@ pub fn peer_main(side: Side, spec_json: &str) -> Result<(), PingPongError> {
         while stdin.lock().read_line(&mut sink).map(|n| n > 0).unwrap_or(false) {
             sink.clear();
         }
-        PEER_STOP.store(true, Ordering::Relaxed);
+        graph::request_stop();
     });
     let req = match side {
         Side::Ping => spec.ping_rt,
@@ -343,14 +235,15 @@ fn run_pong(
     node: &Node<Svc>,
     rt: RtApplied,
 ) -> Result<PeerReport, PingPongError> {
-    let samples = Rx::<Sample>::open(node, names, "sample")?;
-    let commands = Tx::<Command>::open(node, names, "command")?;
+    // The graph's own ports: the baseline runs the very send and wait code of a hop.
+    let mut samples = Inbox::<Sample>::open(node, names, "sample", spec.wait).map_err(ipc_err)?;
+    let mut commands = Outbox::<Command>::open(node, names, "command", spec.wait).map_err(ipc_err)?;
     say("READY");
     let mut forward = new_histogram();
     let mut answered = 0u64;
     let mut reply = Command::default();
-    while !peer_stopped() {
-        let Some(s) = samples.next(spec.wait, Duration::from_millis(50))? else {
+    while !stop_requested() {
+        let Some(s) = samples.next(Duration::from_millis(50)).map_err(ipc_err)? else {
             continue;
         };
         let t_in = now_ns();
@@ -361,8 +254,12 @@ fn run_pong(
         reply.sample_seq = s.seq;
         reply.first_tick = s.tick;
         reply.sample_read_ns = s.read_ns;
-        reply.sent_ns = now_ns();
-        commands.send(reply, spec.wait)?;
+        commands
+            .send(|m| {
+                *m = reply;
+                m.sent_ns = now_ns();
+            })
+            .map_err(ipc_err)?;
         answered += 1;
     }
     Ok(PeerReport {
@@ -383,13 +280,13 @@ fn run_ping(
     node: &Node<Svc>,
     rt: RtApplied,
 ) -> Result<PeerReport, PingPongError> {
-    let samples = Tx::<Sample>::open(node, names, "sample")?;
-    let commands = Rx::<Command>::open(node, names, "command")?;
+    let mut samples = Outbox::<Sample>::open(node, names, "sample", spec.wait).map_err(ipc_err)?;
+    let mut commands = Inbox::<Command>::open(node, names, "command", spec.wait).map_err(ipc_err)?;
     // pong's ports exist before ping starts (it printed READY); wait until
     // they are visible so the first Sample is not lost (history 0).
     let start = Instant::now();
-    while !samples.reader_connected() {
-        if peer_stopped() || start.elapsed() > Duration::from_secs(20) {
+    while samples.readers().0 == 0 || samples.readers().1 == 0 {
+        if stop_requested() || start.elapsed() > Duration::from_secs(20) {
             return Err(PingPongError::Peer {
                 side: "pong",
                 detail: "never connected".into(),
@@ -407,7 +304,7 @@ fn run_ping(
         ..Sample::default()
     };
     for seq in 0..total {
-        if peer_stopped() {
+        if stop_requested() {
             break;
         }
         if spec.period_ns > 0 {
@@ -417,10 +314,11 @@ fn run_ping(
         msg.tick = seq;
         msg.read_ns = now_ns();
         let sent = now_ns();
-        msg.sent_ns = sent;
-        samples.send(msg, spec.wait)?;
+        samples
+            .send(|m| *m = Sample { sent_ns: sent, ..msg })
+            .map_err(ipc_err)?;
         let reply = loop {
-            match commands.next(spec.wait, REPLY_TIMEOUT)? {
+            match commands.next(REPLY_TIMEOUT).map_err(ipc_err)? {
                 Some(c) if c.sample_seq == seq => break Some(c),
                 Some(_) => stale += 1,
                 None => break None,

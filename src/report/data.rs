@@ -49,6 +49,17 @@ impl Run {
         self.str("label").unwrap_or("?").to_string()
     }
 
+    /// The names of the run directory's parent and of the directory itself
+    /// (empty where absent), to tell runs with the same label apart.
+    pub fn dir_names(&self) -> (String, String) {
+        let name_of = |p: Option<&std::path::Path>| {
+            p.and_then(|p| p.file_name())
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default()
+        };
+        (name_of(self.dir.parent()), name_of(Some(&self.dir)))
+    }
+
     pub fn str(&self, key: &str) -> Option<&str> {
         self.summary.get(key).and_then(Value::as_str)
     }

@@ -137,17 +137,10 @@ fn plot_dir_of(opts: &Options, r: &Run, n: usize) -> PathBuf {
         None => r.dir.join("plots"),
         Some(d) if n == 1 => d.clone(),
         Some(d) => {
-            let parent = r
-                .dir
-                .parent()
-                .and_then(|p| p.file_name())
-                .map(|s| s.to_string_lossy().to_string())
-                .unwrap_or_default();
-            let name = r
-                .dir
-                .file_name()
-                .map(|s| s.to_string_lossy().to_string())
-                .unwrap_or_else(|| r.label());
+            let (parent, mut name) = r.dir_names();
+            if name.is_empty() {
+                name = r.label();
+            }
             d.join(if parent.is_empty() {
                 name
             } else {

@@ -233,17 +233,7 @@ fn headers(runs: &[Run]) -> Vec<String> {
         .zip(runs)
         .map(|(l, r)| {
             if labels.iter().filter(|x| *x == l).count() > 1 {
-                let parent = r
-                    .dir
-                    .parent()
-                    .and_then(|p| p.file_name())
-                    .map(|s| s.to_string_lossy().to_string())
-                    .unwrap_or_default();
-                let name = r
-                    .dir
-                    .file_name()
-                    .map(|s| s.to_string_lossy().to_string())
-                    .unwrap_or_default();
+                let (parent, name) = r.dir_names();
                 if name == *l {
                     format!("{parent}/{l}")
                 } else {
