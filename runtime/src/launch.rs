@@ -217,6 +217,8 @@ struct NodeProc {
     stdin: Option<ChildStdin>,
     state: NodeState,
     last_heartbeat_ns: u64,
+    /// Its stdout reached EOF: every line it printed (DONE included) has been read.
+    output_closed: bool,
 }
 
 type Line = (Role, u32, Option<String>);
@@ -413,6 +415,7 @@ impl Supervisor<'_> {
             stdin,
             state: NodeState::Starting,
             last_heartbeat_ns: now_ns(),
+            output_closed: false,
         })
     }
 
@@ -505,11 +508,14 @@ impl Supervisor<'_> {
                 .rx
                 .recv_timeout(Duration::from_nanos(deadline.saturating_sub(now_ns())))
             {
-                let Some(line) = line else { continue };
                 let p = self.proc_mut(role);
                 if p.generation != gen {
                     continue;
                 }
+                let Some(line) = line else {
+                    p.output_closed = true;
+                    continue;
+                };
                 p.last_heartbeat_ns = now_ns();
                 match line.split_whitespace().next() {
                     Some("DONE") => p.state = NodeState::Done,
@@ -555,9 +561,12 @@ impl Supervisor<'_> {
                     continue;
                 }
                 match p.child.try_wait() {
-                    Ok(Some(status)) => {
+                    // Judged only once all its output is read: a node prints
+                    // DONE and exits, and that DONE may still be in the pipe.
+                    Ok(Some(status)) if p.output_closed => {
                         failed.push((p.role, format!("exited ({status}){}", last_log_line(&dir, p.role))))
                     }
+                    Ok(Some(_)) => {}
                     _ if p.state == NodeState::Running && now.saturating_sub(p.last_heartbeat_ns) > hang_ns => {
                         let _ = p.child.kill();
                         let _ = p.child.wait();
