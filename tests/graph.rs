@@ -195,7 +195,7 @@ fn sigterm_to_launcher_stops_graph_cleanly() {
         .as_str()
         .unwrap()
         .to_string();
-    let live = selftrig_runtime::ipc::run_resources(&run_id);
+    let live = selftrig_runtime::ipc::run_resources(&run_id).expect("listing the run's iceoryx2 resources");
     assert!(
         live.iter().any(|r| r.contains("/command")),
         "live graph resources not visible: {live:?}"

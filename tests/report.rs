@@ -287,6 +287,34 @@ fn report_of_a_directory_without_runs_is_a_usage_error() {
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
+/// A summary.json written by a build with another layout is refused with
+/// one line naming the file and both schema numbers, exit 2.
+#[test]
+fn a_summary_of_another_schema_is_refused() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    write_summary(
+        tmp.path(),
+        "periodic",
+        1,
+        10000,
+        (1500, 1500, 0.001, 0.001),
+        (7000, 7000, 0.001, 0.001),
+    );
+    let path = tmp.path().join("periodic-1").join("summary.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    v["schema"] = 1.into();
+    std::fs::write(&path, v.to_string()).unwrap();
+    let out = selftrig(&["report", tmp.path().to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("summary.json") && err.contains("schema 1"), "{err}");
+    assert!(
+        err.contains(&format!("schema {}", selftrig_runtime::summary::SUMMARY_SCHEMA)),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
 /// A summary.json with hand-set counts and errors: (samples, ticks, pos rms,
 /// att rms) for the steady [3, 6) s and perturbed [6, 20] s windows.
 fn write_summary(
@@ -304,6 +332,7 @@ fn write_summary(
     };
     let w = |(n, t, p, a): (u64, u64, f64, f64)| serde_json::json!({ "samples": n, "ticks": t, "pos_rms_m": p, "pos_max_m": 2.0 * p, "att_rms_rad": a, "att_max_rad": 2.0 * a });
     let s = serde_json::json!({
+        "schema": selftrig_runtime::summary::SUMMARY_SCHEMA,
         "scenario": "paper-helix",
         "policy": { "kind": kind, "reference": "cl", "lambda": null, "m_max": 10, "rule": "first", "interval_ticks": interval },
         "label": label,

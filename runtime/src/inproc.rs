@@ -84,7 +84,13 @@ impl Lockstep {
         let tracking = self.plant.tracking();
         let sampling = self.controller.sampling(scenario);
         RunOutput {
-            summary: Summary::new(scenario, policy, "inproc", &tracking, &sampling),
+            summary: Summary::new(
+                scenario,
+                policy,
+                crate::summary::RunClock::InProcess,
+                &tracking,
+                &sampling,
+            ),
             trajectory: self.plant.into_log().into_rows(),
             samples: self.controller.into_log().into_rows(),
         }

@@ -25,7 +25,13 @@ pub struct StreamIntegrity {
 /// What to do with a received message, by its (epoch, seq).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SeqVerdict {
-    Fresh,
+    /// Newer than the last one; `missed` messages of the same publisher
+    /// generation were skipped in between (a gap).
+    Fresh {
+        /// Sequence numbers skipped since the last message.
+        missed: u64,
+    },
+    /// Seen before, or older.
     Duplicate,
 }
 
@@ -43,14 +49,16 @@ impl StreamIntegrity {
                 SeqVerdict::Duplicate
             }
             Some((e, s)) => {
-                if e == epoch {
-                    self.gaps += seq - s - 1;
+                let missed = if e == epoch {
+                    seq - s - 1
                 } else {
                     self.publisher_restarts += 1;
-                }
-                SeqVerdict::Fresh
+                    0
+                };
+                self.gaps += missed;
+                SeqVerdict::Fresh { missed }
             }
-            None => SeqVerdict::Fresh,
+            None => SeqVerdict::Fresh { missed: 0 },
         }
     }
 
@@ -78,15 +86,19 @@ mod tests {
     fn counts_gaps_duplicates_and_restarts() {
         let mut s = StreamIntegrity::default();
         for seq in [1, 2, 3] {
-            assert_eq!(s.check(0, seq), SeqVerdict::Fresh);
+            assert_eq!(s.check(0, seq), SeqVerdict::Fresh { missed: 0 });
             s.consume(0, seq, true);
         }
         assert_eq!(s.check(0, 3), SeqVerdict::Duplicate);
         assert_eq!(s.check(0, 2), SeqVerdict::Duplicate);
-        assert_eq!(s.check(0, 6), SeqVerdict::Fresh);
+        assert_eq!(s.check(0, 6), SeqVerdict::Fresh { missed: 2 });
         s.consume(0, 6, true);
         assert_eq!(s.gaps, 2);
-        assert_eq!(s.check(1, 1), SeqVerdict::Fresh, "a restarted publisher starts over");
+        assert_eq!(
+            s.check(1, 1),
+            SeqVerdict::Fresh { missed: 0 },
+            "a restarted publisher starts over"
+        );
         s.consume(1, 1, true);
         assert_eq!(s.publisher_restarts, 1);
         assert_eq!(s.check(0, 7), SeqVerdict::Duplicate, "an older generation is stale");

@@ -34,7 +34,7 @@
 //!         let sample = sampler.read(&plant.registers(), 0, 0); // sim clock: no timestamps
 //!         let out = controller.on_sample(&sample, 0, None, &mut cmd, &mut sched).unwrap();
 //!         assert!((1..=scenario.trigger.m_max as u32).contains(&out.m));
-//!         plant.receive_command_now(&cmd).unwrap(); // takes effect at once: no modelled latency
+//!         plant.receive_command_now(&cmd).outcome.unwrap(); // takes effect at once: no modelled latency
 //!         let _ = sampler.apply_schedule(&sched);
 //!         assert_eq!(sampler.next_tick(), plant.tick() + u64::from(out.m));
 //!     }
@@ -45,7 +45,7 @@
 //! assert_eq!(plant.command_integrity().accepted, samples);
 //!
 //! // A command delivered twice is counted as a duplicate and not applied again.
-//! assert_eq!(plant.receive_command_now(&cmd), Err(CommandRejection::Duplicate));
+//! assert_eq!(plant.receive_command_now(&cmd).outcome, Err(CommandRejection::Duplicate));
 //! assert_eq!(plant.command_integrity().duplicates, 1);
 //! assert_eq!(plant.command_integrity().accepted, samples);
 //! ```
@@ -92,6 +92,17 @@ pub enum CommandRejection {
     /// replay old forces.
     #[error("command arrived after its whole horizon")]
     Stale,
+}
+
+/// What the plant did with one received command: the gap before it (so a
+/// driver never diffs counters to notice lost commands) and its fate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[must_use]
+pub struct Receipt {
+    /// Commands missing in the sequence just before this one.
+    pub missed_before: u64,
+    /// Queued to take effect at its arrival, or why it was dropped.
+    pub outcome: Result<Accepted, CommandRejection>,
 }
 
 /// A command the plant accepted, and when it takes effect.
@@ -264,7 +275,7 @@ impl PlantNode {
 
     /// Receive a command in lockstep: it arrives the scenario's modelled
     /// command latency after the start of the current tick.
-    pub fn receive_command_now(&mut self, c: &Command) -> Result<Accepted, CommandRejection> {
+    pub fn receive_command_now(&mut self, c: &Command) -> Receipt {
         self.receive_command(c, self.tick_start_ns() + self.command_latency_ns)
     }
 
@@ -272,10 +283,16 @@ impl PlantNode {
     /// since the run's start). A valid, fresh command is queued and takes
     /// effect at its arrival instant during [`PlantNode::step`]; anything
     /// else is counted under integrity and dropped.
-    pub fn receive_command(&mut self, c: &Command, arrival_ns: u64) -> Result<Accepted, CommandRejection> {
-        if self.integrity.check(c.epoch, c.seq) == SeqVerdict::Duplicate {
-            return Err(CommandRejection::Duplicate);
-        }
+    pub fn receive_command(&mut self, c: &Command, arrival_ns: u64) -> Receipt {
+        let missed_before = match self.integrity.check(c.epoch, c.seq) {
+            SeqVerdict::Duplicate => {
+                return Receipt {
+                    missed_before: 0,
+                    outcome: Err(CommandRejection::Duplicate),
+                }
+            }
+            SeqVerdict::Fresh { missed } => missed,
+        };
         let verdict = if !c.is_valid() {
             self.integrity.non_finite += 1;
             Err(CommandRejection::NonFinite)
@@ -286,7 +303,12 @@ impl PlantNode {
             Ok(())
         };
         self.integrity.consume(c.epoch, c.seq, verdict.is_ok());
-        verdict?;
+        if let Err(why) = verdict {
+            return Receipt {
+                missed_before,
+                outcome: Err(why),
+            };
+        }
         // Arrivals are in order; one stamped earlier than the last queued
         // (clock granularity) takes effect with it.
         let at_ns = arrival_ns.max(self.pending.back_at().unwrap_or(0));
@@ -297,9 +319,12 @@ impl PlantNode {
         }
         self.pending.push(c, at_ns);
         self.latest_end = self.latest_end.max(c.end_tick());
-        Ok(Accepted {
-            delay_ns: at_ns.saturating_sub(c.first_tick * self.dt_ns),
-        })
+        Receipt {
+            missed_before,
+            outcome: Ok(Accepted {
+                delay_ns: at_ns.saturating_sub(c.first_tick * self.dt_ns),
+            }),
+        }
     }
 
     /// Put the oldest pending command in effect.

@@ -49,7 +49,7 @@
 use crate::clock::{now_ns, sleep_until};
 use crate::control::{say, FromNode};
 use crate::ipc::{
-    self as graph, install_stop_handlers, stop_requested, Inbox, IpcError, Outbox, ServiceNames, WaitMode,
+    self as graph, install_stop_handlers, stop_requested, Inbox, IpcError, Outbox, ServiceNames, WaitError, WaitMode,
 };
 use crate::latency::Percentiles;
 use crate::messages::{Command, Registers, Sample, Schedule, LAYOUT_VERSION};
@@ -160,8 +160,8 @@ pub struct PingPongSpec {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PingPongError {
-    #[error("iceoryx2: {0}")]
-    Iceoryx(String),
+    #[error("{0}")]
+    Ipc(#[from] IpcError),
     #[error("ping-pong {side} process: {detail}")]
     Peer { side: &'static str, detail: String },
     #[error("ping-pong spec: {0}")]
@@ -170,9 +170,12 @@ pub enum PingPongError {
     Io(#[from] std::io::Error),
 }
 
-fn ipc_err(e: IpcError) -> PingPongError {
-    PingPongError::Iceoryx(e.to_string())
+fn ipc_err(e: impl Into<IpcError>) -> PingPongError {
+    PingPongError::Ipc(e.into())
 }
+
+/// The plant-like ticker's command receiver thread, in error messages.
+const RECEIVER: &str = "ping-pong command receiver";
 
 /// A latency histogram with the same bounds as the graph's.
 pub fn new_histogram() -> Histogram<u64> {
@@ -298,7 +301,7 @@ pub struct PingPongOutcome {
 // Ports are built exactly as the graph builds them (ipc.rs), so the
 // baseline differs from a graph hop only in what runs between messages.
 fn create_node(name: &str) -> Result<Node<Svc>, PingPongError> {
-    graph::create_node(name).map_err(|e| PingPongError::Iceoryx(e.to_string()))
+    graph::create_node(name).map_err(ipc_err)
 }
 
 // ------------------------------------------------------------------ peers
@@ -372,8 +375,9 @@ fn run_plant(
                     v
                 }
                 Err(e) => {
-                    let _ = ready_tx.send(Err(e.to_string()));
-                    return Err(e);
+                    // The spawner reports the failure; this thread just ends.
+                    let _ = ready_tx.send(Err(e));
+                    return Err(ipc_err(WaitError::ThreadDied(RECEIVER)));
                 }
             };
             let mut command = new_histogram();
@@ -390,8 +394,8 @@ fn run_plant(
     )?;
     match ready_rx.recv() {
         Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(PingPongError::Iceoryx(e)),
-        Err(_) => return Err(PingPongError::Iceoryx("command receiver thread died".into())),
+        Ok(Err(e)) => return Err(e),
+        Err(_) => return Err(ipc_err(WaitError::ThreadDied(RECEIVER))),
     }
     let mut overrun = new_histogram();
     let mut ticks = 0u64;
@@ -431,7 +435,7 @@ fn run_plant(
     done.store(true, Ordering::Relaxed);
     let command = receiver
         .join()
-        .map_err(|_| PingPongError::Iceoryx("command receiver thread panicked".into()))??;
+        .map_err(|_| ipc_err(WaitError::ThreadDied(RECEIVER)))??;
     let mut report = PeerReport::new(
         Side::Plant,
         rt,
@@ -789,7 +793,8 @@ pub fn run(spec: &PingPongSpec, exe: &Path, peer_args: &[&str]) -> Result<PingPo
     }
     plant.finish(Duration::from_secs(2));
     if result.is_err() {
-        crate::ipc::cleanup_dead_nodes();
+        // The run already failed; a cleanup failure is only worth a warning.
+        crate::launch::warn_cleanup(crate::ipc::cleanup_dead_nodes());
     }
     result
 }

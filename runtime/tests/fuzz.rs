@@ -90,7 +90,7 @@ proptest! {
         let mut c = Command { epoch, seq, first_tick: first, ticks, ..Command::default() };
         for f in c.forces.iter_mut() { *f = [1.0; 6]; }
         c.forces[at / 6][at % 6] = value;
-        let accepted = plant.receive_command_now(&c).is_ok();
+        let accepted = plant.receive_command_now(&c).outcome.is_ok();
         let valid = ticks >= 1 && ticks as usize <= MAX_HORIZON
             && c.forces[..ticks as usize].iter().flatten().all(|f| f.is_finite());
         prop_assert!(!accepted || valid, "accepted an invalid command");

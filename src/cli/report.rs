@@ -43,7 +43,8 @@ impl From<ReportError> for CliError {
         match e {
             ReportError::NoRuns(_) => CliError::Usage(e.to_string()),
             ReportError::Io { context, source } => CliError::Io { context, source },
-            ReportError::Parse { .. } => CliError::Run(e.to_string()),
+            // A file the user pointed at that this build cannot read: bad input.
+            ReportError::Parse { .. } => CliError::Usage(e.to_string()),
         }
     }
 }

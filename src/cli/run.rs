@@ -11,7 +11,7 @@ use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::{self, MachineFloor, ProbeSpec};
 use selftrig_runtime::rt::{available_cpus, RtRequest};
 use selftrig_runtime::scenario::{GraphSection, NodeRtSection, PolicyKind, Scenario, MAX_COMMAND_LATENCY_US};
-use serde_json::Value;
+use selftrig_runtime::summary::GraphSummary;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -283,7 +283,12 @@ pub struct GraphOptions<'a> {
 }
 
 /// Run one policy through the graph, with a progress bar.
-pub fn run_one(scenario: &Scenario, policy: PolicySpec, o: &GraphOptions, dir: PathBuf) -> Result<Value, CliError> {
+pub fn run_one(
+    scenario: &Scenario,
+    policy: PolicySpec,
+    o: &GraphOptions,
+    dir: PathBuf,
+) -> Result<GraphSummary, CliError> {
     let (clock, wait, quiet) = (o.clock, o.wait, o.quiet);
     let exe = std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?;
     let spec = LaunchSpec {
@@ -341,7 +346,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         quiet: a.json,
         machine,
     };
-    let mut results: Vec<(String, Value)> = Vec::new();
+    let mut results: Vec<(String, GraphSummary)> = Vec::new();
     if a.policy.policy.is_some() {
         let s = run_one(&scenario, policy, &opts, root.clone())?;
         results.push((policy.label(), s));
@@ -353,14 +358,15 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         let s = run_one(&scenario, st, &opts, root.join(st.label()))?;
         // Same rate over the window the report scores, computed where the
         // report computes it.
-        let n = crate::report::table::equal_rate_ticks(&s)
-            .ok_or_else(|| CliError::Run("the self-triggered summary lacks per-window sample counts".into()))?
-            as usize;
+        let n = s.core.equal_rate_ticks() as usize;
         // The modelled latency counts from the start of the sampled tick, as
         // the plant's `command_apply_delay` does (e2e starts later, at the read).
-        let st_delay_p50_us = s["latency_ns"]["command_apply_delay"]["p50"]
-            .as_f64()
-            .map(|ns| ns * 1e-3);
+        let st_delay_p50_us = s
+            .facts
+            .latency_ns
+            .get("command_apply_delay")
+            .filter(|p| p.count > 0)
+            .map(|p| p.p50 as f64 * 1e-3);
         results.push((st.label(), s));
         let p1 = policy.periodic(1);
         let s = run_one(&scenario, p1, &opts, root.join(p1.label()))?;
@@ -386,8 +392,11 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     // into each run's plots/ directory.
     super::report::after_run(&root, a.json)?;
     if a.json {
-        let obj: serde_json::Map<String, Value> = results.into_iter().collect();
-        println!("{}", serde_json::to_string_pretty(&Value::Object(obj)).expect("json"));
+        let by_label: std::collections::BTreeMap<String, GraphSummary> = results.into_iter().collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&by_label).expect("summaries serialise")
+        );
     } else {
         println!("run directory: {}", root.display());
     }

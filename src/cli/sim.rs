@@ -57,7 +57,10 @@ pub fn run(a: SimArgs) -> Result<ExitCode, CliError> {
 pub fn print_summary(s: &Summary) {
     println!(
         "scenario {}  policy {}  actuation {:?}  clock {}",
-        s.scenario, s.label, s.actuation, s.clock
+        s.scenario,
+        s.label,
+        s.actuation,
+        s.clock.name()
     );
     println!(
         "samples {} in {:.1} s (mean interval {:.2} ms, m_k {}..{})  bounded: {}",

@@ -163,7 +163,8 @@ impl SoakMonitor {
             cells.push(format!("{role}={}KiB/{}fds", now.rss_kib, now.fds));
         }
         // iceoryx2 resources of the run
-        let res = selftrig_runtime::ipc::run_resources(s.run_id);
+        let res = selftrig_runtime::ipc::run_resources(s.run_id)
+            .map_err(|e| format!("check `iceoryx2` failed at {t:.1} s: {e}"))?;
         let services = res.iter().filter(|r| r.starts_with("service")).count();
         let nodes = res.iter().filter(|r| r.contains("node")).count();
         let (bs, bn) = *self.iox_baseline.get_or_insert((services, nodes));
@@ -334,18 +335,13 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
     // Every injected fault must have been noticed in time: a fault nobody
     // saw is a failed soak, whatever else went well.
     let result = result.map_err(|e| e.to_string()).and_then(|out| {
-        let undetected: Vec<String> = out.summary["faults"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .filter(|f| f["detected_at_s"].is_null())
-            .map(|f| {
-                format!(
-                    "{} at {:.1} s",
-                    f["fault"].as_str().unwrap_or("?"),
-                    f["injected_at_s"].as_f64().unwrap_or(0.0)
-                )
-            })
+        let undetected: Vec<String> = out
+            .summary
+            .facts
+            .faults
+            .iter()
+            .filter(|f| f.detected_at_s.is_none())
+            .map(|f| format!("{} at {:.1} s", f.fault, f.injected_at_s))
             .collect();
         if undetected.is_empty() {
             Ok(out)
@@ -361,35 +357,36 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
     });
     let status = match &result {
         Ok(out) => {
-            let s = &out.summary;
+            let (s, g) = (&out.summary.core, &out.summary.facts);
             let _ = writeln!(report, "result: PASS");
             let _ = writeln!(
                 report,
                 "samples {}  bounded {}  pos max {:.1} mm  pos rms {:.2} mm",
-                s["samples"],
-                s["bounded"],
-                s["all"]["pos_max_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
-                s["all"]["pos_rms_m"].as_f64().unwrap_or(f64::NAN) * 1e3
+                s.samples,
+                s.bounded,
+                s.all.pos_max_m * 1e3,
+                s.all.pos_rms_m * 1e3
             );
             let _ = writeln!(
                 report,
                 "faults injected {}  restarts {}  failsafe engagements {} ({:.3} s in all)",
                 faults.len(),
-                s["restarts"],
-                s["failsafe"]["engagements"],
-                s["failsafe"]["total_s"].as_f64().unwrap_or(0.0)
+                serde_json::to_string(&g.restarts).unwrap_or_default(),
+                g.failsafe.engagements,
+                g.failsafe.total_s
             );
-            let detected = s["faults"]
-                .as_array()
-                .map(|f| f.iter().filter(|f| !f["detected_at_s"].is_null()).count())
-                .unwrap_or(0);
+            let detected = g.faults.iter().filter(|f| f.detected_at_s.is_some()).count();
             let _ = writeln!(report, "faults detected {detected}/{}", faults.len());
-            let _ = writeln!(report, "integrity {}", s["integrity"]);
-            if let Some(e2e) = s["latency_ns"].get("e2e") {
+            let _ = writeln!(
+                report,
+                "integrity {}",
+                serde_json::to_string(&g.integrity).unwrap_or_default()
+            );
+            if let Some(e2e) = g.latency_ns.get("e2e") {
                 let _ = writeln!(
                     report,
                     "e2e latency p50 {} ns  p99 {} ns  max {} ns",
-                    e2e["p50"], e2e["p99"], e2e["max"]
+                    e2e.p50, e2e.p99, e2e.max
                 );
             }
             if let Some(m) = &machine_line {

@@ -8,8 +8,11 @@ use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::Histogram;
 use nalgebra::{Matrix2, Vector2, Vector3, Vector4};
+use selftrig_runtime::latency::Percentiles;
 use selftrig_runtime::rundir::{SAMPLES_FILE, SUMMARY_FILE, TRAJECTORY_FILE};
 use selftrig_runtime::scenario::Scenario;
+use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, RuleKind};
+use selftrig_runtime::summary::{GraphFacts, RunSummary, Summary};
 use selftrig_scheduler::LinearDesign;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -21,7 +24,7 @@ pub const NODES: [&str; 3] = ["plant", "sampler", "controller"];
 #[derive(Debug, Clone)]
 pub struct Run {
     pub dir: PathBuf,
-    pub summary: Value,
+    pub summary: RunSummary,
     /// The scenario the run used: from node-config.json (graph runs) or by
     /// the summary's scenario name (embedded scenarios); `None` otherwise.
     pub scenario: Option<Scenario>,
@@ -30,14 +33,12 @@ pub struct Run {
 impl Run {
     pub fn load(dir: &Path) -> Result<Self, ReportError> {
         let path = dir.join(SUMMARY_FILE);
-        let summary = read_json(&path)?;
-        if !summary.is_object() {
-            return Err(ReportError::Parse {
-                path,
-                detail: "not a JSON object".into(),
-            });
-        }
-        let scenario = scenario_of(dir, &summary);
+        let text = std::fs::read_to_string(&path).map_err(ReportError::io(format!("reading {}", path.display())))?;
+        let summary = RunSummary::parse(&text).map_err(|e| ReportError::Parse {
+            path: path.clone(),
+            detail: e.to_string(),
+        })?;
+        let scenario = scenario_of(dir, summary.core());
         Ok(Self {
             dir: dir.to_path_buf(),
             summary,
@@ -45,8 +46,23 @@ impl Run {
         })
     }
 
-    pub fn label(&self) -> String {
-        self.str("label").unwrap_or("?").to_string()
+    /// What every run reports.
+    pub fn core(&self) -> &Summary {
+        self.summary.core()
+    }
+
+    /// What a graph run adds; `None` for an in-process run.
+    pub fn graph(&self) -> Option<&GraphFacts> {
+        self.summary.graph()
+    }
+
+    pub fn label(&self) -> &str {
+        &self.core().label
+    }
+
+    /// The driver and clock, as the table prints it.
+    pub fn clock(&self) -> &'static str {
+        self.core().clock.name()
     }
 
     /// The names of the run directory's parent and of the directory itself
@@ -60,29 +76,12 @@ impl Run {
         (name_of(self.dir.parent()), name_of(Some(&self.dir)))
     }
 
-    pub fn str(&self, key: &str) -> Option<&str> {
-        self.summary.get(key).and_then(Value::as_str)
-    }
-
-    /// `summary[a][b]...` as f64.
-    pub fn num(&self, path: &[&str]) -> Option<f64> {
-        let mut v = &self.summary;
-        for k in path {
-            v = v.get(k)?;
-        }
-        v.as_f64()
-    }
-
-    pub fn policy_kind(&self) -> &str {
-        self.summary["policy"]["kind"].as_str().unwrap_or("?")
-    }
-
     pub fn is_periodic(&self) -> bool {
-        self.policy_kind() == "periodic"
+        self.core().policy.kind == PolicyKind::Periodic
     }
 
     pub fn interval_ticks(&self) -> Option<u64> {
-        self.summary["policy"]["interval_ticks"].as_u64()
+        self.is_periodic().then_some(self.core().policy.interval_ticks as u64)
     }
 
     /// The control tick in seconds: the scenario's, else duration / ticks.
@@ -90,9 +89,11 @@ impl Run {
         if let Some(s) = &self.scenario {
             return s.control.dt_s;
         }
-        match (self.num(&["duration_s"]), self.num(&["all", "ticks"])) {
-            (Some(d), Some(n)) if n > 0.0 => d / n,
-            _ => 0.002,
+        let c = self.core();
+        if c.all.ticks > 0 {
+            c.duration_s / c.all.ticks as f64
+        } else {
+            0.002
         }
     }
 
@@ -116,20 +117,27 @@ impl Run {
 
     /// A one-line description of the policy, e.g. `cl M_max 10 first`.
     pub fn policy_text(&self) -> String {
-        let p = &self.summary["policy"];
-        match self.policy_kind() {
-            "periodic" => format!("periodic {} tick", p["interval_ticks"]),
-            "self-triggered" => {
-                let reference = p["reference"].as_str().unwrap_or("?");
-                let r = if reference == "exp" {
-                    format!("exp:{}", p["lambda"])
-                } else {
-                    reference.to_string()
+        let p = &self.core().policy;
+        match p.kind {
+            PolicyKind::Periodic => format!("periodic {} tick", p.interval_ticks),
+            PolicyKind::SelfTriggered => {
+                let r = match p.reference {
+                    ReferenceKind::Exp => format!("exp:{}", p.lambda.unwrap_or(f64::NAN)),
+                    ReferenceKind::Cl => "cl".to_string(),
                 };
-                format!("{r} M{} {}", p["m_max"], p["rule"].as_str().unwrap_or(""))
+                let rule = match p.rule {
+                    RuleKind::First => "first",
+                    RuleKind::Literal => "literal",
+                };
+                format!("{r} M{} {rule}", p.m_max)
             }
-            other => format!("{other} M{}", p["m_max"]),
+            other => format!("{} M{}", other.name(), p.m_max),
         }
+    }
+
+    /// A latency histogram of a graph run, if it recorded any values.
+    pub fn latency(&self, key: &str) -> Option<&Percentiles> {
+        self.graph()?.latency_ns.get(key).filter(|p| p.count > 0)
     }
 }
 
@@ -161,13 +169,13 @@ impl FloorRatios {
 impl Run {
     /// `None` when the run has no `machine` (sim clock, `--no-probe`).
     pub fn floor_ratios(&self) -> Option<FloorRatios> {
-        let floor_p50_ns = self.num(&["machine", "p50_ns"])?;
-        let floor_p99_ns = self.num(&["machine", "p99_ns"])?;
-        let over = |key: &str, p: &str, floor: f64| {
-            let v = self.num(&["latency_ns", key, p])?;
-            (floor > 0.0 && self.num(&["latency_ns", key, "count"])? > 0.0).then(|| v / floor)
+        let machine = self.graph()?.machine?;
+        let (floor_p50_ns, floor_p99_ns) = (machine.p50_ns as f64, machine.p99_ns as f64);
+        let over = |v: u64, floor: f64| (floor > 0.0).then(|| v as f64 / floor);
+        let both = |key: &str| match self.latency(key) {
+            Some(p) => [over(p.p50, floor_p50_ns), over(p.p99, floor_p99_ns)],
+            None => [None, None],
         };
-        let both = |key: &str| [over(key, "p50", floor_p50_ns), over(key, "p99", floor_p99_ns)];
         Some(FloorRatios {
             floor_p50_ns,
             floor_p99_ns,
@@ -185,7 +193,7 @@ fn read_json(path: &Path) -> Result<Value, ReportError> {
     })
 }
 
-fn scenario_of(dir: &Path, summary: &Value) -> Option<Scenario> {
+fn scenario_of(dir: &Path, summary: &Summary) -> Option<Scenario> {
     let cfg = dir.join("node-config.json");
     if let Ok(v) = read_json(&cfg) {
         if let Some(text) = v["scenario_toml"].as_str() {
@@ -196,14 +204,12 @@ fn scenario_of(dir: &Path, summary: &Value) -> Option<Scenario> {
     }
     // An in-process run (`selftrig sim --out`) only names its scenario; an
     // embedded one can be loaded back. Its duration then comes from the run.
-    let name = summary["scenario"].as_str()?;
-    let mut s = Scenario::load(name).ok()?;
-    if let Some(d) = summary["duration_s"].as_f64() {
-        if (d - s.duration_s).abs() > 1e-9 {
-            s.duration_s = d;
-            s.settle_s = s.settle_s.min(0.5 * d);
-            s.perturbation.onset_s = s.perturbation.onset_s.min(d);
-        }
+    let mut s = Scenario::load(&summary.scenario).ok()?;
+    let d = summary.duration_s;
+    if (d - s.duration_s).abs() > 1e-9 {
+        s.duration_s = d;
+        s.settle_s = s.settle_s.min(0.5 * d);
+        s.perturbation.onset_s = s.perturbation.onset_s.min(d);
     }
     Some(s)
 }

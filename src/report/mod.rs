@@ -84,7 +84,7 @@ pub fn discover(dirs: &[PathBuf]) -> Result<(Vec<Run>, Vec<String>), ReportError
                 r.dir.parent().map(Path::to_path_buf),
                 r.is_periodic(),
                 r.interval_ticks().unwrap_or(0),
-                r.label(),
+                r.label().to_string(),
             )
         });
         for r in loaded {
@@ -139,7 +139,7 @@ fn plot_dir_of(opts: &Options, r: &Run, n: usize) -> PathBuf {
         Some(d) => {
             let (parent, mut name) = r.dir_names();
             if name.is_empty() {
-                name = r.label();
+                name = r.label().to_string();
             }
             d.join(if parent.is_empty() {
                 name

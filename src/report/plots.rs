@@ -22,6 +22,7 @@ use super::ReportError;
 use nalgebra::{Matrix2, Vector2};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use selftrig_runtime::scenario::{PolicyKind, ReferenceKind};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -294,8 +295,8 @@ impl<'a> RunData<'a> {
             "run {} ({}), scenario {}, {} clock, {} samples",
             self.run.label(),
             self.run.policy_text(),
-            self.run.str("scenario").unwrap_or("?"),
-            self.run.str("clock").unwrap_or("?"),
+            self.run.core().scenario,
+            self.run.clock(),
             self.samples.len()
         )
     }
@@ -571,9 +572,9 @@ impl Triggers<'_, '_> {
         let design = &d.lyap.design;
         let dt = design.dt();
         let p2 = design.p2();
-        let policy = &d.run.summary["policy"];
-        let exp_lambda = (policy["reference"].as_str() == Some("exp"))
-            .then(|| policy["lambda"].as_f64())
+        let policy = &d.run.core().policy;
+        let exp_lambda = (policy.reference == ReferenceKind::Exp)
+            .then_some(policy.lambda)
             .flatten();
         let v0 = v_of(&p2, xi);
         let mut vb = Vec::with_capacity(s.m as usize + 1);
@@ -607,7 +608,7 @@ impl Triggers<'_, '_> {
     {
         let d = self.0;
         let tr = &d.traj;
-        let triggered = d.run.policy_kind() == "self-triggered";
+        let triggered = d.run.core().policy.kind == PolicyKind::SelfTriggered;
         let idx: Vec<usize> = (0..tr.len())
             .filter(|&i| tr.t[i] >= win.start - 1e-9 && tr.t[i] <= win.end + 1e-9)
             .collect();
@@ -731,15 +732,15 @@ impl Figure for Triggers<'_, '_> {
     {
         let d = self.0;
         let tr = &d.traj;
-        let reference = match d.run.summary["policy"]["reference"].as_str() {
-            Some("exp") => format!("exp, lambda {}", d.run.summary["policy"]["lambda"]),
-            Some(r) => format!("{r} (eq. 25)"),
-            None => "?".into(),
+        let policy = &d.run.core().policy;
+        let reference = match policy.reference {
+            ReferenceKind::Exp => format!("exp, lambda {}", policy.lambda.unwrap_or(f64::NAN)),
+            ReferenceKind::Cl => "cl (eq. 25)".into(),
         };
-        let what = if d.run.policy_kind() == "self-triggered" {
+        let what = if policy.kind == PolicyKind::SelfTriggered {
             format!("V_b = the trigger's designed reference, {reference}")
         } else {
-            format!("{} policy: no trigger test, V_b not drawn", d.run.policy_kind())
+            format!("{} policy: no trigger test, V_b not drawn", policy.kind.name())
         };
         let area = title(
             root,
@@ -830,7 +831,7 @@ impl Figure for Triggers<'_, '_> {
             .map(|s| s.m)
             .max()
             .unwrap_or(1)
-            .max(d.run.summary["policy"]["m_max"].as_u64().unwrap_or(1) as u32);
+            .max(d.run.core().policy.m_max as u32);
         let mut chart = ChartBuilder::on(&bottom)
             .caption(
                 "inter-sample interval m_k at each sample (trigger stamps) and its 0.25 s moving mean",
@@ -925,7 +926,7 @@ impl Figure for Intervals<'_, '_> {
             .map(|s| s.m)
             .max()
             .unwrap_or(1)
-            .max(d.run.summary["policy"]["m_max"].as_u64().unwrap_or(1) as u32);
+            .max(d.run.core().policy.m_max as u32);
         let mut counts = vec![0u64; m_max as usize + 1];
         for s in &d.samples {
             counts[s.m as usize] += 1;

@@ -4,6 +4,9 @@
 //! plainly when a baseline dominates it.
 
 use super::data::{FloorRatios, Run, MACHINE_GOAL};
+use selftrig_runtime::ipc::Role;
+use selftrig_runtime::scenario::ActuationKind;
+use selftrig_runtime::summary::{WindowStats, WINDOWS};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 
@@ -79,33 +82,8 @@ pub struct Comparison {
     pub baseline: Option<usize>,
 }
 
-/// Samples and ticks over the window the verdict scores: after the settle
-/// time (the steady and perturbed windows together), samples counted by
-/// their sample time. `None` for a summary without windowed sample counts.
-pub fn scored_samples(summary: &Value) -> Option<(f64, f64)> {
-    let get = |w: &str, k: &str| summary.get(w)?.get(k)?.as_f64();
-    Some((
-        get("steady", "samples")? + get("perturbed", "samples")?,
-        get("steady", "ticks")? + get("perturbed", "ticks")?,
-    ))
-}
-
-/// The periodic interval, in whole ticks, with the same sample rate as the
-/// run over the scored window (window ticks / samples, rounded). The one
-/// place this is computed: the main job picks its equal-rate baseline with
-/// it and the report looks for that baseline with it.
-pub fn equal_rate_ticks(summary: &Value) -> Option<u64> {
-    let (samples, ticks) = scored_samples(summary)?;
-    let n = if samples > 0.0 {
-        (ticks / samples).round()
-    } else {
-        f64::INFINITY
-    };
-    Some(n.clamp(1.0, selftrig_runtime::messages::MAX_HORIZON as f64) as u64)
-}
-
 fn scored(run: &Run) -> Option<f64> {
-    scored_samples(&run.summary).map(|(samples, _)| samples)
+    Some(run.core().scored().0 as f64)
 }
 
 fn same_setting(a: &Run, b: &Run) -> bool {
@@ -113,9 +91,8 @@ fn same_setting(a: &Run, b: &Run) -> bool {
         (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * x.abs().max(1.0),
         _ => false,
     };
-    a.str("scenario") == b.str("scenario")
-        && a.summary["actuation"] == b.summary["actuation"]
-        && close(a.num(&["duration_s"]), b.num(&["duration_s"]))
+    let (a, b) = (a.core(), b.core());
+    a.scenario == b.scenario && a.actuation == b.actuation && close(Some(a.duration_s), Some(b.duration_s))
 }
 
 /// Find both baselines of every triggered run among `runs`, preferring a
@@ -145,9 +122,7 @@ pub fn comparisons(runs: &[Run]) -> Vec<Comparison> {
             want_ticks: 1,
             baseline: find(1),
         });
-        // A summary without windowed counts (an older run) gets no equal-rate
-        // baseline rather than one counted over a different window.
-        let n = equal_rate_ticks(&r.summary).unwrap_or(0);
+        let n = r.core().equal_rate_ticks();
         out.push(Comparison {
             run: i,
             kind: BaselineKind::EqualRate,
@@ -160,20 +135,35 @@ pub fn comparisons(runs: &[Run]) -> Vec<Comparison> {
 
 /// A tracking statistic over the window after the settle time (steady and
 /// perturbed windows together, weighted by ticks): the verdict's error.
-pub fn after_settle_rms(run: &Run, key: &str) -> Option<f64> {
-    let (s, p) = (run.num(&["steady", key])?, run.num(&["perturbed", key])?);
-    let (ns, np) = (
-        run.num(&["steady", "ticks"]).unwrap_or(0.0),
-        run.num(&["perturbed", "ticks"]).unwrap_or(0.0),
-    );
+pub fn after_settle_rms(run: &Run, rms: Rms) -> Option<f64> {
+    let c = run.core();
+    let (s, p) = (rms(&c.steady), rms(&c.perturbed));
+    let (ns, np) = (c.steady.ticks as f64, c.perturbed.ticks as f64);
     if ns + np <= 0.0 {
-        return run.num(&["all", key]);
+        return Some(rms(&c.all));
     }
     Some(((s * s * ns + p * p * np) / (ns + np)).sqrt())
 }
 
+/// Which RMS of a window.
+pub type Rms = fn(&WindowStats) -> f64;
+
+/// Position RMS, m.
+pub const POS_RMS: Rms = |w| w.pos_rms_m;
+
+/// Attitude RMS, rad.
+pub const ATT_RMS: Rms = |w| w.att_rms_rad;
+
 fn cpu_pair(run: &Run) -> Option<f64> {
-    Some(run.num(&["cpu_s", "sampler"])? + run.num(&["cpu_s", "controller"])?)
+    run.graph().map(|g| g.cpu_s.sampler + g.cpu_s.controller)
+}
+
+fn messages_total(run: &Run) -> Option<f64> {
+    run.graph().map(|g| g.messages.total as f64)
+}
+
+fn bytes_total(run: &Run) -> Option<f64> {
+    run.graph().map(|g| g.bytes.total as f64)
 }
 
 /// Percent saved: positive when `x` is below `base`.
@@ -190,14 +180,8 @@ fn change(x: f64, base: f64) -> Option<f64> {
 /// window after the settle time.
 pub fn verdict(run: &Run, base: &Run) -> Option<Verdict> {
     let (ns, nb) = (scored(run)?, scored(base)?);
-    let (ps, pb) = (
-        after_settle_rms(run, "pos_rms_m")?,
-        after_settle_rms(base, "pos_rms_m")?,
-    );
-    let (as_, ab) = (
-        after_settle_rms(run, "att_rms_rad")?,
-        after_settle_rms(base, "att_rms_rad")?,
-    );
+    let (ps, pb) = (after_settle_rms(run, POS_RMS)?, after_settle_rms(base, POS_RMS)?);
+    let (as_, ab) = (after_settle_rms(run, ATT_RMS)?, after_settle_rms(base, ATT_RMS)?);
     let worse = ps > pb && as_ > ab;
     let better = ps <= pb && as_ <= ab;
     Some(if ns >= nb && worse {
@@ -253,7 +237,7 @@ fn bytes(x: Option<f64>) -> String {
 
 /// Column headers: the labels, made unique with their parent directory.
 fn headers(runs: &[Run]) -> Vec<String> {
-    let labels: Vec<String> = runs.iter().map(Run::label).collect();
+    let labels: Vec<String> = runs.iter().map(|r| r.label().to_string()).collect();
     labels
         .iter()
         .zip(runs)
@@ -275,7 +259,7 @@ fn headers(runs: &[Run]) -> Vec<String> {
 fn window_label(run: Option<&Run>, name: &str) -> String {
     let s = run.and_then(|r| r.settle_s());
     let o = run.and_then(|r| r.onset_s());
-    let d = run.and_then(|r| r.num(&["duration_s"]));
+    let d = run.map(|r| r.core().duration_s);
     match (name, s, o, d) {
         ("all", _, _, Some(d)) => format!("all [0, {d:.0} s]"),
         ("steady", Some(s), Some(o), _) => format!("steady [{s:.1}, {o:.1}) s"),
@@ -321,62 +305,57 @@ pub fn render(runs: &[Run]) -> Rendered {
     let mut data =
         |name: &str, f: &dyn Fn(&Run) -> String| rows.push(Row::Data(name.to_string(), runs.iter().map(f).collect()));
     data("policy", &|r| r.policy_text());
-    data("clock", &|r| r.str("clock").unwrap_or("?").to_string());
+    data("clock", &|r| r.clock().to_string());
     data("scenario / actuation", &|r| {
-        format!(
-            "{}/{}",
-            r.str("scenario").unwrap_or("?"),
-            r.str("actuation").unwrap_or("?")
-        )
+        let actuation = match r.core().actuation {
+            ActuationKind::Hold => "hold",
+            ActuationKind::Horizon => "horizon",
+        };
+        format!("{}/{actuation}", r.core().scenario)
     });
-    data("samples", &|r| int(r.num(&["samples"])));
+    data("samples", &|r| r.core().samples.to_string());
     data("samples after settle *", &|r| int(scored(r)));
     data("mean interval ms (m_k min..max)", &|r| {
         format!(
             "{} ({}..{})",
-            f2(r.num(&["mean_interval_ms"])),
-            int(r.num(&["min_interval_ticks"])),
-            int(r.num(&["max_interval_ticks"]))
+            f2(Some(r.core().mean_interval_ms)),
+            r.core().min_interval_ticks,
+            r.core().max_interval_ticks
         )
     });
-    data("messages sample/command/schedule", &|r| {
-        let m = |k: &str| int(r.num(&["messages", k]));
-        if r.summary.get("messages").is_none() {
-            dash()
-        } else {
-            format!("{}/{}/{}", m("sample"), m("command"), m("schedule"))
-        }
+    data("messages sample/command/schedule", &|r| match r.graph() {
+        Some(g) => format!("{}/{}/{}", g.messages.sample, g.messages.command, g.messages.schedule),
+        None => dash(),
     });
-    data("messages total", &|r| int(r.num(&["messages", "total"])));
-    data("bytes total", &|r| bytes(r.num(&["bytes", "total"])));
-    data("controller activations", &|r| int(r.num(&["activations"])));
-    data("CPU ms plant", &|r| f1(r.num(&["cpu_s", "plant"]).map(|v| v * 1e3)));
-    data("CPU ms sampler", &|r| f1(r.num(&["cpu_s", "sampler"]).map(|v| v * 1e3)));
-    data("CPU ms controller", &|r| {
-        f1(r.num(&["cpu_s", "controller"]).map(|v| v * 1e3))
+    data("messages total", &|r| int(messages_total(r)));
+    data("bytes total", &|r| bytes(bytes_total(r)));
+    data("controller activations", &|r| {
+        int(r.graph().map(|g| g.activations as f64))
     });
+    let cpu_ms = |r: &Run, node: Role| f1(r.graph().map(|g| g.cpu_s.get(node) * 1e3));
+    data("CPU ms plant", &|r| cpu_ms(r, Role::Plant));
+    data("CPU ms sampler", &|r| cpu_ms(r, Role::Sampler));
+    data("CPU ms controller", &|r| cpu_ms(r, Role::Controller));
     data("CPU ms sampler+controller", &|r| f1(cpu_pair(r).map(|v| v * 1e3)));
-    data("ctx switches smp+ctl vol/invol", &|r| {
-        let c = |kind: &str| {
-            Some(r.num(&["context_switches", "sampler", kind])? + r.num(&["context_switches", "controller", kind])?)
-        };
-        match (c("voluntary"), c("involuntary")) {
-            (Some(v), Some(i)) => format!("{v:.0}/{i:.0}"),
-            _ => dash(),
-        }
+    data("ctx switches smp+ctl vol/invol", &|r| match r
+        .graph()
+        .map(|g| (g.context_switches.sampler, g.context_switches.controller))
+    {
+        Some((s, c)) => format!("{}/{}", s.voluntary + c.voluntary, s.involuntary + c.involuntary),
+        None => dash(),
     });
-    data("deadline misses plant/smp/ctl", &|r| {
-        if r.summary.get("deadline_misses").is_none() {
-            return dash();
-        }
-        let m = |n: &str| int(r.num(&["deadline_misses", n]));
-        format!("{}/{}/{}", m("plant"), m("sampler"), m("controller"))
-    });
+    data(
+        "deadline misses plant/smp/ctl",
+        &|r| match r.graph().map(|g| g.deadline_misses) {
+            Some(m) => format!("{}/{}/{}", m.plant, m.sampler, m.controller),
+            None => dash(),
+        },
+    );
     rows.push(Row::Section("latency us, p50/p99".into()));
     let mut names: Vec<(String, String)> = LATENCIES.iter().map(|(k, d)| (k.to_string(), d.to_string())).collect();
     for r in runs {
-        if let Some(obj) = r.summary.get("latency_ns").and_then(Value::as_object) {
-            for k in obj.keys() {
+        if let Some(g) = r.graph() {
+            for k in g.latency_ns.keys() {
                 if !names.iter().any(|(n, _)| n == k) {
                     names.push((k.clone(), k.clone()));
                 }
@@ -385,27 +364,20 @@ pub fn render(runs: &[Run]) -> Rendered {
     }
     let mut any_latency = false;
     for (key, desc) in &names {
-        let present = runs
-            .iter()
-            .any(|r| r.summary["latency_ns"][key.as_str()]["count"].as_u64().unwrap_or(0) > 0);
-        if !present {
+        if !runs.iter().any(|r| r.latency(key).is_some()) {
             continue;
         }
         any_latency = true;
-        let us = |r: &Run, p: &str| r.num(&["latency_ns", key, p]).map(|v| v / 1e3);
-        let cell = |r: &Run| {
-            if r.num(&["latency_ns", key, "count"]).unwrap_or(0.0) <= 0.0 {
-                return dash();
-            }
-            format!("{}/{}", f1(us(r, "p50")), f1(us(r, "p99")))
+        let us = |ns: u64| f1(Some(ns as f64 / 1e3));
+        let cell = |r: &Run| match r.latency(key) {
+            Some(p) => format!("{}/{}", us(p.p50), us(p.p99)),
+            None => dash(),
         };
         rows.push(Row::Data(format!("  {desc}"), runs.iter().map(cell).collect()));
         if key == "e2e" {
-            let tail = |r: &Run| {
-                if r.num(&["latency_ns", key, "count"]).unwrap_or(0.0) <= 0.0 {
-                    return dash();
-                }
-                format!("{}/{}", f1(us(r, "p999")), f1(us(r, "max")))
+            let tail = |r: &Run| match r.latency(key) {
+                Some(p) => format!("{}/{}", us(p.p999), us(p.max)),
+                None => dash(),
             };
             rows.push(Row::Data("  e2e p99.9/max".into(), runs.iter().map(tail).collect()));
         }
@@ -421,14 +393,13 @@ pub fn render(runs: &[Run]) -> Rendered {
     }
     let first = runs.first();
     rows.push(Row::Section("tracking error per window: rms/max".into()));
-    for w in ["all", "steady", "perturbed"] {
-        for (what, rms, max, unit) in [
-            ("pos", "pos_rms_m", "pos_max_m", "mm"),
-            ("att", "att_rms_rad", "att_max_rad", "mrad"),
-        ] {
-            let cell = |r: &Run| match (r.num(&[w, rms]), r.num(&[w, max])) {
-                (Some(a), Some(b)) => format!("{:.2}/{:.2}", a * 1e3, b * 1e3),
-                _ => dash(),
+    for (i, w) in WINDOWS.into_iter().enumerate() {
+        let pos: fn(&WindowStats) -> (f64, f64) = |s| (s.pos_rms_m, s.pos_max_m);
+        let att: fn(&WindowStats) -> (f64, f64) = |s| (s.att_rms_rad, s.att_max_rad);
+        for (what, stat, unit) in [("pos", pos, "mm"), ("att", att, "mrad")] {
+            let cell = |r: &Run| {
+                let (a, b) = stat(r.core().windows()[i]);
+                format!("{:.2}/{:.2}", a * 1e3, b * 1e3)
             };
             rows.push(Row::Data(
                 format!("  {} {what} {unit}", window_label(first, w)),
@@ -439,17 +410,15 @@ pub fn render(runs: &[Run]) -> Rendered {
     rows.push(Row::Data(
         "  after settle: pos mm, att mrad rms *".into(),
         runs.iter()
-            .map(
-                |r| match (after_settle_rms(r, "pos_rms_m"), after_settle_rms(r, "att_rms_rad")) {
-                    (Some(p), Some(a)) => format!("{:.2}, {:.2}", p * 1e3, a * 1e3),
-                    _ => dash(),
-                },
-            )
+            .map(|r| match (after_settle_rms(r, POS_RMS), after_settle_rms(r, ATT_RMS)) {
+                (Some(p), Some(a)) => format!("{:.2}, {:.2}", p * 1e3, a * 1e3),
+                _ => dash(),
+            })
             .collect(),
     ));
     rows.push(Row::Data(
         "bounded".into(),
-        runs.iter().map(|r| r.summary["bounded"].to_string()).collect(),
+        runs.iter().map(|r| r.core().bounded.to_string()).collect(),
     ));
 
     let mut notes: Vec<String> = Vec::new();
@@ -485,23 +454,13 @@ pub fn render(runs: &[Run]) -> Rendered {
             }
         };
         rows.push(Row::Data("  samples after settle saved".into(), cell_for(&pct(scored))));
-        rows.push(Row::Data(
-            "  messages saved".into(),
-            cell_for(&pct(|r| r.num(&["messages", "total"]))),
-        ));
-        rows.push(Row::Data(
-            "  bytes saved".into(),
-            cell_for(&pct(|r| r.num(&["bytes", "total"]))),
-        ));
+        rows.push(Row::Data("  messages saved".into(), cell_for(&pct(messages_total))));
+        rows.push(Row::Data("  bytes saved".into(), cell_for(&pct(bytes_total))));
         rows.push(Row::Data(
             "  CPU sampler+controller saved".into(),
             cell_for(&|_, r, b| {
-                if r.str("clock") != b.str("clock") && cpu_pair(r).is_some() && cpu_pair(b).is_some() {
-                    format!(
-                        "n/a ({} vs {})",
-                        r.str("clock").unwrap_or("?"),
-                        b.str("clock").unwrap_or("?")
-                    )
+                if r.clock() != b.clock() && cpu_pair(r).is_some() && cpu_pair(b).is_some() {
+                    format!("n/a ({} vs {})", r.clock(), b.clock())
                 } else {
                     match (cpu_pair(r), cpu_pair(b)) {
                         (Some(x), Some(y)) => f1(saved(x, y)),
@@ -510,7 +469,7 @@ pub fn render(runs: &[Run]) -> Rendered {
                 }
             }),
         ));
-        let err = |key: &'static str| {
+        let err = |key: Rms| {
             move |_: &Comparison, r: &Run, b: &Run| match (after_settle_rms(r, key), after_settle_rms(b, key)) {
                 (Some(x), Some(y)) => signed(change(x, y)),
                 _ => dash(),
@@ -518,20 +477,15 @@ pub fn render(runs: &[Run]) -> Rendered {
         };
         rows.push(Row::Data(
             "  pos rms after settle change".into(),
-            cell_for(&err("pos_rms_m")),
+            cell_for(&err(POS_RMS)),
         ));
         rows.push(Row::Data(
             "  att rms after settle change".into(),
-            cell_for(&err("att_rms_rad")),
+            cell_for(&err(ATT_RMS)),
         ));
         rows.push(Row::Data(
             "  perturbed pos rms change".into(),
-            cell_for(
-                &|_, r, b| match (r.num(&["perturbed", "pos_rms_m"]), b.num(&["perturbed", "pos_rms_m"])) {
-                    (Some(x), Some(y)) => signed(change(x, y)),
-                    _ => dash(),
-                },
-            ),
+            cell_for(&|_, r, b| signed(change(r.core().perturbed.pos_rms_m, b.core().perturbed.pos_rms_m))),
         ));
         rows.push(Row::Data(
             "  verdict *".into(),
@@ -541,13 +495,6 @@ pub fn render(runs: &[Run]) -> Rendered {
             let r = &runs[c.run];
             let head = &heads[c.run];
             match c.baseline {
-                None if c.want_ticks == 0 => {
-                    notes.push(format!(
-                        "{head}: no {}: its summary.json has no per-window sample counts (written by an older selftrig).",
-                        kind.title()
-                    ));
-                    json_comps.push(json!({ "run": head, "baseline_kind": kind.key(), "want_interval_ticks": Value::Null, "baseline": Value::Null }));
-                }
                 None => {
                     let why = if kind == BaselineKind::EqualRate && c.want_ticks == 1 {
                         " (its mean interval after the settle time rounds to 1 tick)".to_string()
@@ -568,12 +515,12 @@ pub fn render(runs: &[Run]) -> Rendered {
                     let v = verdict(r, b);
                     let (ns, nb) = (scored(r).unwrap_or(f64::NAN), scored(b).unwrap_or(f64::NAN));
                     let (ps, pb) = (
-                        after_settle_rms(r, "pos_rms_m").unwrap_or(f64::NAN),
-                        after_settle_rms(b, "pos_rms_m").unwrap_or(f64::NAN),
+                        after_settle_rms(r, POS_RMS).unwrap_or(f64::NAN),
+                        after_settle_rms(b, POS_RMS).unwrap_or(f64::NAN),
                     );
                     let (as_, ab) = (
-                        after_settle_rms(r, "att_rms_rad").unwrap_or(f64::NAN),
-                        after_settle_rms(b, "att_rms_rad").unwrap_or(f64::NAN),
+                        after_settle_rms(r, ATT_RMS).unwrap_or(f64::NAN),
+                        after_settle_rms(b, ATT_RMS).unwrap_or(f64::NAN),
                     );
                     let facts = format!(
                         "{ns:.0} vs {nb:.0} samples, pos rms {:.2} vs {:.2} mm, att rms {:.2} vs {:.2} mrad after settle",
@@ -596,19 +543,19 @@ pub fn render(runs: &[Run]) -> Rendered {
                         None => format!("{head} vs {}: incomplete summaries, no verdict.", b.label()),
                     };
                     notes.push(line);
-                    if r.str("clock") != b.str("clock") {
+                    if r.clock() != b.clock() {
                         notes.push(format!(
                             "{head} ran in {} clock, {} in {}: samples, messages, bytes and errors compare; CPU and latency do not.",
-                            r.str("clock").unwrap_or("?"),
+                            r.clock(),
                             b.label(),
-                            b.str("clock").unwrap_or("?")
+                            b.clock()
                         ));
                     }
                     let pct = |f: &dyn Fn(&Run) -> Option<f64>| match (f(r), f(b)) {
                         (Some(x), Some(y)) => json!(saved(x, y)),
                         _ => Value::Null,
                     };
-                    let same_clock = r.str("clock") == b.str("clock");
+                    let same_clock = r.clock() == b.clock();
                     json_comps.push(json!({
                         "run": head,
                         "baseline_kind": kind.key(),
@@ -617,8 +564,8 @@ pub fn render(runs: &[Run]) -> Rendered {
                         "baseline_dir": b.dir.display().to_string(),
                         "saved_pct": {
                             "samples": pct(&scored),
-                            "messages": pct(&|x| x.num(&["messages", "total"])),
-                            "bytes": pct(&|x| x.num(&["bytes", "total"])),
+                            "messages": pct(&messages_total),
+                            "bytes": pct(&bytes_total),
                             "cpu_sampler_controller": if same_clock { pct(&cpu_pair) } else { Value::Null },
                         },
                         "error_change_pct": {
@@ -688,24 +635,24 @@ pub fn render(runs: &[Run]) -> Rendered {
                 "column": h,
                 "dir": r.dir.display().to_string(),
                 "label": r.label(),
-                "clock": r.str("clock"),
-                "policy": r.summary["policy"],
-                "samples": r.summary["samples"],
-                "messages": r.summary.get("messages"),
-                "bytes": r.summary.get("bytes"),
-                "cpu_s": r.summary.get("cpu_s"),
-                "latency_ns": r.summary.get("latency_ns"),
-                "machine": r.summary.get("machine"),
+                "clock": r.clock(),
+                "policy": r.core().policy,
+                "samples": r.core().samples,
+                "messages": r.graph().map(|g| g.messages),
+                "bytes": r.graph().map(|g| g.bytes),
+                "cpu_s": r.graph().map(|g| g.cpu_s),
+                "latency_ns": r.graph().map(|g| &g.latency_ns),
+                "machine": r.graph().and_then(|g| g.machine),
                 "machine_ratios": r.floor_ratios().map(|m| json!({
                     "sampler_wakeup_lateness": { "p50": m.sampler[0], "p99": m.sampler[1] },
                     "plant_step_overrun": { "p50": m.plant[0], "p99": m.plant[1] },
                     "goal": MACHINE_GOAL,
                     "holds": m.holds(),
                 })),
-                "all": r.summary["all"],
-                "steady": r.summary["steady"],
-                "perturbed": r.summary["perturbed"],
-                "after_settle": { "pos_rms_m": after_settle_rms(r, "pos_rms_m"), "att_rms_rad": after_settle_rms(r, "att_rms_rad") },
+                "all": r.core().all,
+                "steady": r.core().steady,
+                "perturbed": r.core().perturbed,
+                "after_settle": { "pos_rms_m": after_settle_rms(r, POS_RMS), "att_rms_rad": after_settle_rms(r, ATT_RMS) },
             })
         })
         .collect();

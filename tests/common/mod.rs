@@ -56,7 +56,7 @@ pub fn assert_no_leftovers(dir: &Path) {
         assert!(!pid_alive(pid as u32), "node process {pid} outlived the launcher");
     }
     let run_id = pids["run_id"].as_str().expect("run_id");
-    let left = selftrig_runtime::ipc::run_resources(run_id);
+    let left = selftrig_runtime::ipc::run_resources(run_id).expect("listing the run's iceoryx2 resources");
     assert!(
         left.is_empty(),
         "iceoryx2 resources of run {run_id} left behind: {left:?}"

@@ -1,6 +1,6 @@
 //! The controller process: answers each sample with a command and a schedule.
 
-use crate::clock::{now_ns, process_usage};
+use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Sample, Schedule};
@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use super::{
     await_readers, await_start, check_layout, percentiles, serve_injected_stall, stopped, take_flag, totals,
-    write_report, Clock, EventLog, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ServiceNames, Svc,
+    write_report, Clock, EventLog, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames, Svc,
     WaitMode, DROP_NEXT_COMMAND, EPOCH,
 };
 
@@ -134,10 +134,6 @@ pub(super) fn run_controller(
     rundir::write_samples(dir, controller.log().rows())?;
     let hists = [&hop, &compute, &decision];
     let report = NodeReport {
-        role: "controller".into(),
-        pid: std::process::id(),
-        rt,
-        usage: process_usage(),
         traffic: BTreeMap::from([
             ("sample".into(), samples.traffic),
             ("command".into(), commands.traffic),
@@ -151,7 +147,7 @@ pub(super) fn run_controller(
         integrity: BTreeMap::from([("sample".to_string(), *controller.sample_integrity())]),
         control_refusals: controller.control_refusals(),
         events: events.into_events(),
-        ..NodeReport::default()
+        ..NodeReport::new(Role::Controller, rt)
     };
     write_report(dir, &report, &hists)?;
     say(&FromNode::Done);

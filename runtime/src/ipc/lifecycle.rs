@@ -8,7 +8,7 @@ use std::io::BufRead;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use super::IpcError;
+use super::HandshakeError;
 
 pub(super) static STOP: AtomicBool = AtomicBool::new(false);
 pub(super) static START_NS: AtomicU64 = AtomicU64::new(0);
@@ -116,14 +116,14 @@ pub(super) fn spawn_control_reader() {
     });
 }
 
-pub(super) fn await_start() -> Result<u64, IpcError> {
+pub(super) fn await_start() -> Result<u64, HandshakeError> {
     loop {
         let t0 = START_NS.load(Ordering::Acquire);
         if t0 != 0 {
             return Ok(t0);
         }
         if stopped() {
-            return Err(IpcError::Stopped);
+            return Err(HandshakeError::Stopped);
         }
         std::thread::sleep(Duration::from_micros(200));
     }

@@ -25,7 +25,6 @@
 //! gets `START <t0_ns>`, prints `DONE` when its results are written. A closed
 //! stdin stops the node, so no node outlives its launcher.
 
-use crate::messages::LAYOUT_VERSION;
 use crate::policy::PolicySpec;
 use crate::rt::RtRequest;
 use crate::scenario::Scenario;
@@ -34,9 +33,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 mod controller;
+mod errors;
 mod lifecycle;
 mod plant;
 mod ports;
@@ -45,6 +44,7 @@ mod resources;
 mod sampler;
 
 use controller::run_controller;
+pub use errors::{HandshakeError, IpcError, OpenError, ReportError, SendError, WaitError};
 pub(crate) use lifecycle::request_stop;
 use lifecycle::*;
 pub use lifecycle::{install_stop_handlers, stop_requested};
@@ -54,7 +54,7 @@ pub(crate) use ports::{create_node, Inbox, Outbox};
 pub use ports::{pubsub, ServiceNames, Traffic};
 pub use report::NodeReport;
 use report::*;
-pub use resources::{cleanup_dead_nodes, run_resources};
+pub use resources::{cleanup_dead_nodes, run_resources, Cleanup, ResourceError};
 use sampler::run_sampler;
 
 type Svc = ipc::Service;
@@ -138,28 +138,6 @@ impl NodeConfig {
     pub fn scenario(&self) -> Result<Scenario, IpcError> {
         Scenario::parse(&self.scenario_toml, "<run config>").map_err(|e| IpcError::Config(e.to_string()))
     }
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum IpcError {
-    #[error("iceoryx2: {0}")]
-    Iceoryx(String),
-    #[error("node config: {0}")]
-    Config(String),
-    #[error("{0}")]
-    Node(#[from] crate::NodeError),
-    #[error("peer speaks message layout {got}, this build speaks {LAYOUT_VERSION}: rebuild every node from one build")]
-    LayoutMismatch { got: u32 },
-    #[error("stopped before the run finished")]
-    Stopped,
-    #[error("timed out after {0:?} waiting for {1}")]
-    Timeout(Duration, &'static str),
-    #[error("writing results: {0}")]
-    Io(#[from] std::io::Error),
-}
-
-fn iox<E: Debug>(what: &'static str) -> impl Fn(E) -> IpcError {
-    move |e| IpcError::Iceoryx(format!("{what}: {e:?}"))
 }
 
 /// Entry point of a node process: `selftrig node <role> --config FILE`.

@@ -1,7 +1,7 @@
 //! The plant process: the physics thread (lockstep, or real time against
 //! absolute deadlines) and its command receiver thread.
 
-use crate::clock::{now_ns, process_usage, sleep_until};
+use crate::clock::{now_ns, sleep_until};
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, IntervalLatency, PlantHealth, Totals};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Registers};
@@ -16,8 +16,8 @@ use std::time::Duration;
 
 use super::{
     await_readers, await_start, check_layout, create_node, percentiles, stopped, write_report, Clock, EventLog,
-    Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ServiceNames, Svc, Traffic, WaitMode, EPOCH,
-    LATENCY_INTERVAL_NS,
+    HandshakeError, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role, ServiceNames, Svc,
+    Traffic, WaitError, WaitMode, EPOCH, LATENCY_INTERVAL_NS,
 };
 
 /// Latencies and counts the plant's command receiver measured.
@@ -64,6 +64,9 @@ pub(super) struct CommandReceiver {
     handle: std::thread::JoinHandle<Result<ReceiverStats, IpcError>>,
 }
 
+/// The command receiver thread, in error messages.
+const RECEIVER: &str = "plant command receiver";
+
 impl CommandReceiver {
     pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>) -> Result<Self, IpcError> {
         let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8));
@@ -89,8 +92,9 @@ impl CommandReceiver {
                         v
                     }
                     Err(e) => {
-                        let _ = ready_tx.send(Err(e.to_string()));
-                        return Err(e);
+                        // The spawner reports the failure; this thread just ends.
+                        let _ = ready_tx.send(Err(e));
+                        return Err(WaitError::ThreadDied(RECEIVER).into());
                     }
                 };
                 let mut stats = ReceiverStats::new();
@@ -121,11 +125,11 @@ impl CommandReceiver {
                 stats.traffic = inbox.traffic;
                 Ok(stats)
             })
-            .map_err(|e| IpcError::Iceoryx(format!("command receiver thread: {e}")))?;
+            .map_err(|e| IpcError::Report(ReportError::Io(e)))?;
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(Self { queue, done, handle }),
-            Ok(Err(e)) => Err(IpcError::Iceoryx(e)),
-            Err(_) => Err(IpcError::Iceoryx("command receiver thread died".into())),
+            Ok(Err(e)) => Err(e.into()),
+            Err(_) => Err(WaitError::ThreadDied(RECEIVER).into()),
         }
     }
 
@@ -133,7 +137,7 @@ impl CommandReceiver {
         self.done.store(true, Ordering::Relaxed);
         self.handle
             .join()
-            .map_err(|_| IpcError::Iceoryx("command receiver thread panicked".into()))?
+            .map_err(|_| IpcError::from(WaitError::ThreadDied(RECEIVER)))?
     }
 }
 
@@ -149,15 +153,14 @@ pub(super) fn rejection_event(r: CommandRejection) -> EventKind {
 /// Receive a command at `arrival_ns` of plant time, noting what the
 /// integrity checks found (a gap shows as a jump in the gap counter).
 pub(super) fn receive_and_note(plant: &mut PlantNode, c: &Command, arrival_ns: Option<u64>, events: &mut EventLog) {
-    let gaps = plant.command_integrity().gaps;
-    let verdict = match arrival_ns {
+    let receipt = match arrival_ns {
         Some(at) => plant.receive_command(c, at),
         None => plant.receive_command_now(c),
     };
-    if plant.command_integrity().gaps > gaps {
+    if receipt.missed_before > 0 {
         events.note(EventKind::CommandGap);
     }
-    if let Err(r) = verdict {
+    if let Err(r) = receipt.outcome {
         events.note(rejection_event(r));
     }
 }
@@ -242,8 +245,8 @@ pub(super) fn run_plant(
                 loop {
                     let c = match inbox.next(Duration::from_secs(30))? {
                         Some(c) => c,
-                        None if stopped() => return Err(IpcError::Stopped),
-                        None => return Err(IpcError::Timeout(Duration::from_secs(30), "a command")),
+                        None if stopped() => return Err(HandshakeError::Stopped.into()),
+                        None => return Err(WaitError::NothingFor(Duration::from_secs(30), "a command").into()),
                     };
                     check_layout(c.layout)?;
                     stats.record_arrival(&c, now_ns());
@@ -270,7 +273,7 @@ pub(super) fn run_plant(
             let deadline = t0 + k * dt_ns;
             sleep_until(deadline);
             if stopped() {
-                outcome = Err(IpcError::Stopped);
+                outcome = Err(HandshakeError::Stopped.into());
                 break;
             }
             while let Some((c, arrived)) = receiver.queue.pop() {
@@ -306,10 +309,6 @@ pub(super) fn run_plant(
     rundir::write_trajectory(dir, plant.log().rows())?;
     let hists = [&stats.e2e, &stats.hop, &overrun, plant.apply_delay()];
     let report = NodeReport {
-        role: "plant".into(),
-        pid: std::process::id(),
-        rt,
-        usage: process_usage(),
         traffic: BTreeMap::from([
             ("registers".into(), registers.traffic),
             ("command".into(), stats.traffic),
@@ -323,7 +322,7 @@ pub(super) fn run_plant(
         commands_applied_after_tick: plant.applied_after_tick(),
         command_queue_overflows: stats.queue_overflows,
         events: events.into_events(),
-        ..NodeReport::default()
+        ..NodeReport::new(Role::Plant, rt)
     };
     write_report(dir, &report, &hists)?;
     say(&FromNode::Done);

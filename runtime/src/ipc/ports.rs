@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
 use std::time::Duration;
 
-use super::{iox, stopped, IpcError, Svc, WaitMode, SERVICE_ROOT};
+use super::errors::{HandshakeError, OpenError, SendError, WaitError};
+use super::{stopped, IpcError, Svc, WaitMode, SERVICE_ROOT};
 
 /// Names of the run's services.
 #[derive(Debug, Clone)]
@@ -30,8 +31,9 @@ impl ServiceNames {
         }
     }
 
-    pub fn name(&self, service: &str) -> Result<ServiceName, IpcError> {
-        ServiceName::new(&format!("{}/{service}", self.prefix)).map_err(iox("service name"))
+    pub fn name(&self, service: &str) -> Result<ServiceName, OpenError> {
+        let name = format!("{}/{service}", self.prefix);
+        ServiceName::new(&name).map_err(|source| OpenError::ServiceName { name, source })
     }
 
     pub fn prefix(&self) -> &str {
@@ -46,13 +48,17 @@ pub(super) fn iox_config() -> Config {
 }
 
 /// A node with our signal handling and the run-wide config (shared with `pingpong`).
-pub(crate) fn create_node(name: &str) -> Result<Node<Svc>, IpcError> {
+pub(crate) fn create_node(name: &str) -> Result<Node<Svc>, OpenError> {
+    let node_name = NodeName::new(name).map_err(|source| OpenError::NodeName {
+        name: name.to_string(),
+        source,
+    })?;
     NodeBuilder::new()
-        .name(&NodeName::new(name).map_err(iox("node name"))?)
+        .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .config(&iox_config())
         .create::<Svc>()
-        .map_err(iox("node"))
+        .map_err(OpenError::Node)
 }
 
 /// A pub-sub service with the graph's settings (shared with `pingpong`),
@@ -63,7 +69,7 @@ pub fn pubsub<T: Debug + ZeroCopySend + 'static>(
     node: &Node<Svc>,
     names: &ServiceNames,
     service: &str,
-) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, OpenError> {
     node.service_builder(&names.name(service)?)
         .publish_subscribe::<T>()
         .max_publishers(2)
@@ -73,21 +79,27 @@ pub fn pubsub<T: Debug + ZeroCopySend + 'static>(
         .subscriber_max_buffer_size(4)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(iox("publish-subscribe service"))
+        .map_err(|source| OpenError::PubSub {
+            service: service.to_string(),
+            source,
+        })
 }
 
 pub(crate) fn event_service(
     node: &Node<Svc>,
     names: &ServiceNames,
     service: &str,
-) -> Result<event::PortFactory<Svc>, IpcError> {
+) -> Result<event::PortFactory<Svc>, OpenError> {
     node.service_builder(&names.name(service)?)
         .event()
         .max_notifiers(2)
         .max_listeners(3)
         .max_nodes(8)
         .open_or_create()
-        .map_err(iox("event service"))
+        .map_err(|source| OpenError::Event {
+            service: service.to_string(),
+            source,
+        })
 }
 
 /// Message counts one node saw.
@@ -127,12 +139,18 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
         names: &ServiceNames,
         service: &str,
         wait: WaitMode,
-    ) -> Result<Self, IpcError> {
+    ) -> Result<Self, OpenError> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
-            publisher: s.publisher_builder().create().map_err(iox("publisher"))?,
-            notifier: e.notifier_builder().create().map_err(iox("notifier"))?,
+            publisher: s.publisher_builder().create().map_err(|source| OpenError::Publisher {
+                service: service.to_string(),
+                source,
+            })?,
+            notifier: e.notifier_builder().create().map_err(|source| OpenError::Notifier {
+                service: service.to_string(),
+                source,
+            })?,
             wait,
             traffic: Traffic::default(),
             _service: s,
@@ -141,11 +159,12 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
     }
 
     /// Fill a loaned sample in place, stamp and send it, wake the reader.
-    pub(crate) fn send(&mut self, fill: impl FnOnce(&mut T)) -> Result<(), IpcError> {
+    pub(crate) fn send(&mut self, fill: impl FnOnce(&mut T)) -> Result<(), SendError> {
         self.try_send(|m| {
             fill(m);
-            Ok::<(), IpcError>(())
-        })?
+            Ok::<(), std::convert::Infallible>(())
+        })
+        .map(|_| ())
     }
 
     /// As `send`, but a failing `fill` sends nothing: a half-written message
@@ -153,18 +172,18 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
     pub(super) fn try_send<R, E>(
         &mut self,
         fill: impl FnOnce(&mut T) -> Result<R, E>,
-    ) -> Result<Result<R, E>, IpcError> {
-        let mut sample = self.publisher.loan().map_err(iox("loan"))?;
+    ) -> Result<Result<R, E>, SendError> {
+        let mut sample = self.publisher.loan().map_err(SendError::Loan)?;
         let r = match fill(sample.payload_mut()) {
             Ok(r) => r,
             Err(e) => return Ok(Err(e)),
         };
-        let deliveries = sample.send().map_err(iox("send"))?;
+        let deliveries = sample.send().map_err(SendError::Send)?;
         self.traffic.published += 1;
         self.traffic.deliveries += deliveries as u64;
         self.traffic.bytes_published += std::mem::size_of::<T>() as u64;
         if self.wait == WaitMode::Block {
-            self.notifier.notify().map_err(iox("notify"))?;
+            self.notifier.notify().map_err(SendError::Notify)?;
         }
         Ok(Ok(r))
     }
@@ -193,7 +212,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         names: &ServiceNames,
         service: &str,
         wait: WaitMode,
-    ) -> Result<Self, IpcError> {
+    ) -> Result<Self, OpenError> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
@@ -201,8 +220,14 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 .subscriber_builder()
                 .buffer_size(4)
                 .create()
-                .map_err(iox("subscriber"))?,
-            listener: e.listener_builder().create().map_err(iox("listener"))?,
+                .map_err(|source| OpenError::Subscriber {
+                    service: service.to_string(),
+                    source,
+                })?,
+            listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
+                service: service.to_string(),
+                source,
+            })?,
             wait,
             traffic: Traffic::default(),
             _service: s,
@@ -211,8 +236,8 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// The next message, if one is there now.
-    pub(super) fn try_next(&mut self) -> Result<Option<T>, IpcError> {
-        match self.subscriber.receive().map_err(iox("receive"))? {
+    pub(super) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
+        match self.subscriber.receive().map_err(WaitError::Receive)? {
             Some(s) => {
                 self.traffic.received += 1;
                 Ok(Some(*s.payload()))
@@ -222,7 +247,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// The next message, waiting at most `timeout` (or until stopped).
-    pub(crate) fn next(&mut self, timeout: Duration) -> Result<Option<T>, IpcError> {
+    pub(crate) fn next(&mut self, timeout: Duration) -> Result<Option<T>, WaitError> {
         let deadline = now_ns() + timeout.as_nanos() as u64;
         loop {
             if let Some(m) = self.try_next()? {
@@ -236,7 +261,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 WaitMode::Block => {
                     // Wake at least every 50 ms to notice a stop request.
                     let slice = Duration::from_nanos((deadline - now).min(50_000_000));
-                    self.listener.timed_wait(|_| {}, slice).map_err(iox("wait"))?;
+                    self.listener.timed_wait(|_| {}, slice).map_err(WaitError::Listen)?;
                 }
                 WaitMode::Busy => std::hint::spin_loop(),
             }
@@ -244,13 +269,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// Drain everything pending and keep the newest.
-    pub(crate) fn latest(&mut self) -> Result<Option<T>, IpcError> {
+    pub(crate) fn latest(&mut self) -> Result<Option<T>, WaitError> {
         let mut last = None;
         while let Some(m) = self.try_next()? {
             last = Some(m);
         }
         if self.wait == WaitMode::Block {
-            self.listener.try_wait(|_| {}).map_err(iox("drain"))?;
+            self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
         }
         Ok(last)
     }
@@ -260,7 +285,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 /// message is lost to a late subscriber (history is 0).
 /// `readers` names each outbox's reader; `check` returns, per outbox, its
 /// (subscribers, listeners).
-pub(super) fn await_readers(readers: &[&'static str], check: impl Fn() -> Vec<(usize, usize)>) -> Result<(), IpcError> {
+pub(super) fn await_readers(
+    readers: &[&'static str],
+    check: impl Fn() -> Vec<(usize, usize)>,
+) -> Result<(), HandshakeError> {
     let limit = Duration::from_secs(20);
     let start = now_ns();
     loop {
@@ -269,7 +297,7 @@ pub(super) fn await_readers(readers: &[&'static str], check: impl Fn() -> Vec<(u
             return Ok(());
         }
         if stopped() {
-            return Err(IpcError::Stopped);
+            return Err(HandshakeError::Stopped);
         }
         if now_ns() - start > limit.as_nanos() as u64 {
             let missing = readers
@@ -278,7 +306,7 @@ pub(super) fn await_readers(readers: &[&'static str], check: impl Fn() -> Vec<(u
                 .find(|(_, c)| c.0 == 0 || c.1 == 0)
                 .map(|(name, _)| *name)
                 .unwrap_or("?");
-            return Err(IpcError::Timeout(limit, missing));
+            return Err(HandshakeError::Timeout(limit, missing));
         }
         std::thread::sleep(Duration::from_millis(1));
     }

@@ -14,27 +14,40 @@ use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::path::Path;
 
-use super::{IpcError, Traffic};
+use super::{ReportError, Role, Traffic};
 
 /// What each node writes to `DIR/<role>.json` for the launcher to merge.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct NodeReport {
-    pub role: String,
+    /// The node that wrote it.
+    pub role: Role,
+    /// Its process id.
     pub pid: u32,
+    /// What the system granted it (CPU, priority, memory lock).
     pub rt: RtApplied,
+    /// Its CPU time, context switches and peak memory.
     pub usage: ProcessUsage,
+    /// Messages per stream it publishes or receives.
     pub traffic: BTreeMap<String, Traffic>,
+    /// Its latency histograms, by name.
     pub latency_ns: BTreeMap<String, Percentiles>,
+    /// Deadlines it missed (see `GraphFacts::deadline_misses`).
     pub deadline_misses: u64,
+    /// Wake-ups more than half a tick late (sampler).
     pub late_wakeups: u64,
+    /// Controller activations (controller).
     pub activations: u64,
+    /// Tracking statistics (plant).
     pub tracking: Option<Tracking>,
+    /// Sampling statistics (controller).
     pub sampling: Option<Sampling>,
     /// Generation of the process that wrote this report.
     pub epoch: u64,
     /// Integrity counters of each stream this node receives.
     pub integrity: BTreeMap<String, StreamIntegrity>,
+    /// Failsafe stretches (plant).
     pub failsafe: Vec<FailsafeSpan>,
+    /// Samples the INDI law refused (controller).
     pub control_refusals: u64,
     /// Samples re-sent because no schedule answered in time (sampler).
     pub resyncs: u64,
@@ -46,7 +59,37 @@ pub struct NodeReport {
     /// Commands dropped because the physics thread fell behind (plant, wall clock).
     #[serde(default)]
     pub command_queue_overflows: u64,
+    /// What it noticed on its fault paths.
     pub events: Vec<NodeEvent>,
+}
+
+impl NodeReport {
+    /// The report of `role` in this process, its resource usage read now;
+    /// every count zero until the node fills it in.
+    pub fn new(role: Role, rt: RtApplied) -> Self {
+        Self {
+            role,
+            pid: std::process::id(),
+            rt,
+            usage: crate::clock::process_usage(),
+            traffic: BTreeMap::new(),
+            latency_ns: BTreeMap::new(),
+            deadline_misses: 0,
+            late_wakeups: 0,
+            activations: 0,
+            tracking: None,
+            sampling: None,
+            epoch: 0,
+            integrity: BTreeMap::new(),
+            failsafe: Vec::new(),
+            control_refusals: 0,
+            resyncs: 0,
+            missed_ticks: 0,
+            commands_applied_after_tick: 0,
+            command_queue_overflows: 0,
+            events: Vec::new(),
+        }
+    }
 }
 
 /// Fault-path events, kept allocation-free until the report is written.
@@ -80,9 +123,9 @@ impl EventLog {
     }
 }
 
-pub(super) fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHist]) -> Result<(), IpcError> {
-    crate::histlog::write(&dir.join(format!("{}.hlog", report.role)), hists)?;
-    rundir::write_json(&dir.join(format!("{}.json", report.role)), report)?;
+pub(super) fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHist]) -> Result<(), ReportError> {
+    crate::histlog::write(&dir.join(format!("{}.hlog", report.role.name())), hists)?;
+    rundir::write_json(&dir.join(format!("{}.json", report.role.name())), report)?;
     Ok(())
 }
 

@@ -1,6 +1,6 @@
 //! The sampler process: reads the sensor registers at the scheduled tick.
 
-use crate::clock::{now_ns, process_usage, sleep_until};
+use crate::clock::{now_ns, sleep_until};
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine};
 use crate::latency::LatencyHist;
 use crate::messages::{Registers, Sample, Schedule};
@@ -14,7 +14,8 @@ use std::time::Duration;
 
 use super::{
     await_readers, await_start, check_layout, percentiles, stopped, take_flag, totals, write_report, Clock, EventLog,
-    Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ServiceNames, Svc, EPOCH, NAN_NEXT_SAMPLE,
+    Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames, Svc, WaitError, EPOCH,
+    NAN_NEXT_SAMPLE,
 };
 
 pub(super) fn run_sampler(
@@ -75,7 +76,7 @@ pub(super) fn run_sampler(
             match registers.next(patience)? {
                 Some(r) => last_regs = Some(r),
                 None if stopped() => break 'run,
-                None => return Err(IpcError::Timeout(patience, "sensor registers")),
+                None => return Err(WaitError::NothingFor(patience, "sensor registers").into()),
             }
         };
         check_layout(regs.layout)?;
@@ -128,10 +129,6 @@ pub(super) fn run_sampler(
     }
     let integrity = BTreeMap::from([("schedule".to_string(), *sampler.schedule_integrity())]);
     let report = NodeReport {
-        role: "sampler".into(),
-        pid: std::process::id(),
-        rt,
-        usage: process_usage(),
         traffic: BTreeMap::from([
             ("registers".into(), registers.traffic),
             ("schedule".into(), schedules.traffic),
@@ -145,7 +142,7 @@ pub(super) fn run_sampler(
         resyncs,
         missed_ticks,
         events: events.into_events(),
-        ..NodeReport::default()
+        ..NodeReport::new(Role::Sampler, rt)
     };
     write_report(&cfg.out_dir, &report, &[&hop, &lateness])?;
     say(&FromNode::Done);

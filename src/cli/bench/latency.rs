@@ -15,6 +15,7 @@ use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::probe::MachineFloor;
 use selftrig_runtime::rt::RtRequest;
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_runtime::summary::GraphSummary;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -288,18 +289,8 @@ impl Raw {
     }
 }
 
-fn graph_pct(summary: &Value, key: &str) -> Percentiles {
-    let l = &summary["latency_ns"][key];
-    let u = |k: &str| l[k].as_u64().unwrap_or(0);
-    Percentiles {
-        count: u("count"),
-        p50: u("p50"),
-        p90: u("p90"),
-        p99: u("p99"),
-        p999: u("p999"),
-        max: u("max"),
-        mean: l["mean"].as_f64().unwrap_or(0.0),
-    }
+fn graph_pct(summary: &GraphSummary, key: &str) -> Percentiles {
+    summary.facts.latency_ns.get(key).copied().unwrap_or_default()
 }
 
 /// A machine floor as percentiles (for the ratio helpers).
@@ -372,7 +363,12 @@ impl Bench<'_> {
             .map_err(|e| CliError::Run(format!("raw ping-pong ({}): {e}", c.label())))
     }
 
-    fn graph(&self, c: &Config, rt: &BTreeMap<String, RtRequest>, machine: MachineFloor) -> Result<Value, CliError> {
+    fn graph(
+        &self,
+        c: &Config,
+        rt: &BTreeMap<String, RtRequest>,
+        machine: MachineFloor,
+    ) -> Result<GraphSummary, CliError> {
         let spec = LaunchSpec {
             scenario: self.scenario.clone(),
             policy: self.policy,
@@ -494,11 +490,11 @@ impl Bench<'_> {
             "period_ns": self.period_ns,
             "raw_paced_period_ns": self.paced_ns,
             "graph": {
-                "activations": summary["activations"],
-                "deadline_misses": summary["deadline_misses"],
-                "late_wakeups": summary["late_wakeups"],
-                "rt": summary["rt"],
-                "latency_ns": summary["latency_ns"],
+                "activations": summary.facts.activations,
+                "deadline_misses": summary.facts.deadline_misses,
+                "late_wakeups": summary.facts.late_wakeups,
+                "rt": summary.facts.rt,
+                "latency_ns": summary.facts.latency_ns,
             },
             "elapsed_s": started.elapsed().as_secs_f64(),
         }))

@@ -1,4 +1,5 @@
-//! Tracking-error statistics per window and the run summary (summary.json).
+//! Tracking-error and sampling statistics per window, accumulated tick by
+//! tick (allocation-free) or computed from logged rows.
 
 use crate::record::{SampleRow, TrajectoryRow};
 use crate::scenario::Scenario;
@@ -222,61 +223,6 @@ impl SamplingAccumulator {
     }
 }
 
-/// summary.json's common core, the same for every driver.
-#[derive(Debug, Clone, Serialize)]
-pub struct Summary {
-    pub scenario: String,
-    pub policy: crate::policy::PolicySpec,
-    pub label: String,
-    pub actuation: crate::scenario::ActuationKind,
-    pub clock: &'static str,
-    pub duration_s: f64,
-    pub samples: u64,
-    pub mean_interval_ms: f64,
-    pub min_interval_ticks: u32,
-    pub max_interval_ticks: u32,
-    pub bounded: bool,
-    pub all: WindowStats,
-    pub steady: WindowStats,
-    pub perturbed: WindowStats,
-}
-
-impl Summary {
-    pub fn new(
-        scenario: &Scenario,
-        policy: &crate::policy::PolicySpec,
-        clock: &'static str,
-        tracking: &Tracking,
-        sampling: &Sampling,
-    ) -> Self {
-        Self {
-            scenario: scenario.name.clone(),
-            policy: *policy,
-            label: policy.label(),
-            actuation: scenario.control.actuation,
-            clock,
-            duration_s: scenario.duration_s,
-            samples: sampling.samples,
-            mean_interval_ms: sampling.mean_interval_ms,
-            min_interval_ticks: sampling.min_interval_ticks,
-            max_interval_ticks: sampling.max_interval_ticks,
-            bounded: tracking.bounded,
-            all: WindowStats {
-                samples: sampling.samples,
-                ..tracking.all
-            },
-            steady: WindowStats {
-                samples: sampling.steady_samples,
-                ..tracking.steady
-            },
-            perturbed: WindowStats {
-                samples: sampling.perturbed_samples,
-                ..tracking.perturbed
-            },
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -313,10 +259,10 @@ mod tests {
         let f = a.finish(&s);
         assert_eq!((f.samples, f.steady_samples, f.perturbed_samples), (6, 2, 2));
         assert_eq!((f.min_interval_ticks, f.max_interval_ticks), (1, 50));
-        let sum = Summary::new(
+        let sum = super::super::Summary::new(
             &s,
             &crate::policy::PolicySpec::resolve(&s, &Default::default()).unwrap(),
-            "inproc",
+            super::super::RunClock::InProcess,
             &TrackingAccumulator::new(&s).finish(),
             &f,
         );

@@ -1,0 +1,185 @@
+//! Gathering the node reports of a finished graph run into its typed
+//! summary.json ([`GraphSummary`]).
+
+use super::faults::attach_faults;
+use super::supervisor::Supervisor;
+use super::{LaunchError, LaunchSpec};
+use crate::control::{NodeEvent, Totals};
+use crate::ipc::{Clock, NodeReport, Role, ServiceNames};
+use crate::messages::{Command, Sample, Schedule};
+use crate::summary::{
+    Bytes, ContextSwitches, FailsafeEngagement, FailsafeSummary, GraphFacts, GraphSummary, IntegritySummary,
+    LateWakeups, ListedEvent, Messages, PerNode, Summary, Tracking,
+};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn read_report(dir: &Path, role: Role) -> Result<NodeReport, LaunchError> {
+    let path = dir.join(format!("{}.json", role.name()));
+    let text = std::fs::read_to_string(&path).map_err(|e| LaunchError::Report(format!("{}: {e}", path.display())))?;
+    serde_json::from_str(&text).map_err(|e| LaunchError::Report(format!("{}: {e}", path.display())))
+}
+
+/// What summary.json says was summed over node generations.
+const GENERATIONS_COUNTED: &str = "all: earlier generations up to their last heartbeat (messages, bytes, activations) and their reaped CPU time; latency histograms and events of the last generation of each node";
+
+/// summary.json of a graph run: the same core as an in-process run, plus
+/// messaging, CPU, latency, integrity, real-time and supervision facts.
+///
+/// Messages, bytes, activations and CPU are summed over every generation of
+/// each node: the last one's report plus each earlier one's last heartbeat
+/// and reaped CPU time (`ended_generations`). Latency histograms and events
+/// are those of the generations that wrote a report; the events, in time
+/// order, also decide which injected faults were detected.
+pub(super) fn merge_reports(
+    spec: &LaunchSpec,
+    pids: &BTreeMap<String, u32>,
+    run_id: &str,
+    sup: &mut Supervisor,
+) -> Result<GraphSummary, LaunchError> {
+    let dir = &spec.out_dir;
+    let reports = PerNode {
+        plant: read_report(dir, Role::Plant)?,
+        sampler: read_report(dir, Role::Sampler)?,
+        controller: read_report(dir, Role::Controller)?,
+    };
+    let (plant, sampler, controller) = (&reports.plant, &reports.sampler, &reports.controller);
+    let tracking: Tracking = plant
+        .tracking
+        .ok_or_else(|| LaunchError::Report("plant report lacks tracking".into()))?;
+    let sampling = controller
+        .sampling
+        .ok_or_else(|| LaunchError::Report("controller report lacks sampling".into()))?;
+    let core = Summary::new(&spec.scenario, &spec.policy, spec.clock.into(), &tracking, &sampling);
+    let mut earlier = PerNode::<Totals>::default();
+    let mut earlier_cpu = PerNode::<f64>::default();
+    for g in &sup.ended {
+        let (t, c) = match g.node {
+            Role::Plant => (&mut earlier.plant, &mut earlier_cpu.plant),
+            Role::Sampler => (&mut earlier.sampler, &mut earlier_cpu.sampler),
+            Role::Controller => (&mut earlier.controller, &mut earlier_cpu.controller),
+        };
+        *t += g.totals;
+        *c += g.cpu_s;
+    }
+    let published =
+        |r: &NodeReport, stream: &str, before: u64| r.traffic.get(stream).map(|t| t.published).unwrap_or(0) + before;
+    let delivered = |r: &NodeReport, stream: &str| r.traffic.get(stream).map(|t| t.deliveries).unwrap_or(0);
+    let messages = {
+        let sample = published(sampler, "sample", earlier.sampler.sample);
+        let command = published(controller, "command", earlier.controller.command);
+        let schedule = published(controller, "schedule", earlier.controller.schedule);
+        Messages {
+            sample,
+            command,
+            schedule,
+            total: sample + command + schedule,
+            deliveries: delivered(sampler, "sample")
+                + delivered(controller, "command")
+                + delivered(controller, "schedule"),
+            registers_uncounted: published(plant, "registers", 0),
+        }
+    };
+    // Every message of a stream has its payload type's size.
+    let size = |n: u64, bytes: usize| n * bytes as u64;
+    let bytes = {
+        let sample = size(messages.sample, std::mem::size_of::<Sample>());
+        let command = size(messages.command, std::mem::size_of::<Command>());
+        let schedule = size(messages.schedule, std::mem::size_of::<Schedule>());
+        Bytes {
+            sample,
+            command,
+            schedule,
+            total: sample + command + schedule,
+        }
+    };
+    let latency_ns = [plant, sampler, controller]
+        .iter()
+        .flat_map(|r| r.latency_ns.iter().map(|(k, p)| (k.clone(), *p)))
+        .collect();
+    let failsafe = FailsafeSummary {
+        engagements: plant.failsafe.len(),
+        total_s: plant
+            .failsafe
+            .iter()
+            .map(|f| f.end_s.unwrap_or(spec.scenario.duration_s) - f.start_s)
+            .sum(),
+        spans: plant
+            .failsafe
+            .iter()
+            .map(|f| FailsafeEngagement {
+                start_s: f.start_s,
+                end_s: f.end_s,
+                duration_s: f.end_s.map(|e| e - f.start_s),
+            })
+            .collect(),
+    };
+    let mut events: Vec<ListedEvent> = Role::ALL
+        .iter()
+        .flat_map(|&node| {
+            reports.get(node).events.iter().map(move |e| ListedEvent {
+                node,
+                at_s: e.at_s,
+                kind: e.kind,
+            })
+        })
+        .collect();
+    events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    let typed: Vec<NodeEvent> = events
+        .iter()
+        .map(|e| NodeEvent {
+            at_s: e.at_s,
+            kind: e.kind,
+        })
+        .collect();
+    let faults_undetected = attach_faults(
+        spec.scenario.graph.fault_detect_within_s,
+        &typed,
+        &sup.restart_log,
+        &mut sup.injected,
+    );
+    let facts = GraphFacts {
+        run_id: run_id.to_string(),
+        service_prefix: ServiceNames::new(run_id).prefix().to_string(),
+        wait: spec.wait,
+        pids: pids.clone(),
+        messages,
+        bytes,
+        activations: controller.activations + earlier.controller.activations,
+        cpu_s: PerNode::from_fn(|n| reports.get(n).usage.cpu_s + earlier_cpu.get(n)),
+        generations_counted: GENERATIONS_COUNTED.into(),
+        ended_generations: sup.ended.clone(),
+        context_switches: PerNode::from_fn(|n| ContextSwitches {
+            voluntary: reports.get(n).usage.voluntary_ctx_switches,
+            involuntary: reports.get(n).usage.involuntary_ctx_switches,
+        }),
+        max_rss_kib: PerNode::from_fn(|n| reports.get(n).usage.max_rss_kib),
+        deadline_misses: PerNode::from_fn(|n| reports.get(n).deadline_misses),
+        late_wakeups: LateWakeups {
+            sampler: sampler.late_wakeups,
+        },
+        missed_sample_ticks: sampler.missed_ticks,
+        commands_applied_after_tick: plant.commands_applied_after_tick,
+        command_queue_overflows: plant.command_queue_overflows,
+        modelled_command_latency_us: (spec.clock == Clock::Sim).then_some(spec.scenario.graph.command_latency_us),
+        rt: PerNode::from_fn(|n| reports.get(n).rt.clone()),
+        latency_ns,
+        machine: spec.machine,
+        integrity: IntegritySummary {
+            sample: controller.integrity.get("sample").copied(),
+            command: plant.integrity.get("command").copied(),
+            schedule: sampler.integrity.get("schedule").copied(),
+            sampler_resyncs: sampler.resyncs,
+            control_refusals: controller.control_refusals,
+        },
+        failsafe,
+        events,
+        epochs: PerNode::from_fn(|n| reports.get(n).epoch),
+        faults_undetected,
+        restarts: sup.restarts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        restart_log: sup.restart_log.clone(),
+        faults: sup.injected.clone(),
+        cleanup_failures: sup.cleanup_failures.clone(),
+    };
+    Ok(GraphSummary { core, facts })
+}

@@ -1,0 +1,226 @@
+//! The launcher: writes the node configuration, spawns the plant, sampler
+//! and controller processes and hands them to the [`supervisor`], which
+//! performs the start handshake, watches them, restarts a failed sampler or
+//! controller, injects [`faults`] and tears the graph down (no process and no
+//! iceoryx2 resource of the run is left behind); [`merge`] then gathers each
+//! node's report into the run's typed summary.json.
+//!
+//! ```no_run
+//! use selftrig_runtime::ipc::{Clock, WaitMode};
+//! use selftrig_runtime::launch::{launch, LaunchSpec};
+//! use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+//! use selftrig_runtime::scenario::Scenario;
+//!
+//! let scenario = Scenario::load("paper-helix").unwrap();
+//! let policy = PolicySpec::resolve(&scenario, &PolicyOverrides::default()).unwrap();
+//! let spec = LaunchSpec {
+//!     scenario,
+//!     policy,
+//!     clock: Clock::Sim,
+//!     wait: WaitMode::Block,
+//!     rt: Default::default(),
+//!     out_dir: "runs/example".into(),
+//!     exe: "target/release/selftrig".into(),
+//!     faults: Vec::new(),
+//!     record_trajectory: true,
+//!     machine: None,
+//! };
+//! let out = launch(&spec, &mut |_fraction| {}).unwrap();
+//! println!("{} samples, {} messages", out.summary.core.samples, out.summary.facts.messages.total);
+//! ```
+
+mod faults;
+mod merge;
+mod supervisor;
+
+pub use faults::{Fault, FaultKind, FaultParseError, InjectedFault};
+pub use supervisor::{EndedGeneration, Restart};
+
+use crate::clock::now_ns;
+use crate::control::FromNode;
+use crate::ipc::{Clock, NodeConfig, Role, WaitMode};
+use crate::policy::PolicySpec;
+use crate::rt::RtRequest;
+use crate::rundir;
+use crate::scenario::Scenario;
+use crate::summary::GraphSummary;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use supervisor::{teardown, Supervisor};
+
+/// One graph run.
+#[derive(Debug, Clone)]
+pub struct LaunchSpec {
+    pub scenario: Scenario,
+    pub policy: PolicySpec,
+    pub clock: Clock,
+    pub wait: WaitMode,
+    pub rt: BTreeMap<String, RtRequest>,
+    pub out_dir: PathBuf,
+    /// The `selftrig` binary that runs `selftrig node <role>`.
+    pub exe: PathBuf,
+    /// Faults to inject, at wall times since the start.
+    pub faults: Vec<Fault>,
+    /// Keep every tick and activation in trajectory.csv and samples.csv (false
+    /// for long soaks: statistics only, flat memory).
+    pub record_trajectory: bool,
+    /// The machine's wake-up floor, probed before the run (summary.json `machine`).
+    pub machine: Option<crate::probe::MachineFloor>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    #[error("cannot start the {role} process ({exe}): {source}")]
+    Spawn {
+        role: &'static str,
+        exe: String,
+        source: std::io::Error,
+    },
+    #[error("{role} process failed: {detail}")]
+    NodeFailed { role: &'static str, detail: String },
+    #[error("timed out after {secs} s waiting for {what}")]
+    Timeout { secs: u64, what: String },
+    #[error("run interrupted; partial results kept in {0} (marked incomplete)")]
+    Interrupted(PathBuf),
+    #[error("{0}")]
+    Aborted(String),
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("reading node results: {0}")]
+    Report(String),
+}
+
+/// What a finished run produced.
+#[derive(Debug, Clone)]
+pub struct LaunchOutcome {
+    /// What was written to summary.json.
+    pub summary: GraphSummary,
+    pub pids: BTreeMap<String, u32>,
+    pub run_id: String,
+}
+
+/// What the supervisor knows about the live graph, for observers.
+pub struct GraphStatus<'a> {
+    pub run_id: &'a str,
+    pub elapsed_s: f64,
+    pub pids: BTreeMap<&'static str, u32>,
+    pub restarts: &'a BTreeMap<&'static str, u32>,
+    pub faults_injected: &'a [InjectedFault],
+}
+
+/// Hooks into a running graph (progress bars, soak checks).
+pub trait Observer {
+    fn progress(&mut self, _fraction: f64) {}
+    /// A heartbeat or latency report a node printed.
+    fn line(&mut self, _role: Role, _msg: &FromNode) {}
+    /// Called about every 20 ms; an Err aborts the run with that message.
+    fn poll(&mut self, _status: &GraphStatus) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+struct ProgressOnly<'a>(&'a mut dyn FnMut(f64));
+
+impl Observer for ProgressOnly<'_> {
+    fn progress(&mut self, f: f64) {
+        (self.0)(f)
+    }
+}
+
+/// A short id unique on this machine for the launcher's lifetime.
+pub fn new_run_id() -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "{}-{}-{}",
+        std::process::id(),
+        now_ns() % 1_000_000_000,
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// Print what a cleanup of dead nodes could not do, as warnings; returns it
+/// as lines for the run's record.
+pub fn warn_cleanup(outcome: Result<crate::ipc::Cleanup, crate::ipc::ResourceError>) -> Vec<String> {
+    let failures = match outcome {
+        Ok(c) => c.failed,
+        Err(e) => vec![e.to_string()],
+    };
+    for f in &failures {
+        eprintln!("warning: iceoryx2 cleanup: {f}");
+    }
+    failures
+}
+
+/// Run the graph once. `progress(fraction)` is called as the plant advances.
+pub fn launch(spec: &LaunchSpec, progress: &mut dyn FnMut(f64)) -> Result<LaunchOutcome, LaunchError> {
+    launch_observed(spec, &mut ProgressOnly(progress))
+}
+
+/// Run the graph once, reporting to `observer`.
+pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result<LaunchOutcome, LaunchError> {
+    crate::ipc::install_stop_handlers();
+    std::fs::create_dir_all(&spec.out_dir)?;
+    let dir = &spec.out_dir;
+    // A directory without summary.json is not a complete run.
+    for stale in [rundir::SUMMARY_FILE, "INCOMPLETE.json"] {
+        let _ = std::fs::remove_file(dir.join(stale));
+    }
+    let run_id = new_run_id();
+    let cfg = NodeConfig {
+        run_id: run_id.clone(),
+        out_dir: dir.clone(),
+        scenario_toml: toml::to_string(&spec.scenario).map_err(|e| LaunchError::Report(e.to_string()))?,
+        policy: spec.policy,
+        clock: spec.clock,
+        wait: spec.wait,
+        rt: spec.rt.clone(),
+        record_trajectory: spec.record_trajectory,
+    };
+    let cfg_path = dir.join("node-config.json");
+    rundir::write_json(&cfg_path, &cfg)?;
+    let mut sup = Supervisor::new(spec, cfg_path, run_id.clone());
+    let mut result = Ok(());
+    for role in Role::ALL {
+        match sup.spawn(role, 0) {
+            Ok(p) => sup.procs.push(p),
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        }
+    }
+    sup.write_pids()?;
+    if result.is_ok() {
+        result = sup.supervise(observer);
+    }
+    let ended_cleanly = result.is_ok();
+    teardown(&mut sup.procs, ended_cleanly);
+    sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
+    let pids: BTreeMap<String, u32> = sup
+        .procs
+        .iter()
+        .map(|p| (p.role.name().to_string(), p.child.id()))
+        .collect();
+    match result {
+        Ok(()) => {
+            let summary = merge::merge_reports(spec, &pids, &run_id, &mut sup)?;
+            rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &summary)?;
+            Ok(LaunchOutcome { summary, pids, run_id })
+        }
+        Err(e) => {
+            let extras = json!({
+                "restarts": sup.restarts,
+                "restart_log": sup.restart_log,
+                "faults": sup.injected,
+                "ended_generations": sup.ended,
+            });
+            let _ = rundir::write_json(
+                &dir.join("INCOMPLETE.json"),
+                &json!({ "error": e.to_string(), "run_id": run_id, "supervisor": extras }),
+            );
+            Err(e)
+        }
+    }
+}

@@ -1,0 +1,548 @@
+//! The supervisor: the start handshake, the heartbeat watchdog, restarts
+//! with backoff, fault injection and teardown of one graph run.
+
+use super::{Fault, FaultKind, GraphStatus, InjectedFault, LaunchError, LaunchSpec, Observer};
+use crate::clock::{now_ns, reaped_children_cpu_s};
+use crate::control::{FromNode, ToNode, Totals};
+use crate::ipc::{Clock, Role};
+use crate::rundir;
+use crate::scenario::RestartPolicy;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::time::Duration;
+
+/// A node generation that ended before the run did (killed, crashed or
+/// hung): what it had done, so the run's totals count every generation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EndedGeneration {
+    /// The node.
+    pub node: Role,
+    /// Its generation (0 = first start).
+    pub generation: u32,
+    /// Its counts as of its last heartbeat (at most 250 ms old).
+    pub totals: Totals,
+    /// CPU time it used, from the kernel when it was reaped.
+    pub cpu_s: f64,
+}
+
+/// A node that failed and what the supervisor did about it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Restart {
+    /// The node that failed.
+    pub node: Role,
+    /// Run time of the failure, s.
+    pub failed_at_s: f64,
+    /// Why: its exit status and last log line, or a missed heartbeat.
+    pub reason: String,
+    /// When its new generation was ready again, s.
+    pub restarted_at_s: Option<f64>,
+    /// The generation started to replace it.
+    pub generation: u32,
+}
+
+#[derive(Debug, PartialEq, Eq)]
+enum NodeState {
+    Starting,
+    Running,
+    Done,
+}
+
+pub(super) struct NodeProc {
+    pub(super) role: Role,
+    generation: u32,
+    pub(super) child: Child,
+    stdin: Option<ChildStdin>,
+    state: NodeState,
+    last_heartbeat_ns: u64,
+    /// Its stdout reached EOF: every line it printed (DONE included) has been read.
+    output_closed: bool,
+    /// Running totals from its last heartbeat.
+    last_totals: Totals,
+    /// Its exit status and CPU time, once reaped.
+    reaped: Option<(std::process::ExitStatus, f64)>,
+}
+
+impl NodeProc {
+    /// Whether it exited; reaps it the first time, reading the CPU time it
+    /// used from the kernel (every child is reaped on this one thread, so the
+    /// growth of the reaped children's usage is this child's).
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        if self.reaped.is_none() {
+            let before = reaped_children_cpu_s();
+            if let Ok(Some(status)) = self.child.try_wait() {
+                self.reaped = Some((status, (reaped_children_cpu_s() - before).max(0.0)));
+            }
+        }
+        self.reaped.map(|(status, _)| status)
+    }
+
+    /// Kill and reap it (a hung node).
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let before = reaped_children_cpu_s();
+        if let Ok(status) = self.child.wait() {
+            self.reaped
+                .get_or_insert((status, (reaped_children_cpu_s() - before).max(0.0)));
+        }
+    }
+}
+
+type Line = (Role, u32, Option<String>);
+
+/// How the supervisor names a node it killed for missing heartbeats.
+const HUNG: &str = "hung";
+
+/// Failures of one node further apart than this do not grow its restart backoff.
+const BACKOFF_RESET_S: f64 = 10.0;
+
+pub(super) struct Supervisor<'a> {
+    spec: &'a LaunchSpec,
+    cfg_path: PathBuf,
+    run_id: String,
+    tx: Sender<Line>,
+    rx: Receiver<Line>,
+    pub(super) procs: Vec<NodeProc>,
+    t0: u64,
+    pub(super) restarts: BTreeMap<&'static str, u32>,
+    pub(super) restart_log: Vec<Restart>,
+    pub(super) injected: Vec<InjectedFault>,
+    pub(super) ended: Vec<EndedGeneration>,
+    /// What removing dead nodes' resources could not do (summary.json `cleanup_failures`).
+    pub(super) cleanup_failures: Vec<String>,
+}
+
+impl<'a> Supervisor<'a> {
+    pub(super) fn new(spec: &'a LaunchSpec, cfg_path: PathBuf, run_id: String) -> Self {
+        let (tx, rx) = channel::<Line>();
+        Self {
+            spec,
+            cfg_path,
+            run_id,
+            tx,
+            rx,
+            procs: Vec::new(),
+            t0: 0,
+            restarts: BTreeMap::new(),
+            restart_log: Vec::new(),
+            injected: Vec::new(),
+            ended: Vec::new(),
+            cleanup_failures: Vec::new(),
+        }
+    }
+
+    /// Keep, and print, what a cleanup of dead nodes could not do.
+    pub(super) fn note_cleanup(&mut self, outcome: Result<crate::ipc::Cleanup, crate::ipc::ResourceError>) {
+        let failed = super::warn_cleanup(outcome);
+        self.cleanup_failures.extend(failed);
+    }
+
+    fn elapsed_s(&self) -> f64 {
+        if self.t0 == 0 {
+            0.0
+        } else {
+            now_ns().saturating_sub(self.t0) as f64 * 1e-9
+        }
+    }
+
+    pub(super) fn write_pids(&self) -> Result<(), LaunchError> {
+        let pids: BTreeMap<&str, u32> = self.procs.iter().map(|p| (p.role.name(), p.child.id())).collect();
+        let history: Vec<Value> = self
+            .restart_log
+            .iter()
+            .map(|r| json!({ "node": r.node, "generation": r.generation }))
+            .collect();
+        rundir::write_json(
+            &self.spec.out_dir.join("pids.json"),
+            &json!({ "launcher": std::process::id(), "nodes": pids, "run_id": &self.run_id, "restarts": history, "all": self.all_pids() }),
+        )?;
+        Ok(())
+    }
+
+    /// Every node pid this launcher ever started (for leftover checks).
+    fn all_pids(&self) -> Vec<u32> {
+        let path = self.spec.out_dir.join("pids.json");
+        let mut all: Vec<u32> = std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|v| {
+                v["all"]
+                    .as_array()
+                    .map(|a| a.iter().filter_map(|p| p.as_u64().map(|p| p as u32)).collect())
+            })
+            .unwrap_or_default();
+        for p in &self.procs {
+            if !all.contains(&p.child.id()) {
+                all.push(p.child.id());
+            }
+        }
+        all
+    }
+
+    pub(super) fn spawn(&self, role: Role, generation: u32) -> Result<NodeProc, LaunchError> {
+        let dir = &self.spec.out_dir;
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(format!("{}.log", role.name())))?;
+        let mut child = Command::new(&self.spec.exe)
+            .args(["node", role.name(), "--config"])
+            .arg(&self.cfg_path)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(log))
+            .spawn()
+            .map_err(|source| LaunchError::Spawn {
+                role: role.name(),
+                exe: self.spec.exe.display().to_string(),
+                source,
+            })?;
+        let stdout = child.stdout.take().expect("piped");
+        let tx = self.tx.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                if tx.send((role, generation, Some(line))).is_err() {
+                    return;
+                }
+            }
+            let _ = tx.send((role, generation, None));
+        });
+        let stdin = child.stdin.take();
+        Ok(NodeProc {
+            role,
+            generation,
+            child,
+            stdin,
+            state: NodeState::Starting,
+            last_heartbeat_ns: now_ns(),
+            output_closed: false,
+            last_totals: Totals::default(),
+            reaped: None,
+        })
+    }
+
+    fn send_line(p: &mut NodeProc, line: ToNode) -> Result<(), LaunchError> {
+        let Some(stdin) = p.stdin.as_mut() else { return Ok(()) };
+        writeln!(stdin, "{line}")
+            .and_then(|_| stdin.flush())
+            .map_err(|e| LaunchError::NodeFailed {
+                role: p.role.name(),
+                detail: format!("cannot send `{line}`: {e}"),
+            })
+    }
+
+    fn proc_mut(&mut self, role: Role) -> &mut NodeProc {
+        self.procs
+            .iter_mut()
+            .find(|p| p.role == role)
+            .expect("every role has a process")
+    }
+
+    pub(super) fn supervise(&mut self, observer: &mut dyn Observer) -> Result<(), LaunchError> {
+        let spec = self.spec;
+        let dir = spec.out_dir.clone();
+        // Handshake: every node connected before the first message.
+        let ready_by = now_ns() + 60_000_000_000;
+        while self.procs.iter().any(|p| p.state == NodeState::Starting) {
+            if crate::ipc::stop_requested() {
+                return Err(LaunchError::Interrupted(dir));
+            }
+            if now_ns() > ready_by {
+                let missing: Vec<_> = self
+                    .procs
+                    .iter()
+                    .filter(|p| p.state == NodeState::Starting)
+                    .map(|p| p.role.name())
+                    .collect();
+                return Err(LaunchError::Timeout {
+                    secs: 60,
+                    what: format!("READY from {}", missing.join(", ")),
+                });
+            }
+            for p in self.procs.iter_mut() {
+                if let Some(status) = p.exited() {
+                    return Err(LaunchError::NodeFailed {
+                        role: p.role.name(),
+                        detail: format!("exited ({status}) before it was ready{}", last_log_line(&dir, p.role)),
+                    });
+                }
+            }
+            match self.rx.recv_timeout(Duration::from_millis(50)) {
+                Ok((role, gen, Some(line))) if FromNode::parse(&line) == Ok(FromNode::Ready) => {
+                    let p = self.proc_mut(role);
+                    if p.generation == gen {
+                        p.state = NodeState::Running;
+                    }
+                }
+                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => unreachable!("the supervisor holds a sender"),
+            }
+        }
+        // Real time starts a little ahead so every node is waiting when it does.
+        self.t0 = now_ns() + 20_000_000;
+        let t0 = self.t0;
+        for p in self.procs.iter_mut() {
+            Self::send_line(p, ToNode::Start { t0_ns: t0, epoch: 0 })?;
+            p.last_heartbeat_ns = t0;
+        }
+        let budget_s = match spec.clock {
+            Clock::Wall => spec.scenario.duration_s * 2.0 + 30.0,
+            Clock::Sim => spec.scenario.duration_s * 5.0 + 60.0,
+        };
+        let hang_ns = (spec.scenario.graph.hang_timeout_s * 1e9) as u64;
+        let ticks = spec.scenario.ticks().max(1) as f64;
+        let mut faults: Vec<Fault> = spec.faults.clone();
+        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        let mut next_fault = 0;
+        while self.procs.iter().any(|p| p.state != NodeState::Done) {
+            if crate::ipc::stop_requested() {
+                return Err(LaunchError::Interrupted(dir));
+            }
+            if self.elapsed_s() > budget_s {
+                return Err(LaunchError::Timeout {
+                    secs: budget_s as u64,
+                    what: "the run to finish".into(),
+                });
+            }
+            // Lines from the nodes.
+            let deadline = now_ns() + 20_000_000;
+            while let Ok((role, gen, line)) = self
+                .rx
+                .recv_timeout(Duration::from_nanos(deadline.saturating_sub(now_ns())))
+            {
+                let p = self.proc_mut(role);
+                if p.generation != gen {
+                    continue;
+                }
+                let Some(line) = line else {
+                    p.output_closed = true;
+                    continue;
+                };
+                p.last_heartbeat_ns = now_ns();
+                match FromNode::parse(&line) {
+                    Ok(FromNode::Done) => p.state = NodeState::Done,
+                    Ok(FromNode::Ready) if p.state == NodeState::Starting => {
+                        p.state = NodeState::Running;
+                        let epoch = p.generation;
+                        Self::send_line(p, ToNode::Start { t0_ns: t0, epoch })?;
+                        let at = self.elapsed_s();
+                        if let Some(r) = self.restart_log.iter_mut().rev().find(|r| r.node == role) {
+                            r.restarted_at_s = Some(at);
+                        }
+                    }
+                    Ok(FromNode::Ready) => {}
+                    Ok(FromNode::Progress { tick }) => observer.progress((tick as f64 / ticks).min(1.0)),
+                    Ok(msg @ FromNode::Heartbeat(hb)) => {
+                        p.last_totals = hb.totals;
+                        observer.line(role, &msg);
+                    }
+                    Ok(msg @ FromNode::Latency(_)) => observer.line(role, &msg),
+                    // Not a control line (a stray print): the control plane ignores it.
+                    Err(_) => {}
+                }
+                if now_ns() >= deadline {
+                    break;
+                }
+            }
+            // The plant is the run: once it is done, so are the others (a
+            // controller waiting for a sample that will never come stops now).
+            if self
+                .procs
+                .iter()
+                .any(|p| p.role == Role::Plant && p.state == NodeState::Done)
+            {
+                for p in self.procs.iter_mut().filter(|p| p.state != NodeState::Done) {
+                    if p.stdin.is_some() {
+                        let _ = Self::send_line(p, ToNode::Stop);
+                        p.stdin.take();
+                    }
+                }
+            }
+            // Failures: exits without DONE, and hangs.
+            let now = now_ns();
+            let mut failed = Vec::new();
+            for p in self.procs.iter_mut() {
+                if p.state == NodeState::Done {
+                    continue;
+                }
+                match p.exited() {
+                    // Judged only once all its output is read: a node prints
+                    // DONE and exits, and that DONE may still be in the pipe.
+                    Some(status) if p.output_closed => {
+                        failed.push((p.role, format!("exited ({status}){}", last_log_line(&dir, p.role))))
+                    }
+                    Some(_) => {}
+                    None if p.state == NodeState::Running && now.saturating_sub(p.last_heartbeat_ns) > hang_ns => {
+                        p.kill();
+                        failed.push((
+                            p.role,
+                            format!("{HUNG}: no heartbeat for {:.1} s", hang_ns as f64 * 1e-9),
+                        ));
+                    }
+                    None => {}
+                }
+            }
+            for (role, reason) in failed {
+                self.handle_failure(role, reason)?;
+            }
+            // Faults due now.
+            while next_fault < faults.len() && self.elapsed_s() >= faults[next_fault].at_s {
+                self.inject(&faults[next_fault])?;
+                next_fault += 1;
+            }
+            let status = GraphStatus {
+                run_id: &self.run_id,
+                elapsed_s: self.elapsed_s(),
+                pids: self.procs.iter().map(|p| (p.role.name(), p.child.id())).collect(),
+                restarts: &self.restarts,
+                faults_injected: &self.injected,
+            };
+            observer.poll(&status).map_err(LaunchError::Aborted)?;
+        }
+        observer.progress(1.0);
+        Ok(())
+    }
+
+    fn handle_failure(&mut self, role: Role, reason: String) -> Result<(), LaunchError> {
+        let graph = &self.spec.scenario.graph;
+        let done = self.restarts.get(role.name()).copied().unwrap_or(0);
+        let generation = self.proc_mut(role).generation + 1;
+        let at = self.elapsed_s();
+        self.restart_log.push(Restart {
+            node: role,
+            failed_at_s: at,
+            reason: reason.clone(),
+            restarted_at_s: None,
+            generation,
+        });
+        if role == Role::Plant {
+            return Err(LaunchError::NodeFailed {
+                role: "plant",
+                detail: format!("{reason}; the plant is the vehicle: the run ends"),
+            });
+        }
+        if graph.restart == RestartPolicy::Never {
+            return Err(LaunchError::NodeFailed {
+                role: role.name(),
+                detail: format!("{reason} (restart policy: never)"),
+            });
+        }
+        if done >= graph.max_restarts {
+            return Err(LaunchError::NodeFailed {
+                role: role.name(),
+                detail: format!("{reason}; gave up after {done} restarts (graph.max_restarts)"),
+            });
+        }
+        // Backoff doubles with each failure of the same node in the last
+        // BACKOFF_RESET_S: a node that keeps crashing waits longer, one that
+        // ran well since starts over.
+        let in_a_row = self
+            .restart_log
+            .iter()
+            .rev()
+            .filter(|r| r.node == role)
+            .skip(1)
+            .take_while(|r| at - r.failed_at_s < BACKOFF_RESET_S)
+            .count() as u32;
+        std::thread::sleep(Duration::from_secs_f64(
+            graph.restart_backoff_s * f64::from(1u32 << in_a_row.min(10)),
+        ));
+        self.note_cleanup(crate::ipc::cleanup_dead_nodes());
+        let fresh = self.spawn(role, generation)?;
+        let old = self.proc_mut(role);
+        old.kill();
+        let ended = EndedGeneration {
+            node: role,
+            generation: old.generation,
+            totals: old.last_totals,
+            cpu_s: old.reaped.map(|(_, cpu)| cpu).unwrap_or(0.0),
+        };
+        *old = fresh;
+        self.ended.push(ended);
+        *self.restarts.entry(role.name()).or_insert(0) += 1;
+        self.write_pids()?;
+        Ok(())
+    }
+
+    fn inject(&mut self, f: &Fault) -> Result<(), LaunchError> {
+        let at = self.elapsed_s();
+        match f.kind {
+            FaultKind::Kill { node } => {
+                let p = self.proc_mut(node);
+                // SAFETY: signalling a child we spawned and have not reaped.
+                unsafe { libc::kill(p.child.id() as i32, libc::SIGKILL) };
+            }
+            FaultKind::StallController { ms } => {
+                Self::send_line(self.proc_mut(Role::Controller), ToNode::Stall { ms })?
+            }
+            FaultKind::DropCommand => Self::send_line(self.proc_mut(Role::Controller), ToNode::DropCommand)?,
+            FaultKind::NanSample => Self::send_line(self.proc_mut(Role::Sampler), ToNode::NanSample)?,
+        }
+        self.injected.push(InjectedFault {
+            kind: f.kind,
+            fault: f.kind.label(),
+            planned_at_s: f.at_s,
+            injected_at_s: at,
+            detected_at_s: None,
+            detected_by: None,
+        });
+        Ok(())
+    }
+}
+
+/// The node's last stderr line, to say why it died.
+fn last_log_line(dir: &Path, role: Role) -> String {
+    std::fs::read_to_string(dir.join(format!("{}.log", role.name())))
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(|l| format!(": {}", l.trim()))
+        })
+        .unwrap_or_default()
+}
+
+/// Stop every node: close stdin (a node stops when it does), then SIGTERM,
+/// then SIGKILL for any that will not go.
+pub(super) fn teardown(procs: &mut [NodeProc], ended_cleanly: bool) {
+    for p in procs.iter_mut() {
+        p.stdin.take();
+    }
+    let grace = if ended_cleanly {
+        Duration::from_secs(5)
+    } else {
+        Duration::from_secs(2)
+    };
+    let start = std::time::Instant::now();
+    let mut termed = false;
+    loop {
+        let alive: Vec<_> = procs
+            .iter_mut()
+            .filter_map(|p| matches!(p.child.try_wait(), Ok(None)).then_some(p))
+            .collect();
+        if alive.is_empty() {
+            return;
+        }
+        if start.elapsed() > grace {
+            for p in alive {
+                let _ = p.child.kill();
+                let _ = p.child.wait();
+            }
+            return;
+        }
+        if !termed && start.elapsed() > grace / 2 {
+            for p in alive {
+                // SAFETY: kill on a pid we spawned and have not reaped yet.
+                unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+            }
+            termed = true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

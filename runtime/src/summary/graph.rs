@@ -1,0 +1,220 @@
+//! What a graph run's summary.json adds to the core: messaging, CPU,
+//! latency, integrity, real-time and supervision facts, merged from the
+//! node reports by `launch::merge`.
+
+use super::Summary;
+use crate::control::EventKind;
+use crate::integrity::StreamIntegrity;
+use crate::ipc::{Role, WaitMode};
+use crate::latency::Percentiles;
+use crate::launch::{EndedGeneration, InjectedFault, Restart};
+use crate::probe::MachineFloor;
+use crate::rt::RtApplied;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// summary.json of a graph run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphSummary {
+    /// What every driver reports.
+    #[serde(flatten)]
+    pub core: Summary,
+    /// What only the process graph knows.
+    #[serde(flatten)]
+    pub facts: GraphFacts,
+}
+
+/// One value per node process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PerNode<T> {
+    /// The plant process.
+    pub plant: T,
+    /// The sampler process.
+    pub sampler: T,
+    /// The controller process.
+    pub controller: T,
+}
+
+impl<T> PerNode<T> {
+    /// `f` of each node.
+    pub fn from_fn(mut f: impl FnMut(Role) -> T) -> Self {
+        Self {
+            plant: f(Role::Plant),
+            sampler: f(Role::Sampler),
+            controller: f(Role::Controller),
+        }
+    }
+
+    /// The value of `role`.
+    pub fn get(&self, role: Role) -> &T {
+        match role {
+            Role::Plant => &self.plant,
+            Role::Sampler => &self.sampler,
+            Role::Controller => &self.controller,
+        }
+    }
+}
+
+/// Messages published on each counted stream, over every node generation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Messages {
+    /// Sampler -> controller.
+    pub sample: u64,
+    /// Controller -> plant.
+    pub command: u64,
+    /// Controller -> sampler.
+    pub schedule: u64,
+    /// The three counted streams together.
+    pub total: u64,
+    /// Deliveries to subscribers (introspection readers included).
+    pub deliveries: u64,
+    /// The plant's register publications: the vehicle's sensor hardware, not
+    /// messaging, so not in `total`.
+    pub registers_uncounted: u64,
+}
+
+/// Payload bytes of each counted stream (messages times payload size).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Bytes {
+    /// Sampler -> controller.
+    pub sample: u64,
+    /// Controller -> plant.
+    pub command: u64,
+    /// Controller -> sampler.
+    pub schedule: u64,
+    /// The three together.
+    pub total: u64,
+}
+
+/// Context switches of one process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ContextSwitches {
+    /// It blocked (waited for a message or a timer).
+    pub voluntary: i64,
+    /// It was preempted.
+    pub involuntary: i64,
+}
+
+/// Wake-ups more than half a tick late.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LateWakeups {
+    /// The sampler's, against its scheduled tick.
+    pub sampler: u64,
+}
+
+/// Integrity of every received stream.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct IntegritySummary {
+    /// As the controller received it.
+    pub sample: Option<StreamIntegrity>,
+    /// As the plant received it.
+    pub command: Option<StreamIntegrity>,
+    /// As the sampler received it.
+    pub schedule: Option<StreamIntegrity>,
+    /// Samples re-sent because no schedule answered in time.
+    pub sampler_resyncs: u64,
+    /// Samples the controller refused to act on (near-singular B(x) and the like).
+    pub control_refusals: u64,
+}
+
+/// One stretch of failsafe forces.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FailsafeEngagement {
+    /// Run time it began, s.
+    pub start_s: f64,
+    /// Run time it ended, s; `None` when it lasted to the end.
+    pub end_s: Option<f64>,
+    /// `end_s - start_s`.
+    pub duration_s: Option<f64>,
+}
+
+/// The actuators' failsafe over the run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FailsafeSummary {
+    /// How many times it engaged.
+    pub engagements: usize,
+    /// Total time under failsafe, s (an open stretch counts to the end).
+    pub total_s: f64,
+    /// Each engagement.
+    pub spans: Vec<FailsafeEngagement>,
+}
+
+/// A node event, with the node that noticed it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ListedEvent {
+    /// The node.
+    pub node: Role,
+    /// Wall time since the run's start, s.
+    pub at_s: f64,
+    /// What it noticed.
+    pub kind: EventKind,
+}
+
+/// Everything a graph run's summary adds to the [`Summary`] core.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphFacts {
+    /// The run's id (its services live under `service_prefix`).
+    pub run_id: String,
+    /// `selftrig/<run-id>/`.
+    pub service_prefix: String,
+    /// How nodes waited for messages.
+    pub wait: WaitMode,
+    /// The last process id of each node.
+    pub pids: BTreeMap<String, u32>,
+    /// Messages on the counted streams.
+    pub messages: Messages,
+    /// Their payload bytes.
+    pub bytes: Bytes,
+    /// Controller activations over every generation.
+    pub activations: u64,
+    /// User + system CPU time of each node, over every generation.
+    pub cpu_s: PerNode<f64>,
+    /// What was summed over node generations, in words.
+    pub generations_counted: String,
+    /// Node generations that ended before the run did, with their counts.
+    pub ended_generations: Vec<EndedGeneration>,
+    /// Context switches of each node's last generation.
+    pub context_switches: PerNode<ContextSwitches>,
+    /// Peak resident set of each node, KiB.
+    pub max_rss_kib: PerNode<i64>,
+    /// Deadline misses of each node (plant: late ticks; sampler: woke after
+    /// the scheduled tick; controller: command out after its tick ended).
+    pub deadline_misses: PerNode<u64>,
+    /// Wake-ups more than half a tick late.
+    pub late_wakeups: LateWakeups,
+    /// Scheduled ticks the sampler skipped because it woke after them.
+    pub missed_sample_ticks: u64,
+    /// Commands that took effect only after their sampled tick ended.
+    pub commands_applied_after_tick: u64,
+    /// Commands dropped because the plant's physics thread fell behind.
+    pub command_queue_overflows: u64,
+    /// The command latency the sim clock modelled, us (sim clock only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modelled_command_latency_us: Option<f64>,
+    /// What the system granted each node (CPU, priority, memory lock).
+    pub rt: PerNode<RtApplied>,
+    /// Latency histograms by name (`e2e`, hops, compute, wake-ups), ns.
+    pub latency_ns: BTreeMap<String, Percentiles>,
+    /// The machine's wake-up floor probed before the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub machine: Option<MachineFloor>,
+    /// Integrity of the received streams.
+    pub integrity: IntegritySummary,
+    /// The failsafe.
+    pub failsafe: FailsafeSummary,
+    /// Every node event, in time order.
+    pub events: Vec<ListedEvent>,
+    /// The generation of each node's last report.
+    pub epochs: PerNode<u64>,
+    /// Injected faults nothing noticed within `graph.fault_detect_within_s`.
+    pub faults_undetected: usize,
+    /// Restarts of each node.
+    pub restarts: BTreeMap<String, u32>,
+    /// Every failure and what the supervisor did.
+    pub restart_log: Vec<Restart>,
+    /// Every injected fault, and when and how it was detected.
+    pub faults: Vec<InjectedFault>,
+    /// Dead nodes' iceoryx2 resources the launcher could not remove (empty
+    /// on a healthy machine).
+    pub cleanup_failures: Vec<String>,
+}
