@@ -27,9 +27,17 @@ use std::fmt;
 pub enum ToNode {
     /// Real time starts at `t0_ns` (CLOCK_MONOTONIC); `epoch` is the node's
     /// generation (bumped at each restart).
-    Start { t0_ns: u64, epoch: u32 },
+    Start {
+        /// CLOCK_MONOTONIC start of tick 0, ns.
+        t0_ns: u64,
+        /// The node's generation, stamped into every message it publishes.
+        epoch: u32,
+    },
     /// Fault injection: the controller's next activation hangs for `ms`.
-    Stall { ms: u64 },
+    Stall {
+        /// How long the activation hangs, ms.
+        ms: u64,
+    },
     /// Fault injection: the controller computes its next command but does not send it.
     DropCommand,
     /// Fault injection: the sampler's next sample carries a NaN.
@@ -46,7 +54,10 @@ pub enum FromNode {
     /// Results written; the node exits.
     Done,
     /// The plant reached `tick` (drives progress bars).
-    Progress { tick: u64 },
+    Progress {
+        /// The plant's current tick.
+        tick: u64,
+    },
     /// The node's main loop is turning (every 250 ms).
     Heartbeat(Heartbeat),
     /// End-to-end latency of the last interval (plant's command receiver).
@@ -59,6 +70,7 @@ pub enum FromNode {
 pub struct Heartbeat {
     /// Plant: current tick; sampler: next scheduled tick; controller: activations.
     pub progress: u64,
+    /// The generation's running totals since its start.
     pub totals: Totals,
     /// Present in the plant's heartbeats only.
     pub plant: Option<PlantHealth>,
@@ -68,9 +80,13 @@ pub struct Heartbeat {
 /// published on each counted stream, their bytes, and activations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Totals {
+    /// Samples published.
     pub sample: u64,
+    /// Commands published.
     pub command: u64,
+    /// Schedules published.
     pub schedule: u64,
+    /// Payload bytes of the three.
     pub bytes: u64,
     /// Controller activations (0 for other nodes).
     pub activations: u64,
@@ -90,19 +106,28 @@ impl std::ops::AddAssign for Totals {
 /// the health of the command stream.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlantHealth {
+    /// Worst position error since the previous heartbeat, m.
     pub max_pos_err_m: f64,
+    /// Worst attitude error since the previous heartbeat, rad.
     pub max_att_err_rad: f64,
+    /// The actuators run the failsafe now.
     pub failsafe: bool,
+    /// Commands lost or corrupt so far (gaps, duplicates, non-finite).
     pub commands_lost_or_corrupt: u64,
+    /// Commands that arrived after their whole horizon so far.
     pub commands_late: u64,
 }
 
 /// `LAT`: count and percentiles (ns) of one interval.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct IntervalLatency {
+    /// Commands that arrived in the interval.
     pub count: u64,
+    /// Median end-to-end latency, ns.
     pub p50_ns: u64,
+    /// 99th percentile, ns.
     pub p99_ns: u64,
+    /// Maximum, ns.
     pub max_ns: u64,
 }
 
@@ -110,7 +135,9 @@ pub struct IntervalLatency {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("malformed control line `{line}`: {why}")]
 pub struct ParseError {
+    /// The line as received.
     pub line: String,
+    /// What is wrong with it.
     pub why: &'static str,
 }
 
@@ -202,6 +229,7 @@ impl<'a> Words<'a> {
 }
 
 impl ToNode {
+    /// Parse one line the node read from stdin.
     pub fn parse(line: &str) -> Result<Self, ParseError> {
         let (keyword, mut w) = Words::new(line);
         let msg = match keyword {
@@ -223,6 +251,7 @@ impl ToNode {
 }
 
 impl FromNode {
+    /// Parse one line the launcher read from a node's stdout.
     pub fn parse(line: &str) -> Result<Self, ParseError> {
         let (keyword, mut w) = Words::new(line);
         let msg = match keyword {
@@ -290,11 +319,15 @@ pub enum EventKind {
     FailsafeReleased,
     /// Commands missing in the sequence the plant received.
     CommandGap,
+    /// A command carried NaN or infinity, or an invalid horizon.
     NonFiniteCommand,
     /// A command arrived after its whole horizon.
     StaleCommand,
+    /// A command already seen (or older).
     DuplicateCommand,
+    /// A sample already seen (or older).
     DuplicateSample,
+    /// A sample carried NaN or infinity.
     NonFiniteSample,
     /// A sample too old when the controller saw it.
     StaleSample,
@@ -304,15 +337,20 @@ pub enum EventKind {
     ScheduleTimeout,
     /// The command answering a sample was published after its tick ended.
     ControllerDeadlineMiss,
+    /// Fault injection served: a NaN sample was sent.
     InjectedNanSample,
+    /// Fault injection served: a command was computed but not sent.
     InjectedCommandDrop,
+    /// Fault injection served: an activation hung.
     InjectedStall,
 }
 
 /// One event, with its wall time since the run's start.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NodeEvent {
+    /// Wall time since the run's start, s.
     pub at_s: f64,
+    /// What was noticed.
     pub kind: EventKind,
 }
 

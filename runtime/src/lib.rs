@@ -14,6 +14,8 @@
 //! assert!(run.summary.bounded);
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod clock;
 pub mod control;
 pub mod family;
@@ -37,10 +39,18 @@ pub mod summary;
 /// A node could not be built or could not go on.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
+    /// The trigger policy could not be built.
     #[error(transparent)]
     Policy(#[from] policy::PolicyError),
+    /// The INDI configuration is invalid.
     #[error("controller configuration: {0}")]
     ControllerConfig(#[from] selftrig_controller::IndiConfigError),
+    /// The controller refused a sample (in-process runs abort on it).
     #[error("controller refused the sample at t = {t:.3} s: {source}")]
-    Control { t: f64, source: nodes::Rejection },
+    Control {
+        /// Sample time, s.
+        t: f64,
+        /// Why.
+        source: nodes::Rejection,
+    },
 }

@@ -66,14 +66,19 @@ pub const SERVICE_ROOT: &str = "selftrig";
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
+    /// The vehicle: physics, actuators, sensor registers.
     Plant,
+    /// Reads the registers when the schedule says.
     Sampler,
+    /// INDI and the trigger policy.
     Controller,
 }
 
 impl Role {
+    /// Every role, in start order.
     pub const ALL: [Role; 3] = [Role::Plant, Role::Sampler, Role::Controller];
 
+    /// Its name in processes, files and services.
     pub fn name(self) -> &'static str {
         match self {
             Role::Plant => "plant",
@@ -82,6 +87,7 @@ impl Role {
         }
     }
 
+    /// The role named `s`.
     pub fn parse(s: &str) -> Option<Role> {
         Role::ALL.into_iter().find(|r| r.name() == s)
     }
@@ -91,11 +97,14 @@ impl Role {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
+    /// Lockstep virtual time: exact and reproducible.
     Sim,
+    /// Real time, CLOCK_MONOTONIC.
     Wall,
 }
 
 impl Clock {
+    /// Its name on the command line and in summaries.
     pub fn name(self) -> &'static str {
         match self {
             Clock::Sim => "sim",
@@ -117,12 +126,19 @@ pub enum WaitMode {
 /// Everything a node process needs, written by the launcher as JSON.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct NodeConfig {
+    /// The run id (services live under `selftrig/<run-id>/`).
     pub run_id: String,
+    /// The run directory.
     pub out_dir: PathBuf,
+    /// The scenario, as TOML.
     pub scenario_toml: String,
+    /// The trigger policy, resolved.
     pub policy: PolicySpec,
+    /// Lockstep or real time.
     pub clock: Clock,
+    /// How nodes wait for messages.
     pub wait: WaitMode,
+    /// RT placement per node name.
     pub rt: BTreeMap<String, RtRequest>,
     /// Keep every tick in trajectory.csv and every activation in samples.csv
     /// (a long soak keeps only statistics, so memory stays flat).
@@ -135,6 +151,7 @@ fn yes() -> bool {
 }
 
 impl NodeConfig {
+    /// The scenario of the run.
     pub fn scenario(&self) -> Result<Scenario, IpcError> {
         Scenario::parse(&self.scenario_toml, "<run config>").map_err(|e| IpcError::Config(e.to_string()))
     }

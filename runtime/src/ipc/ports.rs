@@ -25,17 +25,20 @@ pub struct ServiceNames {
 }
 
 impl ServiceNames {
+    /// The names of run `run_id`.
     pub fn new(run_id: &str) -> Self {
         Self {
             prefix: format!("{SERVICE_ROOT}/{run_id}"),
         }
     }
 
+    /// The iceoryx2 name of `service` in this run.
     pub fn name(&self, service: &str) -> Result<ServiceName, OpenError> {
         let name = format!("{}/{service}", self.prefix);
         ServiceName::new(&name).map_err(|source| OpenError::ServiceName { name, source })
     }
 
+    /// `selftrig/<run-id>`.
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
@@ -105,9 +108,13 @@ pub(crate) fn event_service(
 /// Message counts one node saw.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct Traffic {
+    /// Messages published.
     pub published: u64,
+    /// Deliveries to subscribers.
     pub deliveries: u64,
+    /// Messages received.
     pub received: u64,
+    /// Payload bytes published.
     pub bytes_published: u64,
 }
 

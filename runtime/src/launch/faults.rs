@@ -13,6 +13,7 @@ use std::time::Duration;
 /// `stall:controller:50ms@T`, `drop:command@T`, `nan:sample@T`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Fault {
+    /// What to inject.
     pub kind: FaultKind,
     /// Wall time since the run's start, s.
     pub at_s: f64,
@@ -20,11 +21,18 @@ pub struct Fault {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
+/// What a fault does.
 pub enum FaultKind {
     /// SIGKILL a node process.
-    Kill { node: Role },
+    Kill {
+        /// The node.
+        node: Role,
+    },
     /// Make the controller's next activation hang for `ms`.
-    StallController { ms: u64 },
+    StallController {
+        /// How long, ms.
+        ms: u64,
+    },
     /// The controller computes its next command but does not send it.
     DropCommand,
     /// The sampler's next sample carries a NaN.
@@ -32,6 +40,7 @@ pub enum FaultKind {
 }
 
 impl FaultKind {
+    /// The `--inject` form without the time, e.g. `kill:controller`.
     pub fn label(&self) -> String {
         match self {
             FaultKind::Kill { node } => format!("kill:{}", node.name()),
@@ -69,6 +78,7 @@ impl FaultKind {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s)")]
+/// An `--inject` spec that does not parse.
 pub struct FaultParseError {
     spec: String,
     why: &'static str,
@@ -137,10 +147,15 @@ pub struct InjectedFault {
     /// What was injected.
     #[serde(rename = "what")]
     pub kind: FaultKind,
+    /// Its label (`kill:controller`).
     pub fault: String,
+    /// When it was asked for, s.
     pub planned_at_s: f64,
+    /// When it was injected, s.
     pub injected_at_s: f64,
+    /// When a sign of it was seen, s; `None`: undetected.
     pub detected_at_s: Option<f64>,
+    /// The sign: an event kind, or `supervisor: <why>` for a restart.
     pub detected_by: Option<String>,
 }
 

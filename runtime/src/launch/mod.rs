@@ -1,9 +1,10 @@
 //! The launcher: writes the node configuration, spawns the plant, sampler
-//! and controller processes and hands them to the [`supervisor`], which
-//! performs the start handshake, watches them, restarts a failed sampler or
-//! controller, injects [`faults`] and tears the graph down (no process and no
-//! iceoryx2 resource of the run is left behind); [`merge`] then gathers each
-//! node's report into the run's typed summary.json.
+//! and controller processes and hands them to the supervisor
+//! (`supervisor.rs`), which performs the start handshake, watches them,
+//! restarts a failed sampler or controller, injects [`Fault`]s and tears the
+//! graph down (no process and no iceoryx2 resource of the run is left
+//! behind); `merge.rs` then gathers each node's report into the run's typed
+//! summary.json ([`GraphSummary`]).
 //!
 //! ```no_run
 //! use selftrig_runtime::ipc::{Clock, WaitMode};
@@ -52,11 +53,17 @@ use supervisor::{teardown, Supervisor};
 /// One graph run.
 #[derive(Debug, Clone)]
 pub struct LaunchSpec {
+    /// What to fly.
     pub scenario: Scenario,
+    /// The trigger policy.
     pub policy: PolicySpec,
+    /// Lockstep or real time.
     pub clock: Clock,
+    /// How nodes wait for messages.
     pub wait: WaitMode,
+    /// RT placement per node name.
     pub rt: BTreeMap<String, RtRequest>,
+    /// The run directory.
     pub out_dir: PathBuf,
     /// The `selftrig` binary that runs `selftrig node <role>`.
     pub exe: PathBuf,
@@ -70,24 +77,45 @@ pub struct LaunchSpec {
 }
 
 #[derive(Debug, thiserror::Error)]
+/// Why a graph run failed.
 pub enum LaunchError {
     #[error("cannot start the {role} process ({exe}): {source}")]
+    /// A node process could not be started.
     Spawn {
+        /// The node.
         role: &'static str,
+        /// The binary it ran.
         exe: String,
+        /// Why the spawn failed.
         source: std::io::Error,
     },
+    /// A node failed and could not (or may not) be restarted.
     #[error("{role} process failed: {detail}")]
-    NodeFailed { role: &'static str, detail: String },
+    NodeFailed {
+        /// The node.
+        role: &'static str,
+        /// What happened and what the supervisor did.
+        detail: String,
+    },
+    /// The handshake or the run took too long.
     #[error("timed out after {secs} s waiting for {what}")]
-    Timeout { secs: u64, what: String },
+    Timeout {
+        /// How long it waited, s.
+        secs: u64,
+        /// What it waited for.
+        what: String,
+    },
     #[error("run interrupted; partial results kept in {0} (marked incomplete)")]
+    /// SIGINT/SIGTERM reached the launcher.
     Interrupted(PathBuf),
     #[error("{0}")]
+    /// An observer stopped the run (a soak check failed).
     Aborted(String),
     #[error("{0}")]
+    /// A run-directory file could not be written.
     Io(#[from] std::io::Error),
     #[error("reading node results: {0}")]
+    /// A node report was missing or unreadable.
     Report(String),
 }
 
@@ -96,21 +124,29 @@ pub enum LaunchError {
 pub struct LaunchOutcome {
     /// What was written to summary.json.
     pub summary: GraphSummary,
+    /// The last process id of each node.
     pub pids: BTreeMap<String, u32>,
+    /// The run id.
     pub run_id: String,
 }
 
 /// What the supervisor knows about the live graph, for observers.
 pub struct GraphStatus<'a> {
+    /// The run id.
     pub run_id: &'a str,
+    /// Wall time since the start, s.
     pub elapsed_s: f64,
+    /// Live process id of each node.
     pub pids: BTreeMap<&'static str, u32>,
+    /// Restarts per node so far.
     pub restarts: &'a BTreeMap<&'static str, u32>,
+    /// Faults injected so far.
     pub faults_injected: &'a [InjectedFault],
 }
 
 /// Hooks into a running graph (progress bars, soak checks).
 pub trait Observer {
+    /// The plant advanced to `_fraction` of the run.
     fn progress(&mut self, _fraction: f64) {}
     /// A heartbeat or latency report a node printed.
     fn line(&mut self, _role: Role, _msg: &FromNode) {}

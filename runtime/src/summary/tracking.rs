@@ -8,10 +8,15 @@ use serde::{Deserialize, Serialize};
 /// RMS and maximum of the position and attitude errors over one window.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct WindowStats {
+    /// Position error RMS, m.
     pub pos_rms_m: f64,
+    /// Position error maximum, m.
     pub pos_max_m: f64,
+    /// Attitude error RMS, rad.
     pub att_rms_rad: f64,
+    /// Attitude error maximum, rad.
     pub att_max_rad: f64,
+    /// Ticks in the window.
     pub ticks: u64,
     /// Controller activations whose sample time lies in this window: the
     /// count to set against this window's error (a sample taken before the
@@ -20,20 +25,26 @@ pub struct WindowStats {
     pub samples: u64,
 }
 
-/// Error bounds beyond which a run counts as diverged.
+/// Position error beyond which a run counts as diverged, m.
 pub const BOUND_POS_M: f64 = 2.0;
+/// Attitude error beyond which a run counts as diverged, rad.
 pub const BOUND_ATT_RAD: f64 = 1.5;
 
 /// The tracking part of summary.json, computed by whoever holds the trajectory.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Tracking {
+    /// Both errors stayed finite and within the bounds.
     pub bounded: bool,
+    /// The whole run.
     pub all: WindowStats,
+    /// `[settle_s, onset_s)`.
     pub steady: WindowStats,
+    /// `[onset_s, end]`.
     pub perturbed: WindowStats,
 }
 
 impl Tracking {
+    /// From logged trajectory rows.
     pub fn from_rows(rows: &[TrajectoryRow], scenario: &Scenario) -> Self {
         let mut acc = TrackingAccumulator::new(scenario);
         for r in rows {
@@ -116,6 +127,7 @@ pub struct TrackingAccumulator {
 }
 
 impl TrackingAccumulator {
+    /// An empty accumulator for `scenario`'s windows.
     pub fn new(scenario: &Scenario) -> Self {
         Self {
             windows: Windows::new(scenario),
@@ -126,6 +138,7 @@ impl TrackingAccumulator {
         }
     }
 
+    /// One tick's errors at time `t`.
     pub fn add(&mut self, t: f64, pos_err: f64, att_err: f64) {
         self.bounded &= pos_err.is_finite() && att_err.is_finite() && pos_err < BOUND_POS_M && att_err < BOUND_ATT_RAD;
         self.all.add(pos_err, att_err);
@@ -137,6 +150,7 @@ impl TrackingAccumulator {
         }
     }
 
+    /// The statistics so far.
     pub fn finish(&self) -> Tracking {
         Tracking {
             bounded: self.bounded && self.all.n > 0,
@@ -150,20 +164,25 @@ impl TrackingAccumulator {
 /// Sampling statistics, computed by whoever holds the sample log.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sampling {
+    /// Activations over the whole run.
     pub samples: u64,
-    /// Samples in `[settle_s, onset_s)` and in `[onset_s, end]`, by sample time.
+    /// Samples in `[settle_s, onset_s)`, by sample time.
     #[serde(default)]
     pub steady_samples: u64,
+    /// Samples in `[onset_s, end]`, by sample time.
     #[serde(default)]
     pub perturbed_samples: u64,
     /// Over the whole run (`duration_s / samples`); the window's own mean
     /// interval is `ticks / samples` of that window.
     pub mean_interval_ms: f64,
+    /// Shortest hold chosen, ticks.
     pub min_interval_ticks: u32,
+    /// Longest hold chosen, ticks.
     pub max_interval_ticks: u32,
 }
 
 impl Sampling {
+    /// From logged sample rows.
     pub fn from_rows(rows: &[SampleRow], scenario: &Scenario) -> Self {
         let mut acc = SamplingAccumulator::new(scenario);
         for r in rows {
@@ -186,6 +205,7 @@ pub struct SamplingAccumulator {
 }
 
 impl SamplingAccumulator {
+    /// An empty accumulator for `scenario`'s windows.
     pub fn new(scenario: &Scenario) -> Self {
         Self {
             windows: Windows::new(scenario),
@@ -206,6 +226,7 @@ impl SamplingAccumulator {
         self.max_m = self.max_m.max(m);
     }
 
+    /// The statistics so far.
     pub fn finish(&self, scenario: &Scenario) -> Sampling {
         let n = self.samples;
         Sampling {
