@@ -13,6 +13,7 @@
 
 use super::bench::median;
 use super::common::{CliError, PolicyArg};
+use crate::report::plots::style::{draw_legend, CAPTION_SIZE, C_GRAY, FONT, LABEL_SIZE, PALETTE};
 use crate::report::plots::{self, Figure, PlotError};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -532,8 +533,13 @@ struct RatioPlot<'a> {
 }
 
 impl Figure for RatioPlot<'_> {
-    fn name(&self) -> &'static str {
-        "eval-ratios"
+    fn stem(&self) -> String {
+        "eval-ratios".into()
+    }
+
+    fn title(&self) -> String {
+        "Equal-error sample ratio per policy (periodic samples / policy samples): one dot per family, seed and setting"
+            .into()
     }
 
     fn size(&self) -> (u32, u32) {
@@ -565,7 +571,7 @@ impl Figure for RatioPlot<'_> {
             let hi = vals.iter().copied().fold(3.0f64, f64::max) * 1.25;
             let n = policies.len().max(1) as f64;
             let mut chart = ChartBuilder::on(panel)
-                .caption(title, (plots::FONT, 18))
+                .caption(title, (FONT, CAPTION_SIZE))
                 .margin(12)
                 .x_label_area_size(40)
                 .y_label_area_size(56)
@@ -584,17 +590,17 @@ impl Figure for RatioPlot<'_> {
                     }
                 })
                 .y_desc("periodic samples / policy samples")
-                .label_style((plots::FONT, 13))
+                .label_style((FONT, LABEL_SIZE))
                 .draw()?;
             for level in [1.0, 3.0] {
                 chart.draw_series(LineSeries::new(
                     [(-0.5, level), (n - 0.5, level)],
-                    plots::C_GRAY.stroke_width(if level == 1.0 { 2 } else { 1 }),
+                    C_GRAY.stroke_width(if level == 1.0 { 2 } else { 1 }),
                 ))?;
             }
             let nf = self.families.len().max(1) as f64;
             for (fi, f) in self.families.iter().enumerate() {
-                let color = plots::PALETTE[fi % plots::PALETTE.len()];
+                let color = PALETTE[fi % PALETTE.len()];
                 let pts: Vec<(f64, f64)> = self
                     .rows
                     .iter()
@@ -614,7 +620,7 @@ impl Figure for RatioPlot<'_> {
                     .label(f.name())
                     .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
             }
-            plots::draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
         Ok(())
     }

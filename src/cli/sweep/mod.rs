@@ -35,6 +35,7 @@ mod plan;
 mod verdict;
 
 use super::common::{apply_run_overrides, ActuationArg, CliError, PolicyArg, ReferenceArg, RuleArg};
+use crate::report::plots::save;
 use clap::Args;
 use curve::Comparison;
 use selftrig_runtime::policy::PolicySpec;
@@ -187,9 +188,14 @@ pub fn run(a: SweepArgs) -> Result<ExitCode, CliError> {
         .map_err(CliError::io(format!("writing {}", csv_path.display())))?;
     let mut plots = Vec::new();
     for (i, s) in scenarios.iter().enumerate() {
-        let stem = a.out.join(format!("pareto-{}", file_stem(&s.name)));
-        pareto::pareto(&stem, s, i, &rows).map_err(|e| CliError::Run(format!("plotting {}: {e}", stem.display())))?;
-        plots.push(stem);
+        let fig = pareto::Pareto {
+            stem: format!("pareto-{}", file_stem(&s.name)),
+            scenario: s,
+            index: i,
+            rows: &rows,
+        };
+        save(&fig, &a.out).map_err(|e| CliError::Run(format!("plotting {}: {e}", a.out.join(&fig.stem).display())))?;
+        plots.push(a.out.join(&fig.stem));
     }
     println!(
         "{} runs ({} scenarios) in {:.1} s on {} threads",

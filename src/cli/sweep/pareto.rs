@@ -3,40 +3,59 @@
 
 use super::verdict::best_per_family;
 use super::{family, Row};
+use crate::report::plots::style::{AXIS_DESC_SIZE, C_ORANGE, C_PURPLE, C_REF, C_X, C_Y, C_Z, FONT, LABEL_SIZE};
+use crate::report::plots::{Figure, PlotError};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
-use std::path::Path;
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+type PlotResult = Result<(), PlotError>;
 
-/// `stem.png` and `stem.svg`: scored sample fraction against scored-window RMS
-/// error (position left, attitude right), periodic curve as a line.
-pub(super) fn pareto(stem: &Path, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult {
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
-    let size = (1500, 800);
-    {
-        let root = BitMapBackend::new(&png, size).into_drawing_area();
-        draw_pareto(&root, s, si, rows)?;
-        root.present()?;
+/// `pareto-<scenario>.{png,svg}`: scored sample fraction against scored-window
+/// RMS error (position left, attitude right), periodic curve as a line.
+pub(super) struct Pareto<'a> {
+    /// File stem, from the scenario's name.
+    pub stem: String,
+    /// The scenario the points belong to ...
+    pub scenario: &'a Scenario,
+    /// ... and its index in the rows.
+    pub index: usize,
+    /// Every row of the sweep; only the scenario's are drawn.
+    pub rows: &'a [Row],
+}
+
+impl Figure for Pareto<'_> {
+    fn stem(&self) -> String {
+        self.stem.clone()
     }
-    {
-        let root = SVGBackend::new(&svg, size).into_drawing_area();
-        draw_pareto(&root, s, si, rows)?;
-        root.present()?;
+
+    fn title(&self) -> String {
+        format!(
+            "{}: sample fraction vs RMS tracking error over [{:.1} s, end], same actuation",
+            self.scenario.name, self.scenario.perturbation.onset_s
+        )
     }
-    Ok(())
+
+    fn size(&self) -> (u32, u32) {
+        (1500, 800)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> PlotResult
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_pareto(area, self.index, self.rows)
+    }
 }
 
 /// Families in drawing order: the floored variant (often identical to the
 /// paper's test) under the paper's test, drift-rate on top.
 const FAMILY_COLORS: [(&str, RGBColor); 5] = [
-    ("absolute-floor exp", RGBColor(148, 103, 189)),
-    ("absolute-floor cl", RGBColor(31, 119, 180)),
-    ("self-triggered exp", RGBColor(214, 39, 40)),
-    ("self-triggered cl", RGBColor(255, 127, 14)),
-    ("drift-rate", RGBColor(44, 160, 44)),
+    ("absolute-floor exp", C_PURPLE),
+    ("absolute-floor cl", C_Z),
+    ("self-triggered exp", C_X),
+    ("self-triggered cl", C_ORANGE),
+    ("drift-rate", C_Y),
 ];
 
 /// One marker shape per family: triangles for the paper's test, crosses for
@@ -98,16 +117,10 @@ fn key_points(lo: f64, hi: f64) -> Vec<f64> {
     }
 }
 
-fn draw_pareto<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, si: usize, rows: &[Row]) -> PlotResult
+fn draw_pareto<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, si: usize, rows: &[Row]) -> PlotResult
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE)?;
-    let title = format!(
-        "{}: sample fraction vs RMS tracking error over [{:.1} s, end], same actuation",
-        s.name, s.perturbation.onset_s
-    );
-    let root = root.titled(&title, ("sans-serif", 22))?;
     let (h_w, h_h) = root.dim_in_pixel();
     let (charts, legend) = root.split_vertically(h_h - 130);
     let (left, right) = charts.split_horizontally(h_w / 2);
@@ -183,18 +196,18 @@ where
             .y_label_formatter(&|v| short(*v))
             .x_desc("sample fraction over the same window (samples / ticks)")
             .y_desc(unit)
-            .label_style(("sans-serif", 14))
-            .axis_desc_style(("sans-serif", 16))
+            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style((FONT, AXIS_DESC_SIZE))
             .light_line_style(WHITE)
             .draw()?;
         chart.draw_series(LineSeries::new(
             periodic.iter().map(|p| (p.0, p.1[panel])),
-            BLACK.stroke_width(2),
+            C_REF.stroke_width(2),
         ))?;
         chart.draw_series(
             periodic
                 .iter()
-                .map(|p| Circle::new((p.0, p.1[panel]), 2, BLACK.filled())),
+                .map(|p| Circle::new((p.0, p.1[panel]), 2, C_REF.filled())),
         )?;
         for p in periodic.iter().filter(|p| matches!(p.2, 1 | 2 | 5 | 10 | 25 | 50)) {
             chart.draw_series(std::iter::once(
@@ -202,7 +215,7 @@ where
                     + Text::new(
                         format!("{}", p.2),
                         (-4, 6),
-                        ("sans-serif", 13).into_font().color(&BLACK),
+                        (FONT, LABEL_SIZE).into_font().color(&C_REF),
                     ),
             ))?;
         }
@@ -219,9 +232,9 @@ where
         }
     }
     // The shared legend under both panels.
-    let font = ("sans-serif", 14).into_font();
+    let font = (FONT, LABEL_SIZE).into_font();
     let mut y = 14;
-    legend.draw(&PathElement::new([(40, y), (70, y)], BLACK.stroke_width(2)))?;
+    legend.draw(&PathElement::new([(40, y), (70, y)], C_REF.stroke_width(2)))?;
     legend.draw(&Text::new(
         "periodic, every whole-tick interval (labels: interval in ticks)",
         (80, y - 8),
