@@ -1,6 +1,9 @@
 //! Options shared by several subcommands, and the CLI's error type.
 
-use clap::{Args, ValueEnum};
+use clap::Args;
+// The enum-valued options (--policy, --reference, --rule, --actuation) parse
+// straight into the scenario's enums: they derive `clap::ValueEnum` under
+// the runtime's `clap` feature, so there is no CLI copy of them.
 use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{
     ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO, MAX_DURATION_S,
@@ -36,58 +39,6 @@ impl CliError {
     }
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum PolicyArg {
-    /// The paper's Lyapunov self-trigger.
-    SelfTriggered,
-    /// Sample every --interval ticks.
-    Periodic,
-    /// Hold while the unmodelled acceleration's drift keeps the error within
-    /// --tol-pos / --tol-att (beyond the paper).
-    DriftRate,
-    /// The paper's test, skipped (hold M_max) while V < --v-floor.
-    AbsoluteFloor,
-    /// Drift estimate with uncertainty: holds while the predicted error stays
-    /// within the budget --tol-pos / --tol-att, at most --m-max (recommended).
-    Adaptive,
-}
-
-impl From<PolicyArg> for PolicyKind {
-    fn from(p: PolicyArg) -> Self {
-        match p {
-            PolicyArg::SelfTriggered => PolicyKind::SelfTriggered,
-            PolicyArg::Periodic => PolicyKind::Periodic,
-            PolicyArg::DriftRate => PolicyKind::DriftRate,
-            PolicyArg::AbsoluteFloor => PolicyKind::AbsoluteFloor,
-            PolicyArg::Adaptive => PolicyKind::Adaptive,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ReferenceArg {
-    /// V_b(i) = V(xi_k) exp(-lambda i dT); needs --lambda.
-    Exp,
-    /// V_b along the continuous closed loop (eq. 25).
-    Cl,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum RuleArg {
-    /// Largest i with sigma_j <= 0 for every j <= i.
-    First,
-    /// Eq. 27 as printed: max{i : sigma_i <= 0}.
-    Literal,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ActuationArg {
-    /// Hold one force for the whole open-loop interval (the paper).
-    Hold,
-    /// One force per tick, feedforward along the reference (default).
-    Horizon,
-}
-
 /// `--scenario`: an embedded name or a TOML file.
 #[derive(Debug, Clone, Args)]
 pub struct ScenarioArg {
@@ -101,7 +52,7 @@ pub struct ScenarioArg {
 pub struct DesignOpts {
     /// Design reference V_b [default: the scenario's, cl].
     #[arg(long, value_enum)]
-    pub reference: Option<ReferenceArg>,
+    pub reference: Option<ReferenceKind>,
     /// Decay rate of V for --reference exp, 1/s (lambda_o = 0.8826 for the paper's K).
     #[arg(long)]
     pub lambda: Option<f64>,
@@ -115,12 +66,12 @@ pub struct DesignOpts {
 pub struct PolicyOpts {
     /// Trigger policy [default: the scenario's, self-triggered].
     #[arg(long, value_enum)]
-    pub policy: Option<PolicyArg>,
+    pub policy: Option<PolicyKind>,
     #[command(flatten)]
     pub design: DesignOpts,
     /// How m_k is read off the sigma sequence [default: first].
     #[arg(long, value_enum)]
-    pub rule: Option<RuleArg>,
+    pub rule: Option<RuleKind>,
     /// Interval of --policy periodic, in ticks [default: 1, i.e. 2 ms].
     #[arg(long, value_name = "TICKS")]
     pub interval: Option<usize>,
@@ -138,35 +89,14 @@ pub struct PolicyOpts {
     pub v_floor: Option<f64>,
 }
 
-impl From<ReferenceArg> for ReferenceKind {
-    fn from(r: ReferenceArg) -> Self {
-        match r {
-            ReferenceArg::Exp => ReferenceKind::Exp,
-            ReferenceArg::Cl => ReferenceKind::Cl,
-        }
-    }
-}
-
-impl From<ActuationArg> for ActuationKind {
-    fn from(a: ActuationArg) -> Self {
-        match a {
-            ActuationArg::Hold => ActuationKind::Hold,
-            ActuationArg::Horizon => ActuationKind::Horizon,
-        }
-    }
-}
-
 impl PolicyOpts {
     pub fn overrides(&self) -> PolicyOverrides {
         PolicyOverrides {
-            kind: self.policy.map(Into::into),
-            reference: self.design.reference.map(Into::into),
+            kind: self.policy,
+            reference: self.design.reference,
             lambda: self.design.lambda,
             m_max: self.design.m_max,
-            rule: self.rule.map(|r| match r {
-                RuleArg::First => RuleKind::First,
-                RuleArg::Literal => RuleKind::Literal,
-            }),
+            rule: self.rule,
             interval_ticks: self.interval,
             tol_pos_m: self.tol_pos,
             tol_att_rad: self.tol_att,
@@ -226,11 +156,11 @@ pub fn check_seconds(name: &str, v: f64, max: f64) -> Result<f64, CliError> {
 /// for a command that records every tick (`sim`, `run`, `sweep`).
 pub fn apply_run_overrides(
     scenario: &mut Scenario,
-    actuation: Option<ActuationArg>,
+    actuation: Option<ActuationKind>,
     duration: Option<f64>,
 ) -> Result<(), CliError> {
     if let Some(a) = actuation {
-        scenario.control.actuation = a.into();
+        scenario.control.actuation = a;
     }
     if let Some(d) = duration {
         let d = check_seconds("--duration", d, MAX_DURATION_S)?;

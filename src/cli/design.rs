@@ -1,10 +1,10 @@
 //! `selftrig design` and `selftrig decide`: the self-trigger's linear design
 //! and its decisions on given error vectors.
 
-use super::common::{CliError, DesignOpts, RuleArg, ScenarioArg};
+use super::common::{CliError, DesignOpts, ScenarioArg};
 use clap::Args;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
-use selftrig_runtime::scenario::{PolicyKind, Scenario, DEFAULT_SCENARIO};
+use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario, DEFAULT_SCENARIO};
 use selftrig_scheduler::{degeneracy, Rule, TriggerTable};
 use serde_json::json;
 use std::io::Read;
@@ -31,28 +31,25 @@ pub struct DecideArgs {
     pub design: DesignOpts,
     /// How m_k is read off the sigma sequence [default: first].
     #[arg(long, value_enum)]
-    pub rule: Option<RuleArg>,
+    pub rule: Option<RuleKind>,
     /// Print {"m": [...]} (the only output format; accepted for scripts).
     #[arg(long)]
     pub json: bool,
 }
 
-fn resolve(scenario: &Scenario, d: &DesignOpts, rule: Option<RuleArg>) -> Result<PolicySpec, CliError> {
+fn resolve(scenario: &Scenario, d: &DesignOpts, rule: Option<RuleKind>) -> Result<PolicySpec, CliError> {
     let o = PolicyOverrides {
         kind: Some(PolicyKind::SelfTriggered),
-        reference: d.reference.map(Into::into),
+        reference: d.reference,
         lambda: d.lambda,
         m_max: d.m_max,
-        rule: rule.map(|r| match r {
-            RuleArg::First => selftrig_runtime::scenario::RuleKind::First,
-            RuleArg::Literal => selftrig_runtime::scenario::RuleKind::Literal,
-        }),
+        rule,
         interval_ticks: None,
         ..Default::default()
     };
     // A cl reference ignores the scenario's lambda; only exp uses it.
     let mut spec = PolicySpec::resolve(scenario, &o)?;
-    if spec.reference == selftrig_runtime::scenario::ReferenceKind::Cl {
+    if spec.reference == ReferenceKind::Cl {
         spec.lambda = None;
     }
     Ok(spec)

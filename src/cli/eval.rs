@@ -12,7 +12,7 @@
 //! bound (periodic every tick / policy samples), marked `censored`.
 
 use super::bench::median;
-use super::common::{CliError, PolicyArg};
+use super::common::CliError;
 use crate::report::plots::style::{draw_legend, CAPTION_SIZE, C_GRAY, FONT, LABEL_SIZE, PALETTE};
 use crate::report::plots::{self, Figure, PlotError};
 use clap::Args;
@@ -46,7 +46,7 @@ pub struct EvalArgs {
     pub seeds: String,
     /// Policies to evaluate (repeatable) [default: adaptive, drift-rate, self-triggered].
     #[arg(long = "policy", value_enum)]
-    pub policies: Vec<PolicyArg>,
+    pub policies: Vec<PolicyKind>,
     /// Position tolerances of the grid, mm, for adaptive and drift-rate (attitude: 1.5 mrad per mm).
     #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,4", value_name = "MM,...")]
     pub tol_grid: Vec<f64>,
@@ -203,7 +203,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
     let policies: Vec<PolicyKind> = if a.policies.is_empty() {
         vec![PolicyKind::Adaptive, PolicyKind::DriftRate, PolicyKind::SelfTriggered]
     } else {
-        a.policies.iter().map(|&p| p.into()).collect()
+        a.policies.clone()
     };
     if policies.contains(&PolicyKind::Periodic) {
         return Err(CliError::Usage(

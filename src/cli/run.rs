@@ -1,7 +1,7 @@
 //! `selftrig run`: the process graph (plant, sampler, controller as three OS
 //! processes over iceoryx2), in lockstep sim time or in real time.
 
-use super::common::{apply_run_overrides, ActuationArg, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
+use super::common::{apply_run_overrides, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
 use super::design::warn_if_degenerate;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -10,12 +10,21 @@ use selftrig_runtime::launch::{launch, Fault, LaunchSpec};
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::{self, MachineFloor, ProbeSpec};
 use selftrig_runtime::rt::{available_cpus, RtRequest};
-use selftrig_runtime::scenario::{GraphSection, NodeRtSection, PolicyKind, Scenario, MAX_COMMAND_LATENCY_US};
+use selftrig_runtime::scenario::{
+    ActuationKind, GraphSection, NodeRtSection, PolicyKind, Scenario, MAX_COMMAND_LATENCY_US,
+};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+// `ClockArg` and `WaitArg` are the CLI copies of `ipc::Clock` and
+// `ipc::WaitMode`. Those two could take the scenario enums' treatment
+// (`#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]`, help texts via
+// `value(help)`) in runtime/src/ipc/mod.rs, which another change owns; until
+// then the conversions below are the only places the copies meet.
+
+/// `--clock`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ClockArg {
     /// Lockstep virtual time: deterministic, faster than real time.
@@ -24,6 +33,7 @@ pub enum ClockArg {
     Wall,
 }
 
+/// `--wait`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum WaitArg {
     /// Sleep until an iceoryx2 event wakes the node (no CPU between samples).
@@ -124,7 +134,7 @@ pub struct RunArgs {
     pub policy: PolicyOpts,
     /// Actuation mode [default: the scenario's, horizon].
     #[arg(long, value_enum)]
-    pub actuation: Option<ActuationArg>,
+    pub actuation: Option<ActuationKind>,
     /// Run length in seconds [default: the scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,

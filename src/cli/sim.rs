@@ -1,9 +1,10 @@
 //! `selftrig sim`: the closed loop in one process, deterministic.
 
-use super::common::{apply_run_overrides, ActuationArg, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
+use super::common::{apply_run_overrides, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
 use super::design::warn_if_degenerate;
 use clap::Args;
-use selftrig_runtime::{inproc, rundir, scenario::Scenario, summary::Summary};
+use selftrig_runtime::scenario::{ActuationKind, Scenario};
+use selftrig_runtime::{inproc, rundir, summary::Summary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -15,7 +16,7 @@ pub struct SimArgs {
     pub policy: PolicyOpts,
     /// Actuation mode [default: the scenario's, horizon].
     #[arg(long, value_enum)]
-    pub actuation: Option<ActuationArg>,
+    pub actuation: Option<ActuationKind>,
     /// Run length in seconds [default: the scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,

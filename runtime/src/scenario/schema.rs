@@ -12,22 +12,42 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which trigger policy drives the sampler.
+/// Which trigger policy drives the sampler. With the `clap` feature it is
+/// also the CLI's `--policy` value (the `value(help)` texts name the flags
+/// where the doc comments name the TOML keys).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum PolicyKind {
     /// The paper's Lyapunov self-trigger.
     SelfTriggered,
     /// Sample every `periodic_interval_ticks`.
+    #[cfg_attr(feature = "clap", value(help = "Sample every --interval ticks"))]
     Periodic,
     /// Hold as long as the drift of the unmodelled acceleration keeps the
     /// error within `tol_pos_m` / `tol_att_rad` (beyond the paper).
+    #[cfg_attr(
+        feature = "clap",
+        value(
+            help = "Hold while the unmodelled acceleration's drift keeps the error within --tol-pos / --tol-att (beyond the paper)"
+        )
+    )]
     DriftRate,
     /// The paper's test, skipped (hold `m_max`) while `V < v_floor`.
+    #[cfg_attr(
+        feature = "clap",
+        value(help = "The paper's test, skipped (hold M_max) while V < --v-floor")
+    )]
     AbsoluteFloor,
     /// Drift estimate with uncertainty and a budget-bounded watchdog, error
     /// budget `tol_pos_m` / `tol_att_rad`, hold capped by `m_max`; its other
     /// constants frozen on training seeds (`selftrig_scheduler::adaptive`).
+    #[cfg_attr(
+        feature = "clap",
+        value(
+            help = "Drift estimate with uncertainty: holds while the predicted error stays within the budget --tol-pos / --tol-att, at most --m-max (recommended)"
+        )
+    )]
     Adaptive,
 }
 
@@ -44,19 +64,24 @@ impl PolicyKind {
     }
 }
 
-/// The design reference V_b of the self-trigger.
+/// The design reference V_b of the self-trigger, without its lambda (the
+/// scheduler's `Reference` carries it; pure, no serde).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ReferenceKind {
     /// V_b(i) = V(xi_k) exp(-lambda i dT); needs `lambda`.
+    #[cfg_attr(feature = "clap", value(help = "V_b(i) = V(xi_k) exp(-lambda i dT); needs --lambda"))]
     Exp,
     /// V_b along the continuous closed loop (eq. 25).
     Cl,
 }
 
-/// How m_k is read off the predicted sigma sequence
-/// (`selftrig_scheduler::Rule`).
+/// How m_k is read off the predicted sigma sequence. The scheduler's `Rule`
+/// is the same choice; it stays a second type because the scheduler crate is
+/// pure (no serde, no clap).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum RuleKind {
     /// Largest i with sigma_j <= 0 for every j <= i.
@@ -65,9 +90,11 @@ pub enum RuleKind {
     Literal,
 }
 
-/// How the force varies over the open-loop interval
-/// (`selftrig_controller::Actuation`).
+/// How the force varies over the open-loop interval. The controller's
+/// `Actuation` is the same choice; it stays a second type because the
+/// controller crate is pure (no serde, no clap).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ActuationKind {
     /// Hold one force for the whole open-loop interval (the paper).

@@ -34,12 +34,12 @@ mod pareto;
 mod plan;
 mod verdict;
 
-use super::common::{apply_run_overrides, ActuationArg, CliError, PolicyArg, ReferenceArg, RuleArg};
+use super::common::{apply_run_overrides, CliError};
 use crate::report::plots::save;
 use clap::Args;
 use curve::Comparison;
 use selftrig_runtime::policy::PolicySpec;
-use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, Scenario};
+use selftrig_runtime::scenario::{ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario};
 use selftrig_runtime::summary::WindowStats;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -59,13 +59,13 @@ pub struct SweepArgs {
         value_delimiter = ',',
         default_values = ["self-triggered", "drift-rate", "absolute-floor"]
     )]
-    pub policies: Vec<PolicyArg>,
+    pub policies: Vec<PolicyKind>,
     /// Longest holds (ticks) for every self-triggered policy.
     #[arg(long, value_delimiter = ',', default_values_t = [5usize, 10, 25, 50])]
     pub m_max: Vec<usize>,
     /// References of the paper's test (self-triggered, absolute-floor).
     #[arg(long, value_enum, value_delimiter = ',', default_values = ["exp", "cl"])]
-    pub reference: Vec<ReferenceArg>,
+    pub reference: Vec<ReferenceKind>,
     /// Decay rates of V for the exp reference, 1/s.
     #[arg(long, value_delimiter = ',', default_values_t = [1.0, 2.0, 3.0, 5.0])]
     pub lambda: Vec<f64>,
@@ -83,13 +83,13 @@ pub struct SweepArgs {
     pub v_floor: Vec<f64>,
     /// How m_k is read off the sigma sequence [default: the scenario's, first].
     #[arg(long, value_enum)]
-    pub rule: Option<RuleArg>,
+    pub rule: Option<RuleKind>,
     /// Longest interval of the periodic curve, ticks [default: the largest --m-max].
     #[arg(long, value_name = "TICKS")]
     pub max_interval: Option<usize>,
     /// Actuation mode for every run [default: each scenario's, horizon].
     #[arg(long, value_enum)]
-    pub actuation: Option<ActuationArg>,
+    pub actuation: Option<ActuationKind>,
     /// Run length in seconds [default: each scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,

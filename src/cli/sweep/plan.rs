@@ -1,9 +1,9 @@
 //! The settings a sweep runs, validated before anything runs.
 
 use super::{Job, SweepArgs};
-use crate::cli::common::{CliError, ReferenceArg, RuleArg};
+use crate::cli::common::CliError;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
-use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
+use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, Scenario};
 
 /// Every setting to run, validated before anything runs.
 pub(super) fn plan(a: &SweepArgs, scenarios: &[Scenario]) -> Result<Vec<Job>, CliError> {
@@ -11,10 +11,7 @@ pub(super) fn plan(a: &SweepArgs, scenarios: &[Scenario]) -> Result<Vec<Job>, Cl
         return Err(CliError::Usage("--m-max needs at least one value".into()));
     }
     let max_interval = a.max_interval.unwrap_or_else(|| *a.m_max.iter().max().unwrap_or(&1));
-    let rule = a.rule.map(|r| match r {
-        RuleArg::First => RuleKind::First,
-        RuleArg::Literal => RuleKind::Literal,
-    });
+    let rule = a.rule;
     let mut jobs = Vec::new();
     for (si, s) in scenarios.iter().enumerate() {
         let resolve = |o: PolicyOverrides| -> Result<PolicySpec, CliError> {
@@ -29,15 +26,15 @@ pub(super) fn plan(a: &SweepArgs, scenarios: &[Scenario]) -> Result<Vec<Job>, Cl
             let mut out: Vec<(ReferenceKind, Option<f64>)> = Vec::new();
             for r in &a.reference {
                 match r {
-                    ReferenceArg::Cl => out.push((ReferenceKind::Cl, None)),
-                    ReferenceArg::Exp => out.extend(a.lambda.iter().map(|l| (ReferenceKind::Exp, Some(*l)))),
+                    ReferenceKind::Cl => out.push((ReferenceKind::Cl, None)),
+                    ReferenceKind::Exp => out.extend(a.lambda.iter().map(|l| (ReferenceKind::Exp, Some(*l)))),
                 }
             }
             out
         };
         let mut seen_kinds = Vec::new();
         for p in &a.policies {
-            let kind: PolicyKind = (*p).into();
+            let kind = *p;
             if kind == PolicyKind::Periodic || seen_kinds.contains(&kind) {
                 continue;
             }
