@@ -110,6 +110,41 @@ impl PolicyOpts {
     }
 }
 
+/// The closed loop that `sim` and `run` execute: the scenario, the trigger
+/// policy, and the run's overrides of the scenario. (`soak` flattens
+/// [`ScenarioArg`] and [`PolicyOpts`] alone: its `--duration` has its own
+/// default and no recorded-ticks limit, and it has no `--actuation`.)
+#[derive(Debug, Clone, Args)]
+pub struct LoopOpts {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    #[command(flatten)]
+    pub policy: PolicyOpts,
+    /// Actuation mode [default: the scenario's, horizon].
+    #[arg(long, value_enum)]
+    pub actuation: Option<ActuationKind>,
+    /// Run length in seconds [default: the scenario's, 20].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub latency: LatencyModelArg,
+}
+
+impl LoopOpts {
+    /// Load the scenario, apply `--actuation`, `--duration` and
+    /// `--command-latency-us` (`lockstep`: a sim-clock run, the only kind
+    /// that models latency), resolve the policy, and warn when its design
+    /// is degenerate.
+    pub fn load(&self, lockstep: bool) -> Result<(Scenario, PolicySpec), CliError> {
+        let mut scenario = Scenario::load(&self.scenario.scenario)?;
+        apply_run_overrides(&mut scenario, self.actuation, self.duration)?;
+        self.latency.apply(&mut scenario, lockstep)?;
+        let policy = self.policy.resolve(&scenario)?;
+        super::design::warn_if_degenerate(&scenario, &policy)?;
+        Ok((scenario, policy))
+    }
+}
+
 /// `--command-latency-us`: the modelled delay from a sample to its command
 /// taking effect, for lockstep runs (`sim`, `run --clock sim`).
 #[derive(Debug, Clone, Copy, Default, Args)]

@@ -1,8 +1,7 @@
 //! `selftrig run`: the process graph (plant, sampler, controller as three OS
 //! processes over iceoryx2), in lockstep sim time or in real time.
 
-use super::common::{apply_run_overrides, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
-use super::design::warn_if_degenerate;
+use super::common::{CliError, LoopOpts};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
@@ -10,9 +9,7 @@ use selftrig_runtime::launch::{launch, Fault, LaunchSpec};
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::{self, MachineFloor, ProbeSpec};
 use selftrig_runtime::rt::{available_cpus, RtRequest};
-use selftrig_runtime::scenario::{
-    ActuationKind, GraphSection, NodeRtSection, PolicyKind, Scenario, MAX_COMMAND_LATENCY_US,
-};
+use selftrig_runtime::scenario::{GraphSection, NodeRtSection, PolicyKind, Scenario, MAX_COMMAND_LATENCY_US};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -129,17 +126,7 @@ Examples:
   selftrig run --wait busy --dma-latency-hold    lowest latency (root)")]
 pub struct RunArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArg,
-    #[command(flatten)]
-    pub policy: PolicyOpts,
-    /// Actuation mode [default: the scenario's, horizon].
-    #[arg(long, value_enum)]
-    pub actuation: Option<ActuationKind>,
-    /// Run length in seconds [default: the scenario's, 20].
-    #[arg(long)]
-    pub duration: Option<f64>,
-    #[command(flatten)]
-    pub latency: LatencyModelArg,
+    pub closed_loop: LoopOpts,
     /// Clock of the graph.
     #[arg(long, value_enum, default_value = "wall")]
     pub clock: ClockArg,
@@ -322,12 +309,8 @@ pub fn run_one(scenario: &Scenario, policy: PolicySpec, o: &GraphOptions, dir: P
 }
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
-    let mut scenario = Scenario::load(&a.scenario.scenario)?;
-    apply_run_overrides(&mut scenario, a.actuation, a.duration)?;
     let clock: Clock = a.clock.into();
-    a.latency.apply(&mut scenario, clock == Clock::Sim)?;
-    let policy = a.policy.resolve(&scenario)?;
-    warn_if_degenerate(&scenario, &policy)?;
+    let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
@@ -335,7 +318,8 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
     let probe_for = a.probe.duration()?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);
-    let any_wall = clock == Clock::Wall || (a.policy.policy.is_none() && a.equal_rate_clock == ClockArg::Wall);
+    let any_wall =
+        clock == Clock::Wall || (a.closed_loop.policy.policy.is_none() && a.equal_rate_clock == ClockArg::Wall);
     // Once per invocation, before any graph starts: the floor every wall run here is judged against.
     let machine = if any_wall && !a.probe.no_probe {
         let wall_rt = rt_requests_for(&a.rt, &scenario.graph, Clock::Wall, wait)?;
@@ -352,7 +336,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         machine,
     };
     let mut results: Vec<(String, Value)> = Vec::new();
-    if a.policy.policy.is_some() {
+    if a.closed_loop.policy.policy.is_some() {
         let s = run_one(&scenario, policy, &opts, root.clone())?;
         results.push((policy.label(), s));
     } else {

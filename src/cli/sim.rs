@@ -1,9 +1,7 @@
 //! `selftrig sim`: the closed loop in one process, deterministic.
 
-use super::common::{apply_run_overrides, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
-use super::design::warn_if_degenerate;
+use super::common::{CliError, LoopOpts};
 use clap::Args;
-use selftrig_runtime::scenario::{ActuationKind, Scenario};
 use selftrig_runtime::{inproc, rundir, summary::Summary};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,17 +9,7 @@ use std::process::ExitCode;
 #[derive(Debug, Clone, Args)]
 pub struct SimArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArg,
-    #[command(flatten)]
-    pub policy: PolicyOpts,
-    /// Actuation mode [default: the scenario's, horizon].
-    #[arg(long, value_enum)]
-    pub actuation: Option<ActuationKind>,
-    /// Run length in seconds [default: the scenario's, 20].
-    #[arg(long)]
-    pub duration: Option<f64>,
-    #[command(flatten)]
-    pub latency: LatencyModelArg,
+    pub closed_loop: LoopOpts,
     /// Write trajectory.csv, samples.csv and summary.json into DIR.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -31,11 +19,7 @@ pub struct SimArgs {
 }
 
 pub fn run(a: SimArgs) -> Result<ExitCode, CliError> {
-    let mut scenario = Scenario::load(&a.scenario.scenario)?;
-    apply_run_overrides(&mut scenario, a.actuation, a.duration)?;
-    a.latency.apply(&mut scenario, true)?;
-    let policy = a.policy.resolve(&scenario)?;
-    warn_if_degenerate(&scenario, &policy)?;
+    let (scenario, policy) = a.closed_loop.load(true)?;
     let out = inproc::simulate(&scenario, &policy).map_err(|e| CliError::Run(e.to_string()))?;
     if let Some(dir) = &a.out {
         rundir::write_run(dir, &out.trajectory, &out.samples, &out.summary)
