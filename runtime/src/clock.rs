@@ -29,11 +29,17 @@ pub fn sleep_until(deadline_ns: u64) {
 /// User plus system CPU time of this process and its context switches.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct ProcessUsage {
+    /// User plus system CPU time, s.
     pub cpu_s: f64,
+    /// User CPU time, s.
     pub user_s: f64,
+    /// System CPU time, s.
     pub system_s: f64,
+    /// Voluntary context switches (the process waited).
     pub voluntary_ctx_switches: i64,
+    /// Involuntary context switches (the process was preempted).
     pub involuntary_ctx_switches: i64,
+    /// Peak resident set size, KiB.
     pub max_rss_kib: i64,
 }
 

@@ -46,14 +46,23 @@ const GUST_LINEAR: f64 = 0.5;
 const GUST_ANGULAR: f64 = 0.5;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// A scenario family: an embedded base scenario and what its seeds draw
+/// (the table in the module docs).
 pub enum Family {
+    /// `gusty-hover`: hover, gusts, body mismatch.
     GustyHover,
+    /// `gusty-slow-helix`: the slow helix, gusts, body mismatch.
     GustySlowHelix,
+    /// `gusty-paper-helix`: the paper's helix and its perturbation, gusts
+    /// from the onset, drag mismatch only.
     GustyPaperHelix,
+    /// `mismatch-helix`: the slow helix, no gusts, wider body mismatch and
+    /// an offset torque.
     MismatchHelix,
 }
 
 impl Family {
+    /// Every family, in report order.
     pub const ALL: [Family; 4] = [
         Family::GustyHover,
         Family::GustySlowHelix,
@@ -61,6 +70,7 @@ impl Family {
         Family::MismatchHelix,
     ];
 
+    /// The name used by `selftrig scenario generate --family` and `selftrig eval --family`.
     pub const fn name(self) -> &'static str {
         match self {
             Family::GustyHover => "gusty-hover",

@@ -11,8 +11,11 @@ use crate::NodeError;
 
 /// Everything a finished run produced.
 pub struct RunOutput {
+    /// One row per tick.
     pub trajectory: Vec<TrajectoryRow>,
+    /// One row per controller activation.
     pub samples: Vec<SampleRow>,
+    /// The run's summary (tracking windows, sampling, integrity).
     pub summary: Summary,
 }
 
@@ -39,6 +42,7 @@ impl Lockstep {
         })
     }
 
+    /// The plant has integrated its last tick.
     pub fn finished(&self) -> bool {
         self.plant.finished()
     }
@@ -66,10 +70,12 @@ impl Lockstep {
         Ok(())
     }
 
+    /// The plant node (its log and counters).
     pub fn plant(&self) -> &PlantNode {
         &self.plant
     }
 
+    /// The controller node (its log and counters).
     pub fn controller(&self) -> &ControllerNode {
         &self.controller
     }

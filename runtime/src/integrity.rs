@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 /// Counters of one received stream, as reported under `integrity` in summary.json.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StreamIntegrity {
+    /// Messages that passed every check and were acted on.
     pub accepted: u64,
     /// Messages missing between two received ones (sequence jumps).
     pub gaps: u64,
@@ -25,7 +26,9 @@ pub struct StreamIntegrity {
 /// What to do with a received message, by its (epoch, seq).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SeqVerdict {
+    /// Newer than the last accepted one: act on it.
     Fresh,
+    /// Already seen (or older): drop it.
     Duplicate,
 }
 

@@ -10,6 +10,7 @@ const MAX_NS: u64 = 10_000_000_000;
 /// A named histogram of nanosecond latencies.
 #[derive(Debug, Clone)]
 pub struct LatencyHist {
+    /// The tag it is logged under (e.g. `e2e`, `controller_compute`).
     pub name: &'static str,
     hist: Histogram<u64>,
 }
@@ -17,12 +18,19 @@ pub struct LatencyHist {
 /// The percentiles summary.json reports.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Percentiles {
+    /// Values recorded.
     pub count: u64,
+    /// Median, ns.
     pub p50: u64,
+    /// 90th percentile, ns.
     pub p90: u64,
+    /// 99th percentile, ns.
     pub p99: u64,
+    /// 99.9th percentile, ns.
     pub p999: u64,
+    /// Largest value, ns.
     pub max: u64,
+    /// Mean, ns.
     pub mean: f64,
 }
 
@@ -45,6 +53,7 @@ impl Percentiles {
 }
 
 impl LatencyHist {
+    /// An empty histogram, 1 ns to 10 s at 3 significant digits (allocated here, once).
     pub fn new(name: &'static str) -> Self {
         let hist = Histogram::new_with_bounds(1, MAX_NS, 3).expect("static bounds are valid");
         Self { name, hist }
@@ -67,10 +76,12 @@ impl LatencyHist {
         self.hist.reset();
     }
 
+    /// The underlying histogram (for interval logs).
     pub fn histogram(&self) -> &Histogram<u64> {
         &self.hist
     }
 
+    /// Its percentiles.
     pub fn percentiles(&self) -> Percentiles {
         Percentiles::of(&self.hist)
     }

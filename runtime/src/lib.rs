@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! The runtime: node logic, its drivers (in-process and, across processes,
 //! iceoryx2), scenarios, run records and summaries. The only crate that knows
 //! about transports, clocks and files; the math lives in `plant`,
@@ -15,13 +16,16 @@
 //! ```
 
 pub mod clock;
+#[allow(missing_docs)] // its gaps are being filled by its owner; drop this allow then
 pub mod control;
 pub mod family;
 pub mod histlog;
 pub mod inproc;
 pub mod integrity;
+#[allow(missing_docs)] // its gaps are being filled by its owner; drop this allow then
 pub mod ipc;
 pub mod latency;
+#[allow(missing_docs)] // its gaps are being filled by its owner; drop this allow then
 pub mod launch;
 pub mod messages;
 pub mod nodes;
@@ -32,15 +36,24 @@ pub mod record;
 pub mod rt;
 pub mod rundir;
 pub mod scenario;
+#[allow(missing_docs)] // its gaps are being filled by its owner; drop this allow then
 pub mod summary;
 
 /// A node could not be built or could not go on.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
     #[error(transparent)]
+    /// The policy of the scenario and the overrides could not be built.
     Policy(#[from] policy::PolicyError),
     #[error("controller configuration: {0}")]
+    /// The controller refused its configuration.
     ControllerConfig(#[from] selftrig_controller::IndiConfigError),
     #[error("controller refused the sample at t = {t:.3} s: {source}")]
-    Control { t: f64, source: nodes::Rejection },
+    /// The controller refused a sample (`t`, s) and the run cannot go on.
+    Control {
+        /// Simulated time of the sample, s.
+        t: f64,
+        /// Why.
+        source: nodes::Rejection,
+    },
 }

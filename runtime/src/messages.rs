@@ -19,13 +19,21 @@ pub const LAYOUT_VERSION: u32 = 2;
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct Registers {
+    /// [`LAYOUT_VERSION`] of the writer.
     pub layout: u32,
+    /// Keeps the 8-byte fields aligned; always 0.
     pub _pad: u32,
+    /// The tick the registers hold.
     pub tick: u64,
+    /// Simulated time of the tick, s.
     pub t: f64,
+    /// Wall time the plant published them, ns (0 in sim clock).
     pub published_ns: u64,
+    /// State x: q0..q3, Omega, p, v (as `selftrig_plant::State::to_array`).
     pub state: [f64; 13],
+    /// Measured output acceleration y_ddot (what INDI subtracts).
     pub y_ddot: [f64; 6],
+    /// The force the actuators applied during the tick.
     pub applied: [f64; 6],
 }
 
@@ -33,21 +41,28 @@ pub struct Registers {
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct Sample {
+    /// [`LAYOUT_VERSION`] of the writer.
     pub layout: u32,
     /// Generation of the publishing process: bumped when it is restarted, so
     /// a receiver can tell a restart (sequence starts over) from a duplicate.
     pub epoch: u32,
+    /// Sequence number of this stream, from 0 in each epoch.
     pub seq: u64,
     /// The tick the reading belongs to.
     pub tick: u64,
+    /// Simulated time of the reading, s.
     pub t: f64,
     /// Wall time the read was scheduled for (0 in sim clock).
     pub scheduled_ns: u64,
     /// Wall time of the sensor read.
     pub read_ns: u64,
+    /// Wall time the sample was published, ns.
     pub sent_ns: u64,
+    /// State x at the read (see [`Registers::state`]).
     pub state: [f64; 13],
+    /// Measured output acceleration y_ddot at the read.
     pub y_ddot: [f64; 6],
+    /// The force applied when the read was taken.
     pub applied: [f64; 6],
 }
 
@@ -55,19 +70,25 @@ pub struct Sample {
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct Command {
+    /// [`LAYOUT_VERSION`] of the writer.
     pub layout: u32,
     /// Number of valid entries in `forces`.
     pub ticks: u32,
     /// Generation of the publishing controller (see [`Sample::epoch`]).
     pub epoch: u32,
+    /// Keeps the 8-byte fields aligned; always 0.
     pub _pad: u32,
+    /// Sequence number of this stream, from 0 in each epoch.
     pub seq: u64,
     /// Sequence number of the Sample this answers.
     pub sample_seq: u64,
     /// Tick of `forces[0]` (the sampled tick).
     pub first_tick: u64,
+    /// Wall time of the sensor read this answers, ns (end-to-end latency start).
     pub sample_read_ns: u64,
+    /// Wall time the command was published, ns.
     pub sent_ns: u64,
+    /// One force per tick from `first_tick`; the first `ticks` are valid.
     pub forces: [[f64; 6]; MAX_HORIZON],
 }
 
@@ -75,17 +96,24 @@ pub struct Command {
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct Schedule {
+    /// [`LAYOUT_VERSION`] of the writer.
     pub layout: u32,
     /// Generation of the publishing controller (see [`Sample::epoch`]).
     pub epoch: u32,
+    /// Sequence number of this stream, from 0 in each epoch.
     pub seq: u64,
+    /// Sequence number of the Sample this answers.
     pub sample_seq: u64,
+    /// The tick of the next read.
     pub next_tick: u64,
+    /// Wall time of the sensor read this answers, ns.
     pub sample_read_ns: u64,
+    /// Wall time the schedule was published, ns.
     pub sent_ns: u64,
 }
 
 impl Registers {
+    /// The registers of `reading` at `tick`, with the current layout version.
     pub fn from_reading(tick: u64, r: &SensorReading) -> Self {
         Self {
             layout: LAYOUT_VERSION,

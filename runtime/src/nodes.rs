@@ -65,6 +65,7 @@ use serde::{Deserialize, Serialize};
 /// One stretch during which the actuators ran the failsafe.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FailsafeSpan {
+    /// Simulated time it engaged, s.
     pub start_s: f64,
     /// None while still engaged at the end of the run.
     pub end_s: Option<f64>,
@@ -85,8 +86,10 @@ pub enum ActuatorMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum CommandRejection {
     #[error("duplicate or out-of-order command")]
+    /// Its sequence number is not newer than the last accepted one.
     Duplicate,
     #[error("command carries NaN or infinity, or an invalid horizon")]
+    /// NaN or infinity in a force, or a horizon of 0 or more than [`MAX_HORIZON`] ticks.
     NonFinite,
     /// Its whole horizon had passed when it arrived: acting on it would
     /// replay old forces.
@@ -210,6 +213,7 @@ pub struct PlantNode {
 }
 
 impl PlantNode {
+    /// The plant of `scenario`, running to `end_tick`, logging every tick.
     pub fn new(scenario: &Scenario, end_tick: u64) -> Self {
         Self::with_log_capacity(scenario, end_tick, end_tick as usize)
     }
@@ -244,10 +248,12 @@ impl PlantNode {
         }
     }
 
+    /// The tick it integrates next.
     pub fn tick(&self) -> u64 {
         self.tick
     }
 
+    /// It has integrated `end_tick` ticks.
     pub fn finished(&self) -> bool {
         self.tick >= self.end_tick
     }
@@ -415,10 +421,12 @@ impl PlantNode {
         events
     }
 
+    /// The trajectory rows so far.
     pub fn log(&self) -> &Log<TrajectoryRow> {
         &self.log
     }
 
+    /// The trajectory rows, taken out at the end.
     pub fn into_log(self) -> Log<TrajectoryRow> {
         self.log
     }
@@ -428,6 +436,7 @@ impl PlantNode {
         self.failsafe.rows()
     }
 
+    /// Counters of the command stream (rejections included).
     pub fn command_integrity(&self) -> &StreamIntegrity {
         &self.integrity
     }
@@ -467,6 +476,7 @@ pub struct SamplerNode {
 }
 
 impl SamplerNode {
+    /// A sampler due at tick 0.
     pub fn new() -> Self {
         Self::default()
     }
@@ -484,6 +494,7 @@ impl SamplerNode {
         self.next_tick
     }
 
+    /// Whether a read is due at `tick`.
     pub fn due(&self, tick: u64) -> bool {
         tick >= self.next_tick
     }
@@ -514,6 +525,7 @@ impl SamplerNode {
         self.next_tick = tick;
     }
 
+    /// Counters of the schedule stream.
     pub fn schedule_integrity(&self) -> &StreamIntegrity {
         &self.integrity
     }
@@ -541,12 +553,19 @@ impl SamplerNode {
 #[derive(Debug, thiserror::Error)]
 pub enum Rejection {
     #[error("duplicate or out-of-order sample")]
+    /// Its sequence number is not newer than the last accepted one.
     Duplicate,
     #[error("sample carries NaN or infinity")]
+    /// NaN or infinity in the state or the measured acceleration.
     NonFinite,
     #[error("sample is {age_ms:.2} ms old")]
-    Stale { age_ms: f64 },
+    /// Older than `graph.max_sample_age_s` when the controller saw it (wall clock).
+    Stale {
+        /// How old, ms.
+        age_ms: f64,
+    },
     #[error(transparent)]
+    /// The controller refused to invert B(x) (or another INDI check).
     Control(#[from] ControlError),
 }
 
@@ -568,13 +587,16 @@ pub struct ControllerNode {
 /// What one activation decided, for the node's own bookkeeping.
 #[derive(Debug, Clone, Copy)]
 pub struct ActivationOutcome {
+    /// The hold m_k chosen, ticks.
     pub m: u32,
+    /// Lyapunov value V(xi_k) at the sample.
     pub v: f64,
     /// Time spent in the trigger policy's decision, ns (0 when not timed).
     pub decision_ns: u64,
 }
 
 impl ControllerNode {
+    /// The controller of `scenario` under `policy`, with room for `capacity` activation rows.
     pub fn new(scenario: &Scenario, policy: &PolicySpec, capacity: usize) -> Result<Self, crate::NodeError> {
         Self::with_epoch(scenario, policy, capacity, 0)
     }
@@ -687,10 +709,12 @@ impl ControllerNode {
         Ok(ActivationOutcome { m, v: d.v, decision_ns })
     }
 
+    /// The activation rows so far.
     pub fn log(&self) -> &Log<SampleRow> {
         &self.log
     }
 
+    /// The activation rows, taken out at the end.
     pub fn into_log(self) -> Log<SampleRow> {
         self.log
     }
@@ -700,10 +724,12 @@ impl ControllerNode {
         self.sampling.finish(scenario)
     }
 
+    /// The trigger policy's name (`self-triggered`, `periodic`, ...).
     pub fn policy_name(&self) -> &'static str {
         self.policy.name()
     }
 
+    /// Counters of the sample stream.
     pub fn sample_integrity(&self) -> &StreamIntegrity {
         &self.integrity
     }

@@ -94,12 +94,16 @@ const MAX_CONSECUTIVE_LOSSES: u64 = 5;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Side {
+    /// Sends a Sample-sized message and times the answer (the sampler's place).
     Ping,
+    /// Answers each message with a Command-sized one (the controller's place).
     Pong,
+    /// Receives the Commands; ticks like the plant unless the background is idle.
     Plant,
 }
 
 impl Side {
+    /// The name on the command line of the peer process.
     pub fn name(self) -> &'static str {
         match self {
             Side::Ping => "ping",
@@ -108,6 +112,7 @@ impl Side {
         }
     }
 
+    /// The side named `s`, if any.
     pub fn parse(s: &str) -> Option<Side> {
         [Side::Ping, Side::Pong, Side::Plant]
             .into_iter()
@@ -140,6 +145,7 @@ impl Background {
 pub struct PingPongSpec {
     /// Unique per measurement; services live under `selftrig/<run_id>/`.
     pub run_id: String,
+    /// How ping and pong wait for a message.
     pub wait: WaitMode,
     /// Placement of ping (use the sampler's).
     pub ping_rt: RtRequest,
@@ -147,6 +153,7 @@ pub struct PingPongSpec {
     pub pong_rt: RtRequest,
     /// Placement of the plant peer (use the plant's).
     pub plant_rt: RtRequest,
+    /// What the plant peer does beside the exchange.
     pub background: Background,
     /// The plant peer's tick, ns (the graph's `dt`).
     pub tick_ns: u64,
@@ -159,14 +166,24 @@ pub struct PingPongSpec {
 }
 
 #[derive(Debug, thiserror::Error)]
+/// A ping-pong measurement that could not be made.
 pub enum PingPongError {
     #[error("iceoryx2: {0}")]
+    /// iceoryx2 refused a port or a send.
     Iceoryx(String),
     #[error("ping-pong {side} process: {detail}")]
-    Peer { side: &'static str, detail: String },
+    /// A peer process failed.
+    Peer {
+        /// `ping`, `pong` or `plant`.
+        side: &'static str,
+        /// What went wrong.
+        detail: String,
+    },
     #[error("ping-pong spec: {0}")]
+    /// The spec is out of range.
     Spec(String),
     #[error("{0}")]
+    /// Spawning or talking to a peer process failed.
     Io(#[from] std::io::Error),
 }
 
@@ -284,8 +301,11 @@ pub struct PingPongOutcome {
     pub ping_lateness: Histogram<u64>,
     /// The ticker's tick end past its deadline (its plant_step_overrun); empty when idle.
     pub tick_overrun: Histogram<u64>,
+    /// What ping's placement got.
     pub ping_rt: RtApplied,
+    /// What pong's placement got.
     pub pong_rt: RtApplied,
+    /// What the plant peer's placement got.
     pub plant_rt: RtApplied,
     /// Round trips ping gave up waiting for.
     pub lost: u64,

@@ -48,11 +48,17 @@ use serde::{Deserialize, Serialize};
 /// absolute-floor; `interval_ticks` for periodic; `m_max` for all but periodic).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PolicySpec {
+    /// Which policy.
     pub kind: PolicyKind,
+    /// Design reference V_b of the paper's test.
     pub reference: ReferenceKind,
+    /// Decay rate of V for the `exp` reference, 1/s.
     pub lambda: Option<f64>,
+    /// Longest hold, ticks.
     pub m_max: usize,
+    /// How m_k is read off the sigma sequence.
     pub rule: RuleKind,
+    /// Interval of the periodic policy, ticks.
     pub interval_ticks: usize,
     /// Drift-rate position tolerance, m.
     #[serde(default = "tol_pos")]
@@ -87,43 +93,66 @@ fn v_floor() -> f64 {
 /// Optional overrides, as the CLI collects them.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PolicyOverrides {
+    /// `--policy`.
     pub kind: Option<PolicyKind>,
+    /// `--reference`.
     pub reference: Option<ReferenceKind>,
+    /// `--lambda`.
     pub lambda: Option<f64>,
+    /// `--m-max`.
     pub m_max: Option<usize>,
+    /// `--rule`.
     pub rule: Option<RuleKind>,
+    /// `--interval`.
     pub interval_ticks: Option<usize>,
+    /// `--tol-pos`.
     pub tol_pos_m: Option<f64>,
+    /// `--tol-att`.
     pub tol_att_rad: Option<f64>,
+    /// `--drift-memory`.
     pub drift_memory_s: Option<f64>,
+    /// `--v-floor`.
     pub v_floor: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
+/// A policy that cannot be built from the scenario and the overrides.
 pub enum PolicyError {
     #[error("--reference exp needs --lambda (the decay rate of V, 1/s)")]
+    /// `reference = exp` without a lambda.
     MissingLambda,
     #[error("invalid --lambda {0}: must be positive and finite")]
+    /// Lambda not positive and finite.
     BadLambda(f64),
     #[error("invalid M_max {0}: must lie in 1..={max}", max = crate::messages::MAX_HORIZON)]
+    /// M_max outside 1..=[`MAX_HORIZON`](crate::messages::MAX_HORIZON).
     BadMMax(usize),
     #[error("invalid periodic interval {0} ticks: must lie in 1..={max}", max = crate::messages::MAX_HORIZON)]
+    /// Periodic interval outside 1..=[`MAX_HORIZON`](crate::messages::MAX_HORIZON).
     BadInterval(usize),
     #[error("invalid {name} {value}: must be {need}")]
+    /// A tolerance, memory or floor out of range.
     BadParameter {
+        /// The option, e.g. `--tol-pos`.
         name: &'static str,
+        /// The value given.
         value: f64,
+        /// What it must be.
         need: &'static str,
     },
     #[error("drift-rate policy: {0}")]
+    /// The drift-rate policy refused its parameters.
     Drift(#[from] selftrig_scheduler::DriftRateError),
     #[error("trigger design: {0}")]
+    /// The trigger design refused the gains, the tick or lambda.
     Design(#[from] selftrig_scheduler::DesignError),
     #[error("periodic policy: {0}")]
+    /// The periodic policy refused its interval.
     Periodic(#[from] selftrig_scheduler::PeriodicError),
 }
 
 impl PolicySpec {
+    /// The scenario's `[trigger]` with the overrides on top, checked.
     pub fn resolve(scenario: &Scenario, o: &PolicyOverrides) -> Result<Self, PolicyError> {
         let t = &scenario.trigger;
         let spec = PolicySpec {
@@ -201,6 +230,8 @@ impl PolicySpec {
         }
     }
 
+    /// The scheduler's reference, lambda folded in (NaN when missing, which the
+    /// trigger design refuses).
     pub fn scheduler_reference(&self) -> Reference {
         match self.reference {
             ReferenceKind::Exp => Reference::Exp {
@@ -243,10 +274,12 @@ impl PolicySpec {
         }
     }
 
+    /// The linear design (P2, lambda_o, M_a) of the scenario's gains and tick.
     pub fn design(&self, scenario: &Scenario) -> Result<LinearDesign, PolicyError> {
         Ok(LinearDesign::new(scenario.control.gains, scenario.control.dt_s)?)
     }
 
+    /// The trigger policy itself, as every driver runs it.
     pub fn build(&self, scenario: &Scenario) -> Result<Box<dyn TriggerPolicy>, PolicyError> {
         let design = self.design(scenario)?;
         Ok(match self.kind {

@@ -40,14 +40,19 @@ pub struct ProbeSpec {
 /// `machine`, `bench latency --json` `machine`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MachineFloor {
+    /// Median wake-up lateness, ns.
     pub p50_ns: u64,
+    /// 99th percentile, ns.
     pub p99_ns: u64,
+    /// 99.9th percentile, ns.
     pub p999_ns: u64,
+    /// Worst, ns.
     pub max_ns: u64,
     /// Wake-ups recorded.
     pub count: u64,
     /// Wake-ups more than one period late (the plant would miss a deadline).
     pub late_periods: u64,
+    /// The probe's period, ns (the plant's tick).
     pub period_ns: u64,
     /// CPU the probe ran on, if pinning was granted.
     pub cpu: Option<usize>,
@@ -56,16 +61,24 @@ pub struct MachineFloor {
 }
 
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
+/// A probe that could not run.
 pub enum ProbeError {
     #[error("machine probe: period must be between 1 us and 1 s, got {0} ns")]
+    /// The period is outside 1 us..=1 s.
     Period(u64),
     #[error("machine probe: duration must be between one period and {max:?}, got {got:?}", max = MAX_PROBE)]
-    Duration { got: Duration },
+    /// The duration is shorter than one period or longer than [`MAX_PROBE`].
+    Duration {
+        /// The duration asked for.
+        got: Duration,
+    },
     #[error("machine probe: thread failed: {0}")]
+    /// The probe thread could not be started or placed.
     Thread(String),
 }
 
 impl ProbeSpec {
+    /// Check the period and the duration; the message says which is wrong.
     pub fn validate(&self) -> Result<(), ProbeError> {
         if !(1_000..=1_000_000_000).contains(&self.period_ns) {
             return Err(ProbeError::Period(self.period_ns));

@@ -11,29 +11,46 @@ use std::path::Path;
 /// One row per control tick.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TrajectoryRow {
+    /// Simulated time at the start of the tick, s.
     pub t: f64,
+    /// State x: q0..q3, Omega, p, v.
     pub state: [f64; 13],
+    /// The force applied during the tick.
     pub force: [f64; 6],
+    /// Reference position p_d, m.
     pub ref_p: [f64; 3],
+    /// Reference attitude q_d.
     pub ref_q: [f64; 4],
+    /// Position error norm, m.
     pub pos_err: f64,
+    /// Attitude error angle, rad.
     pub att_err: f64,
+    /// A sample was taken at this tick.
     pub sampled: bool,
 }
 
+/// The header line of trajectory.csv, in [`TrajectoryRow`]'s order.
 pub const TRAJECTORY_HEADER: &str = "t,q0,q1,q2,q3,wx,wy,wz,px,py,pz,vx,vy,vz,f1,f2,f3,f4,f5,f6,pd_x,pd_y,pd_z,qd0,qd1,qd2,qd3,pos_err_m,att_err_rad,sampled";
 
 /// One row per controller activation.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SampleRow {
+    /// Activation index, from 0.
     pub k: u64,
+    /// The sampled tick.
     pub tick: u64,
+    /// Simulated time of the sample, s.
     pub t: f64,
+    /// The hold m_k chosen, ticks.
     pub m: u32,
+    /// Lyapunov value V(xi_k) at the sample.
     pub v: f64,
+    /// Predicted slack of V_a below V_b over the hold, as a fraction of V
+    /// (`selftrig_scheduler::Decision::margin`); NaN when no test is made.
     pub margin: f64,
 }
 
+/// The header line of samples.csv, in [`SampleRow`]'s order.
 pub const SAMPLES_HEADER: &str = "k,tick,t,m,V,margin";
 
 /// A vector whose capacity is reserved up front; `push` past it is refused
@@ -45,6 +62,7 @@ pub struct Log<T> {
 }
 
 impl<T> Log<T> {
+    /// An empty log with room for `n` rows (the one allocation).
     pub fn with_capacity(n: usize) -> Self {
         Self {
             rows: Vec::with_capacity(n),
@@ -52,6 +70,7 @@ impl<T> Log<T> {
         }
     }
 
+    /// Append `row`, or count it as dropped when the log is full (never reallocates).
     pub fn push(&mut self, row: T) {
         if self.rows.len() < self.rows.capacity() {
             self.rows.push(row);
@@ -60,10 +79,12 @@ impl<T> Log<T> {
         }
     }
 
+    /// The rows kept.
     pub fn rows(&self) -> &[T] {
         &self.rows
     }
 
+    /// The rows kept, to fix up in place (e.g. after a restart).
     pub fn rows_mut(&mut self) -> &mut [T] {
         &mut self.rows
     }
@@ -97,6 +118,7 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> io::Result<()> {
     std::fs::rename(tmp, path)
 }
 
+/// trajectory.csv as text: the header, then one line per row.
 pub fn trajectory_csv(rows: &[TrajectoryRow]) -> String {
     let mut out = String::with_capacity(rows.len() * 400 + 256);
     out.push_str(TRAJECTORY_HEADER);
@@ -116,6 +138,7 @@ pub fn trajectory_csv(rows: &[TrajectoryRow]) -> String {
     out
 }
 
+/// samples.csv as text: the header, then one line per row.
 pub fn samples_csv(rows: &[SampleRow]) -> String {
     let mut out = String::with_capacity(rows.len() * 80 + 64);
     out.push_str(SAMPLES_HEADER);

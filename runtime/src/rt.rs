@@ -28,11 +28,17 @@ pub struct RtRequest {
 /// What the system granted.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RtApplied {
+    /// What was asked for.
     pub requested: RtRequest,
+    /// CPU the thread was pinned to, if granted.
     pub cpu: Option<usize>,
+    /// SCHED_FIFO priority granted, if any (None: SCHED_OTHER).
     pub fifo_priority: Option<u8>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` succeeded.
     pub mlockall: bool,
+    /// `/dev/cpu_dma_latency` is held at 0.
     pub dma_latency_hold: bool,
+    /// Every request refused, one line each.
     pub warnings: Vec<String>,
 }
 

@@ -5,18 +5,24 @@ use crate::record::{samples_csv, trajectory_csv, write_atomic, SampleRow, Trajec
 use std::io;
 use std::path::Path;
 
+/// One row per tick ([`crate::record::TRAJECTORY_HEADER`]).
 pub const TRAJECTORY_FILE: &str = "trajectory.csv";
+/// One row per controller activation ([`crate::record::SAMPLES_HEADER`]).
 pub const SAMPLES_FILE: &str = "samples.csv";
+/// The run's summary; written last, so its presence marks a complete run.
 pub const SUMMARY_FILE: &str = "summary.json";
 
+/// Write `dir/trajectory.csv` atomically.
 pub fn write_trajectory(dir: &Path, rows: &[TrajectoryRow]) -> io::Result<()> {
     write_atomic(&dir.join(TRAJECTORY_FILE), trajectory_csv(rows).as_bytes())
 }
 
+/// Write `dir/samples.csv` atomically.
 pub fn write_samples(dir: &Path, rows: &[SampleRow]) -> io::Result<()> {
     write_atomic(&dir.join(SAMPLES_FILE), samples_csv(rows).as_bytes())
 }
 
+/// Write `value` as pretty JSON (with a final newline) to `path`, atomically.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> io::Result<()> {
     let mut text = serde_json::to_string_pretty(value).map_err(io::Error::other)?;
     text.push('\n');
