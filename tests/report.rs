@@ -9,30 +9,11 @@ use hdrhistogram::Histogram;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Output};
 
-const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
+mod common;
+use common::{ok, read_json, selftrig};
+
 const PLOTS: [&str; 5] = ["tracking", "attitude", "triggers", "intervals", "latency"];
-
-fn selftrig(args: &[&str]) -> Output {
-    Command::new(EXE).args(args).output().expect("run selftrig")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "selftrig failed ({}):\nstdout: {}\nstderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
-        .expect("json")
-}
 
 fn base64(s: &str) -> Vec<u8> {
     let val = |c: u8| match c {

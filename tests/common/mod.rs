@@ -14,11 +14,13 @@ pub fn wall_clock_turn() -> std::sync::MutexGuard<'static, ()> {
     TURN.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Run the binary with `args`, capturing its output.
 pub fn selftrig(args: &[&str]) -> Output {
     Command::new(EXE).args(args).output().expect("run selftrig")
 }
 
-pub fn ok(out: &Output) {
+/// Assert the command succeeded (showing both streams if not); its stdout.
+pub fn ok(out: &Output) -> String {
     assert!(
         out.status.success(),
         "selftrig failed ({}):\nstdout: {}\nstderr: {}",
@@ -26,6 +28,7 @@ pub fn ok(out: &Output) {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+    String::from_utf8_lossy(&out.stdout).to_string()
 }
 
 pub fn read_json(path: &Path) -> Value {
