@@ -33,10 +33,7 @@
 //! assert!(err.to_string().contains("M_max"));
 //! ```
 
-use crate::scenario::{
-    PolicyKind, ReferenceKind, RuleKind, Scenario, DEFAULT_DRIFT_MEMORY_S, DEFAULT_TOL_ATT_RAD, DEFAULT_TOL_POS_M,
-    DEFAULT_V_FLOOR,
-};
+use crate::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
 use selftrig_scheduler::{
     AbsoluteFloor, Adaptive, DriftRate, LinearDesign, Periodic, Reference, SelfTriggered, TriggerPolicy, TriggerTable,
 };
@@ -61,33 +58,17 @@ pub struct PolicySpec {
     /// Interval of the periodic policy, ticks.
     pub interval_ticks: usize,
     /// Drift-rate position tolerance, m.
-    #[serde(default = "tol_pos")]
+    #[serde(default = "crate::scenario::default_tol_pos_m")]
     pub tol_pos_m: f64,
     /// Drift-rate attitude tolerance, rad.
-    #[serde(default = "tol_att")]
+    #[serde(default = "crate::scenario::default_tol_att_rad")]
     pub tol_att_rad: f64,
     /// Decay time of the drift-rate peak estimate, s (0: no memory).
-    #[serde(default = "drift_memory")]
+    #[serde(default = "crate::scenario::default_drift_memory_s")]
     pub drift_memory_s: f64,
     /// Absolute-floor policy: V below which the paper's test is skipped.
-    #[serde(default = "v_floor")]
+    #[serde(default = "crate::scenario::default_v_floor")]
     pub v_floor: f64,
-}
-
-fn tol_pos() -> f64 {
-    DEFAULT_TOL_POS_M
-}
-
-fn tol_att() -> f64 {
-    DEFAULT_TOL_ATT_RAD
-}
-
-fn drift_memory() -> f64 {
-    DEFAULT_DRIFT_MEMORY_S
-}
-
-fn v_floor() -> f64 {
-    DEFAULT_V_FLOOR
 }
 
 /// Optional overrides, as the CLI collects them.
@@ -310,6 +291,7 @@ impl PolicySpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scenario::{DEFAULT_DRIFT_MEMORY_S, DEFAULT_TOL_POS_M, DEFAULT_V_FLOOR};
 
     fn helix() -> Scenario {
         Scenario::load("paper-helix").unwrap()

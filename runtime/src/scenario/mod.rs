@@ -45,6 +45,7 @@ mod schema;
 mod validate;
 
 pub use schema::*;
+pub(crate) use schema::{default_drift_memory_s, default_tol_att_rad, default_tol_pos_m, default_v_floor};
 pub use validate::{
     MAX_COMMAND_LATENCY_US, MAX_DURATION_S, MAX_GRAPH_TIME_S, MAX_RECORDED_TICKS, MAX_RESTARTS, MAX_RESTART_BACKOFF_S,
     MAX_SUBSTEPS, MAX_TICKS,

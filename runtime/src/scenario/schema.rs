@@ -167,23 +167,24 @@ pub const DEFAULT_DRIFT_MEMORY_S: f64 = 0.0;
 pub const DEFAULT_V_FLOOR: f64 = 5e-6;
 
 // serde's per-field `default = "..."` takes a function path, not a constant:
-// these name the constants above, which are the values.
+// these name the constants above, which are the values. `PolicySpec` (the
+// node config's copy of the trigger settings) uses them too.
 fn default_min_abs_q0() -> f64 {
     DEFAULT_MIN_ABS_Q0
 }
 fn default_periodic_interval_ticks() -> usize {
     DEFAULT_PERIODIC_INTERVAL_TICKS
 }
-fn default_tol_pos_m() -> f64 {
+pub(crate) fn default_tol_pos_m() -> f64 {
     DEFAULT_TOL_POS_M
 }
-fn default_tol_att_rad() -> f64 {
+pub(crate) fn default_tol_att_rad() -> f64 {
     DEFAULT_TOL_ATT_RAD
 }
-fn default_drift_memory_s() -> f64 {
+pub(crate) fn default_drift_memory_s() -> f64 {
     DEFAULT_DRIFT_MEMORY_S
 }
-fn default_v_floor() -> f64 {
+pub(crate) fn default_v_floor() -> f64 {
     DEFAULT_V_FLOOR
 }
 
