@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 /// Counters of one received stream, as reported under `integrity` in summary.json.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StreamIntegrity {
+    /// Messages that passed every check and were acted on.
     pub accepted: u64,
     /// Messages missing between two received ones (sequence jumps).
     pub gaps: u64,

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! The runtime: node logic, its drivers (in-process and, across processes,
 //! iceoryx2), scenarios, run records and summaries. The only crate that knows
 //! about transports, clocks and files; the math lives in `plant`,
@@ -13,8 +14,6 @@
 //! assert_eq!(run.trajectory.len(), 50);
 //! assert!(run.summary.bounded);
 //! ```
-
-#![warn(missing_docs)]
 
 pub mod clock;
 pub mod control;
@@ -39,16 +38,16 @@ pub mod summary;
 /// A node could not be built or could not go on.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
-    /// The trigger policy could not be built.
+    /// The policy of the scenario and the overrides could not be built.
     #[error(transparent)]
     Policy(#[from] policy::PolicyError),
-    /// The INDI configuration is invalid.
+    /// The controller refused its configuration.
     #[error("controller configuration: {0}")]
     ControllerConfig(#[from] selftrig_controller::IndiConfigError),
-    /// The controller refused a sample (in-process runs abort on it).
+    /// The controller refused a sample and the run cannot go on.
     #[error("controller refused the sample at t = {t:.3} s: {source}")]
     Control {
-        /// Sample time, s.
+        /// Simulated time of the sample, s.
         t: f64,
         /// Why.
         source: nodes::Rejection,

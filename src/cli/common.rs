@@ -1,6 +1,9 @@
 //! Options shared by several subcommands, and the CLI's error type.
 
-use clap::{Args, ValueEnum};
+use clap::Args;
+// The enum-valued options (--policy, --reference, --rule, --actuation) parse
+// straight into the scenario's enums: they derive `clap::ValueEnum` under
+// the runtime's `clap` feature, so there is no CLI copy of them.
 use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{
     ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO, MAX_DURATION_S,
@@ -36,58 +39,6 @@ impl CliError {
     }
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum PolicyArg {
-    /// The paper's Lyapunov self-trigger.
-    SelfTriggered,
-    /// Sample every --interval ticks.
-    Periodic,
-    /// Hold while the unmodelled acceleration's drift keeps the error within
-    /// --tol-pos / --tol-att (beyond the paper).
-    DriftRate,
-    /// The paper's test, skipped (hold M_max) while V < --v-floor.
-    AbsoluteFloor,
-    /// Drift estimate with uncertainty: holds while the predicted error stays
-    /// within the budget --tol-pos / --tol-att, at most --m-max (recommended).
-    Adaptive,
-}
-
-impl From<PolicyArg> for PolicyKind {
-    fn from(p: PolicyArg) -> Self {
-        match p {
-            PolicyArg::SelfTriggered => PolicyKind::SelfTriggered,
-            PolicyArg::Periodic => PolicyKind::Periodic,
-            PolicyArg::DriftRate => PolicyKind::DriftRate,
-            PolicyArg::AbsoluteFloor => PolicyKind::AbsoluteFloor,
-            PolicyArg::Adaptive => PolicyKind::Adaptive,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ReferenceArg {
-    /// V_b(i) = V(xi_k) exp(-lambda i dT); needs --lambda.
-    Exp,
-    /// V_b along the continuous closed loop (eq. 25).
-    Cl,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum RuleArg {
-    /// Largest i with sigma_j <= 0 for every j <= i.
-    First,
-    /// Eq. 27 as printed: max{i : sigma_i <= 0}.
-    Literal,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ActuationArg {
-    /// Hold one force for the whole open-loop interval (the paper).
-    Hold,
-    /// One force per tick, feedforward along the reference (default).
-    Horizon,
-}
-
 /// `--scenario`: an embedded name or a TOML file.
 #[derive(Debug, Clone, Args)]
 pub struct ScenarioArg {
@@ -101,7 +52,7 @@ pub struct ScenarioArg {
 pub struct DesignOpts {
     /// Design reference V_b [default: the scenario's, cl].
     #[arg(long, value_enum)]
-    pub reference: Option<ReferenceArg>,
+    pub reference: Option<ReferenceKind>,
     /// Decay rate of V for --reference exp, 1/s (lambda_o = 0.8826 for the paper's K).
     #[arg(long)]
     pub lambda: Option<f64>,
@@ -115,12 +66,12 @@ pub struct DesignOpts {
 pub struct PolicyOpts {
     /// Trigger policy [default: the scenario's, self-triggered].
     #[arg(long, value_enum)]
-    pub policy: Option<PolicyArg>,
+    pub policy: Option<PolicyKind>,
     #[command(flatten)]
     pub design: DesignOpts,
     /// How m_k is read off the sigma sequence [default: first].
     #[arg(long, value_enum)]
-    pub rule: Option<RuleArg>,
+    pub rule: Option<RuleKind>,
     /// Interval of --policy periodic, in ticks [default: 1, i.e. 2 ms].
     #[arg(long, value_name = "TICKS")]
     pub interval: Option<usize>,
@@ -138,35 +89,14 @@ pub struct PolicyOpts {
     pub v_floor: Option<f64>,
 }
 
-impl From<ReferenceArg> for ReferenceKind {
-    fn from(r: ReferenceArg) -> Self {
-        match r {
-            ReferenceArg::Exp => ReferenceKind::Exp,
-            ReferenceArg::Cl => ReferenceKind::Cl,
-        }
-    }
-}
-
-impl From<ActuationArg> for ActuationKind {
-    fn from(a: ActuationArg) -> Self {
-        match a {
-            ActuationArg::Hold => ActuationKind::Hold,
-            ActuationArg::Horizon => ActuationKind::Horizon,
-        }
-    }
-}
-
 impl PolicyOpts {
     pub fn overrides(&self) -> PolicyOverrides {
         PolicyOverrides {
-            kind: self.policy.map(Into::into),
-            reference: self.design.reference.map(Into::into),
+            kind: self.policy,
+            reference: self.design.reference,
             lambda: self.design.lambda,
             m_max: self.design.m_max,
-            rule: self.rule.map(|r| match r {
-                RuleArg::First => RuleKind::First,
-                RuleArg::Literal => RuleKind::Literal,
-            }),
+            rule: self.rule,
             interval_ticks: self.interval,
             tol_pos_m: self.tol_pos,
             tol_att_rad: self.tol_att,
@@ -177,6 +107,41 @@ impl PolicyOpts {
 
     pub fn resolve(&self, scenario: &Scenario) -> Result<PolicySpec, CliError> {
         Ok(PolicySpec::resolve(scenario, &self.overrides())?)
+    }
+}
+
+/// The closed loop that `sim` and `run` execute: the scenario, the trigger
+/// policy, and the run's overrides of the scenario. (`soak` flattens
+/// [`ScenarioArg`] and [`PolicyOpts`] alone: its `--duration` has its own
+/// default and no recorded-ticks limit, and it has no `--actuation`.)
+#[derive(Debug, Clone, Args)]
+pub struct LoopOpts {
+    #[command(flatten)]
+    pub scenario: ScenarioArg,
+    #[command(flatten)]
+    pub policy: PolicyOpts,
+    /// Actuation mode [default: the scenario's, horizon].
+    #[arg(long, value_enum)]
+    pub actuation: Option<ActuationKind>,
+    /// Run length in seconds [default: the scenario's, 20].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub latency: LatencyModelArg,
+}
+
+impl LoopOpts {
+    /// Load the scenario, apply `--actuation`, `--duration` and
+    /// `--command-latency-us` (`lockstep`: a sim-clock run, the only kind
+    /// that models latency), resolve the policy, and warn when its design
+    /// is degenerate.
+    pub fn load(&self, lockstep: bool) -> Result<(Scenario, PolicySpec), CliError> {
+        let mut scenario = Scenario::load(&self.scenario.scenario)?;
+        apply_run_overrides(&mut scenario, self.actuation, self.duration)?;
+        self.latency.apply(&mut scenario, lockstep)?;
+        let policy = self.policy.resolve(&scenario)?;
+        super::design::warn_if_degenerate(&scenario, &policy)?;
+        Ok((scenario, policy))
     }
 }
 
@@ -226,11 +191,11 @@ pub fn check_seconds(name: &str, v: f64, max: f64) -> Result<f64, CliError> {
 /// for a command that records every tick (`sim`, `run`, `sweep`).
 pub fn apply_run_overrides(
     scenario: &mut Scenario,
-    actuation: Option<ActuationArg>,
+    actuation: Option<ActuationKind>,
     duration: Option<f64>,
 ) -> Result<(), CliError> {
     if let Some(a) = actuation {
-        scenario.control.actuation = a.into();
+        scenario.control.actuation = a;
     }
     if let Some(d) = duration {
         let d = check_seconds("--duration", d, MAX_DURATION_S)?;

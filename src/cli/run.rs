@@ -1,8 +1,7 @@
 //! `selftrig run`: the process graph (plant, sampler, controller as three OS
 //! processes over iceoryx2), in lockstep sim time or in real time.
 
-use super::common::{apply_run_overrides, ActuationArg, CliError, LatencyModelArg, PolicyOpts, ScenarioArg};
-use super::design::warn_if_degenerate;
+use super::common::{CliError, LoopOpts};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
@@ -16,6 +15,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+// `ClockArg` and `WaitArg` are the CLI copies of `ipc::Clock` and
+// `ipc::WaitMode`. Those two could take the scenario enums' treatment
+// (`#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]`, help texts via
+// `value(help)`) in runtime/src/ipc/mod.rs, which another change owns; until
+// then the conversions below are the only places the copies meet.
+
+/// `--clock`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ClockArg {
     /// Lockstep virtual time: deterministic, faster than real time.
@@ -24,6 +30,7 @@ pub enum ClockArg {
     Wall,
 }
 
+/// `--wait`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum WaitArg {
     /// Sleep until an iceoryx2 event wakes the node (no CPU between samples).
@@ -119,17 +126,7 @@ Examples:
   selftrig run --wait busy --dma-latency-hold    lowest latency (root)")]
 pub struct RunArgs {
     #[command(flatten)]
-    pub scenario: ScenarioArg,
-    #[command(flatten)]
-    pub policy: PolicyOpts,
-    /// Actuation mode [default: the scenario's, horizon].
-    #[arg(long, value_enum)]
-    pub actuation: Option<ActuationArg>,
-    /// Run length in seconds [default: the scenario's, 20].
-    #[arg(long)]
-    pub duration: Option<f64>,
-    #[command(flatten)]
-    pub latency: LatencyModelArg,
+    pub closed_loop: LoopOpts,
     /// Clock of the graph.
     #[arg(long, value_enum, default_value = "wall")]
     pub clock: ClockArg,
@@ -317,12 +314,8 @@ pub fn run_one(
 }
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
-    let mut scenario = Scenario::load(&a.scenario.scenario)?;
-    apply_run_overrides(&mut scenario, a.actuation, a.duration)?;
     let clock: Clock = a.clock.into();
-    a.latency.apply(&mut scenario, clock == Clock::Sim)?;
-    let policy = a.policy.resolve(&scenario)?;
-    warn_if_degenerate(&scenario, &policy)?;
+    let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
@@ -330,7 +323,8 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
     let probe_for = a.probe.duration()?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);
-    let any_wall = clock == Clock::Wall || (a.policy.policy.is_none() && a.equal_rate_clock == ClockArg::Wall);
+    let any_wall =
+        clock == Clock::Wall || (a.closed_loop.policy.policy.is_none() && a.equal_rate_clock == ClockArg::Wall);
     // Once per invocation, before any graph starts: the floor every wall run here is judged against.
     let machine = if any_wall && !a.probe.no_probe {
         let wall_rt = rt_requests_for(&a.rt, &scenario.graph, Clock::Wall, wait)?;
@@ -347,7 +341,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         machine,
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();
-    if a.policy.policy.is_some() {
+    if a.closed_loop.policy.policy.is_some() {
         let s = run_one(&scenario, policy, &opts, root.clone())?;
         results.push((policy.label(), s));
     } else {

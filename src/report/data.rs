@@ -273,14 +273,8 @@ fn finite_difference<const N: usize>(t: &[f64], x: &[[f64; N]]) -> Vec<[f64; N]>
         .collect()
 }
 
-/// One row of samples.csv.
-#[derive(Debug, Clone, Copy)]
-pub struct SampleRow {
-    pub tick: u64,
-    pub t: f64,
-    pub m: u32,
-    pub v: f64,
-}
+/// One row of samples.csv: the runtime's own row type, read back.
+pub use selftrig_runtime::record::SampleRow;
 
 /// Split a CSV file into its header's column index and its data rows.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>), ReportError> {
@@ -353,19 +347,23 @@ pub fn read_trajectory(dir: &Path) -> Result<Trajectory, ReportError> {
 pub fn read_samples(dir: &Path) -> Result<Vec<SampleRow>, ReportError> {
     let path = dir.join(SAMPLES_FILE);
     let (h, rows) = read_csv(&path)?;
-    let (tick, t, m, v) = (
+    let (k, tick, t, m, v, margin) = (
+        column(&path, &h, "k")?,
         column(&path, &h, "tick")?,
         column(&path, &h, "t")?,
         column(&path, &h, "m")?,
         column(&path, &h, "V")?,
+        column(&path, &h, "margin")?,
     );
     Ok(rows
         .iter()
         .map(|r| SampleRow {
+            k: r[k] as u64,
             tick: r[tick] as u64,
             t: r[t],
             m: r[m] as u32,
             v: r[v],
+            margin: r[margin],
         })
         .collect())
 }
