@@ -13,18 +13,10 @@
 //! | `gusty-paper-helix` | paper-helix (its perturbation at 6 s kept) | yes, from the onset | drag only |
 //! | `mismatch-helix` | gusty-slow-helix | none | body, wider inertia, offset torque |
 //!
-//! Ranges (all uniform):
-//! - gusts: the first starts 0.1-1.5 s after the onset, each next one
-//!   1.0-3.5 s after the previous ended, while it ends before the run does;
-//!   length 0.25-0.9 s; peak strength 0.4-1.6 x (0.5 m/s^2 linear, 0.5
-//!   rad/s^2 angular), one factor per gust, each direction uniform on the
-//!   sphere (linear and angular drawn apart);
-//! - body mismatch: true mass within +-8 % of the nominal 6 kg, each
-//!   inertia axis within +-8 % (+-15 % for `mismatch-helix`), linear drag
-//!   0-0.3 N s/m and rotational drag 0-0.1 N m s per axis, and for
-//!   `mismatch-helix` an offset torque of +-0.05 N m per axis;
-//! - the trajectory, gains, tick and the nominal model are the base's; the
-//!   trigger is `adaptive` with its defaults (frozen on training seeds).
+//! The ranges (all uniform) are the constants of [`RANGES`]; `docs/scenarios.md`
+//! lists them as [`ranges_markdown`] renders them (a test keeps the two equal).
+//! The trajectory, gains, tick and the nominal model are the base's; the
+//! trigger is `adaptive` with its defaults (frozen on training seeds).
 //!
 //! The same family and seed give the same TOML on every machine: the
 //! generator is a fixed SplitMix64 stream, not a library RNG whose output
@@ -41,9 +33,140 @@ pub const TRAIN_SEEDS: Range<u64> = 0..100;
 /// Seeds for reporting results (1000 and up); the first 20 by default.
 pub const TEST_SEEDS: Range<u64> = 1000..1020;
 
-/// Peak gust accelerations at strength 1: m/s^2 (linear), rad/s^2 (angular).
-const GUST_LINEAR: f64 = 0.5;
-const GUST_ANGULAR: f64 = 0.5;
+/// The ranges the generator draws from (each `(lo, hi)` uniform).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ranges {
+    /// Start of the first gust after the perturbation's onset, s.
+    pub first_gust_after_onset_s: (f64, f64),
+    /// Quiet time between the end of one gust and the start of the next, s.
+    pub gust_gap_s: (f64, f64),
+    /// Length of a gust (a half-sine: zero at both ends), s.
+    pub gust_length_s: (f64, f64),
+    /// Peak strength of a gust, as a factor of [`Ranges::gust_linear`] and
+    /// [`Ranges::gust_angular`] (one factor per gust).
+    pub gust_strength: (f64, f64),
+    /// Peak linear gust acceleration at strength 1, m/s^2 (direction uniform on the sphere).
+    pub gust_linear: f64,
+    /// Peak angular gust acceleration at strength 1, rad/s^2 (direction drawn apart from the linear one).
+    pub gust_angular: f64,
+    /// True mass: nominal times `1 + u`, `u` in `+-mass_spread`.
+    pub mass_spread: f64,
+    /// True inertia, per axis: nominal times `1 + u`, `u` in `+-inertia_spread`.
+    pub inertia_spread: f64,
+    /// The same for `mismatch-helix`.
+    pub mismatch_inertia_spread: f64,
+    /// Linear drag per axis, N s/m: `0..drag_force_max`.
+    pub drag_force_max: f64,
+    /// Rotational drag per axis, N m s: `0..drag_torque_max`.
+    pub drag_torque_max: f64,
+    /// Offset torque per axis of `mismatch-helix`, N m: `+-offset_torque_max`.
+    pub offset_torque_max: f64,
+}
+
+/// The ranges of every family (see the module doc for which family uses which).
+pub const RANGES: Ranges = Ranges {
+    first_gust_after_onset_s: (0.1, 1.5),
+    gust_gap_s: (1.0, 3.5),
+    gust_length_s: (0.25, 0.9),
+    gust_strength: (0.4, 1.6),
+    gust_linear: 0.5,
+    gust_angular: 0.5,
+    mass_spread: 0.08,
+    inertia_spread: 0.08,
+    mismatch_inertia_spread: 0.15,
+    drag_force_max: 0.3,
+    drag_torque_max: 0.1,
+    offset_torque_max: 0.05,
+};
+
+/// The table of [`RANGES`] as `docs/scenarios.md` shows it.
+pub fn ranges_markdown() -> String {
+    let r = RANGES;
+    let pm = |x: f64| format!("+-{} %", x * 100.0);
+    let span = |(lo, hi): (f64, f64)| format!("{lo} - {hi}");
+    let (k_lo, k_hi) = r.gust_strength;
+    // A half-sine's steepest onset, pi A / L, over the drawn A and L.
+    let jerk = |a: f64, l: f64| std::f64::consts::PI * a / l;
+    let rows = [
+        (
+            "first gust after the onset",
+            span(r.first_gust_after_onset_s),
+            "s",
+            "gust families",
+        ),
+        (
+            "gap between gusts (end to next start)",
+            span(r.gust_gap_s),
+            "s",
+            "gust families",
+        ),
+        ("gust length (half-sine)", span(r.gust_length_s), "s", "gust families"),
+        ("gust strength factor", span(r.gust_strength), "", "gust families"),
+        (
+            "peak linear gust",
+            format!("{} - {}", k_lo * r.gust_linear, k_hi * r.gust_linear),
+            "m/s^2, direction uniform on the sphere",
+            "gust families",
+        ),
+        (
+            "peak angular gust",
+            format!("{} - {}", k_lo * r.gust_angular, k_hi * r.gust_angular),
+            "rad/s^2, direction uniform, apart from the linear one",
+            "gust families",
+        ),
+        (
+            "steepest linear onset pi A / L",
+            format!(
+                "{:.2} - {:.2}",
+                jerk(k_lo * r.gust_linear, r.gust_length_s.1),
+                jerk(k_hi * r.gust_linear, r.gust_length_s.0)
+            ),
+            "m/s^3 (follows from the rows above)",
+            "gust families",
+        ),
+        (
+            "true mass / nominal (6 kg)",
+            pm(r.mass_spread),
+            "",
+            "all but gusty-paper-helix",
+        ),
+        (
+            "true inertia / nominal, per axis",
+            pm(r.inertia_spread),
+            "",
+            "gusty-hover, gusty-slow-helix",
+        ),
+        (
+            "true inertia / nominal, per axis",
+            pm(r.mismatch_inertia_spread),
+            "",
+            "mismatch-helix",
+        ),
+        (
+            "linear drag, per axis",
+            format!("0 - {}", r.drag_force_max),
+            "N s/m",
+            "all",
+        ),
+        (
+            "rotational drag, per axis",
+            format!("0 - {}", r.drag_torque_max),
+            "N m s",
+            "all",
+        ),
+        (
+            "offset torque, per axis",
+            format!("+-{}", r.offset_torque_max),
+            "N m",
+            "mismatch-helix",
+        ),
+    ];
+    let mut s = String::from("| quantity | range | unit | families |\n|---|---|---|---|\n");
+    for (what, range, unit, fams) in rows {
+        s.push_str(&format!("| {what} | {range} | {unit} | {fams} |\n"));
+    }
+    s
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Family {
@@ -159,39 +282,45 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
     let p = &mut s.plant;
     let mut notes = Vec::new();
     if family != Family::GustyPaperHelix {
-        let spread = if family == Family::MismatchHelix { 0.15 } else { 0.08 };
-        p.mass = round4(nominal.mass * (1.0 + rng.uniform(-0.08, 0.08)));
+        let spread = if family == Family::MismatchHelix {
+            RANGES.mismatch_inertia_spread
+        } else {
+            RANGES.inertia_spread
+        };
+        p.mass = round4(nominal.mass * (1.0 + rng.uniform(-RANGES.mass_spread, RANGES.mass_spread)));
         p.inertia_diag = nominal
             .inertia_diag
             .map(|i| round4(i * (1.0 + rng.uniform(-spread, spread))));
         notes.push(format!("mass {} kg, inertia {:?}", p.mass, p.inertia_diag));
     }
-    p.drag_force_diag = [(); 3].map(|_| rng.uniform(0.0, 0.3));
-    p.drag_torque_diag = [(); 3].map(|_| rng.uniform(0.0, 0.1));
+    p.drag_force_diag = [(); 3].map(|_| rng.uniform(0.0, RANGES.drag_force_max));
+    p.drag_torque_diag = [(); 3].map(|_| rng.uniform(0.0, RANGES.drag_torque_max));
     notes.push(format!(
         "drag {:?} N s/m, {:?} N m s",
         p.drag_force_diag, p.drag_torque_diag
     ));
     if family == Family::MismatchHelix {
-        p.offset_torque = [(); 3].map(|_| rng.uniform(-0.05, 0.05));
+        let o = RANGES.offset_torque_max;
+        p.offset_torque = [(); 3].map(|_| rng.uniform(-o, o));
         notes.push(format!("offset torque {:?} N m", p.offset_torque));
     }
     s.gusts.clear();
     if family.has_gusts() {
-        let mut t = s.perturbation.onset_s + rng.uniform(0.1, 1.5);
+        let uniform = |rng: &mut SplitMix, (lo, hi): (f64, f64)| rng.uniform(lo, hi);
+        let mut t = s.perturbation.onset_s + uniform(&mut rng, RANGES.first_gust_after_onset_s);
         loop {
-            let len = rng.uniform(0.25, 0.9);
+            let len = uniform(&mut rng, RANGES.gust_length_s);
             if t + len >= s.duration_s {
                 break;
             }
-            let k = rng.uniform(0.4, 1.6);
+            let k = uniform(&mut rng, RANGES.gust_strength);
             s.gusts.push(GustSection {
                 start_s: round4(t),
                 duration_s: len,
-                linear: rng.direction(k * GUST_LINEAR),
-                angular: rng.direction(k * GUST_ANGULAR),
+                linear: rng.direction(k * RANGES.gust_linear),
+                angular: rng.direction(k * RANGES.gust_angular),
             });
-            t += len + rng.uniform(1.0, 3.5);
+            t += len + uniform(&mut rng, RANGES.gust_gap_s);
         }
         notes.push(format!("{} gusts", s.gusts.len()));
     }
@@ -261,6 +390,25 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// docs/scenarios.md shows the ranges the generator draws from, as
+    /// [`ranges_markdown`] renders [`RANGES`]: change one, change both.
+    #[test]
+    fn the_scenario_docs_list_the_generators_ranges() {
+        let doc = include_str!("../../docs/scenarios.md");
+        let (begin, end) = (
+            "<!-- ranges:begin (generated from runtime/src/family.rs) -->\n",
+            "<!-- ranges:end -->",
+        );
+        let start = doc.find(begin).expect("docs/scenarios.md has the ranges markers") + begin.len();
+        let stop = start + doc[start..].find(end).expect("ranges end marker");
+        let expected = ranges_markdown();
+        assert_eq!(
+            doc[start..stop],
+            expected,
+            "docs/scenarios.md is stale; the table should read:\n{expected}"
+        );
     }
 
     #[test]
