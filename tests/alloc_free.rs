@@ -170,6 +170,11 @@ fn trigger_decision_allocates_nothing() {
     for interval in [1, 5, 64] {
         policies.push(Box::new(Periodic::new(&design, interval).unwrap()));
     }
+    for (m_max, tol) in [(50, 0.0005), (64, 0.004)] {
+        policies.push(Box::new(
+            selftrig_scheduler::Adaptive::new(&design, m_max, tol, 1.5 * tol).unwrap(),
+        ));
+    }
     let inputs: Vec<DecisionInput> = (0..500)
         .map(|n| DecisionInput {
             t: n as f64 * 0.002,

@@ -10,6 +10,7 @@ use selftrig_runtime::family::{generate, generate_toml, Family, TEST_SEEDS, TRAI
 use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use std::collections::HashMap;
 
 #[test]
 fn seeds_split_into_training_and_test() {
@@ -83,51 +84,76 @@ fn every_generated_scenario_runs_under_every_policy() {
     }
 }
 
+/// A short `selftrig eval` of adaptive on test seeds 1000 and 1001, 10 s
+/// runs, one tolerance: the temporary output directory and eval.csv's rows,
+/// each a map from column name to value.
+fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec!["eval"];
+    for f in families {
+        args.extend(["--family", f]);
+    }
+    let out = dir.path().to_str().unwrap().to_string();
+    args.extend([
+        "--seeds",
+        "1000..1002",
+        "--policy",
+        "adaptive",
+        "--tol-grid",
+        tol_mm,
+        "--duration",
+        "10",
+        "--quiet",
+        "--out",
+        &out,
+    ]);
+    let run = selftrig(&args);
+    ok(&run);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("median rms"), "{stdout}");
+    let csv = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| header.iter().cloned().zip(l.split(',').map(String::from)).collect())
+        .collect();
+    (dir, rows)
+}
+
 /// A short held-out evaluation: two gust families, two test seeds, one
 /// tolerance. Adaptive must need fewer samples than the cheapest periodic
 /// interval that matches its position RMS (ratio > 1), and the CSV and
 /// plots must be written.
 #[test]
 fn adaptive_beats_periodic_on_test_seeds_in_a_short_eval() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().to_str().unwrap();
-    let run = selftrig(&[
-        "eval",
-        "--family",
-        "gusty-hover",
-        "--family",
-        "gusty-slow-helix",
-        "--seeds",
-        "1000..1002",
-        "--policy",
-        "adaptive",
-        "--tol-grid",
-        "1",
-        "--duration",
-        "10",
-        "--quiet",
-        "--out",
-        out,
-    ]);
-    ok(&run);
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(stdout.contains("median rms"), "{stdout}");
+    let (dir, rows) = short_eval(&["gusty-hover", "gusty-slow-helix"], "1");
     for f in ["eval.csv", "periodic.csv", "eval-ratios.png", "eval-ratios.svg"] {
         assert!(dir.path().join(f).is_file(), "{f} missing");
     }
-    let csv = std::fs::read_to_string(dir.path().join("eval.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    assert_eq!(rows.len(), 4, "{csv}");
+    assert_eq!(rows.len(), 4, "{rows:?}");
     for r in &rows {
-        let ratio: f64 = r[col("ratio_rms")].parse().unwrap();
-        assert_eq!(r[col("policy")], "adaptive");
-        assert!(ratio > 1.0, "{}: ratio {ratio} at equal position RMS", r.join(","));
+        let ratio: f64 = r["ratio_rms"].parse().unwrap();
+        assert_eq!(r["policy"], "adaptive");
+        assert!(ratio > 1.0, "{r:?}: ratio {ratio} at equal position RMS");
     }
     let periodic = std::fs::read_to_string(dir.path().join("periodic.csv")).unwrap();
     assert_eq!(periodic.lines().count(), 1 + 4 * 50);
+}
+
+/// On the paper's helix, where the drift never stops, adaptive at a loose
+/// budget must still not need more samples than periodic for its error
+/// (the first version sampled 1-3 ticks in turn and lost the onset step:
+/// ratio 0.5 on training seeds, 0.33 here).
+#[test]
+fn adaptive_is_not_beaten_by_periodic_on_the_paper_helix_at_a_loose_budget() {
+    let (_dir, rows) = short_eval(&["gusty-paper-helix"], "4");
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        for c in ["ratio_rms", "ratio_all"] {
+            let ratio: f64 = r[c].parse().unwrap();
+            assert!(ratio >= 1.0, "{r:?}: {c} {ratio}");
+        }
+    }
 }
 
 #[test]

@@ -15,13 +15,18 @@
 //! - a change that *starts* during the hold (a gust's onset) goes unseen
 //!   until the next sample and grows the error open-loop as `J_0 tau^3 / 6`,
 //!   `J_0` the steepest onset to expect: the watchdog
-//!   `tau_watch = (6 tol / J_0)^(1/3)`, so the longest hold follows the
-//!   budget instead of a fixed M_max (still capped by `m_max`).
+//!   `tau_watch = (6 tol / J_0)^(1/3)`, at most [`MAX_WATCH_S`] (a step has
+//!   no jerk limit) and `m_max`.
 //!
 //! `J_hat` is not the last estimate alone: `J_hat = J + TREND (J - J_prev)^+`
 //! (a drift that is growing will be larger over the next hold: a gust's
 //! rising edge) held as a peak that decays with [`MEMORY_S`], so a quiet
 //! sample at a half-sine's crest does not open a long hold inside a gust.
+//! A drift that has bound every hold for [`SUSTAIN_S`] is not a gust but
+//! continuous (the paper helix's oscillating mass): its peak decays with
+//! [`LONG_MEMORY_S`] instead, so the hold settles to the shortest the drift
+//! recently needed, a steady interval, rather than alternating 1-3 ticks,
+//! which tracks worse than periodic sampling at the same mean rate.
 //!
 //! The estimate is unreliable when the residual is not finite or when the
 //! error at the sample is already beyond the budget (a disturbance larger
@@ -29,16 +34,44 @@
 //! back to periodic sampling every [`FALLBACK_TICKS`] until the error is back
 //! inside the budget. The first sample, which has no estimate, is such a case.
 //!
-//! Every constant below except the user's tolerances and `m_max` was chosen
-//! on training seeds of the scenario families and frozen (seeds 0-4 of each
-//! of the four families, `selftrig eval --seeds 0..5 --policy adaptive`:
-//! ONSET_JERK 50, 200 and 600 m/s^3, TREND 0 and 1, MEMORY_S 0.02 and 0.05
-//! s, and a watchdog following a decaying peak of the drift instead, which
-//! lost on every family; 600 / 1 / 0.05 had the best median ratio on the
-//! gust families). The default budget 0.5 mm / 0.75 mrad is the grid
-//! tolerance with the best median there (4.1 and 4.0 on gusty-hover and
-//! gusty-slow-helix, against 2.2-2.3 at 1 mm). Results are reported on test
-//! seeds (1000 and up) only.
+//! # How the constants were chosen
+//!
+//! Every constant below except the user's budget and `m_max` was chosen on
+//! training seeds of the four scenario families (`docs/scenarios.md`) and
+//! frozen. First round, seeds 0-4: ONSET_JERK 50, 200, 600 m/s^3, TREND 0
+//! and 1, MEMORY_S 0.02 and 0.05 s; 600 / 1 / 0.05 had the best median
+//! ratio on the gust families. Second round, seeds 0-19 (`selftrig eval
+//! --seeds 0..20`), median / minimum of the ratio at equal position RMS:
+//!
+//! | variant | gusty-hover 0.5 mm | gusty-paper-helix 4 mm | mismatch-helix, all |
+//! |---|---|---|---|
+//! | first round (no cap, no long memory) | 4.09 / 2.17 | 0.52 / 0.50 | 0.42 / 0.22 |
+//! | watchdog cap 20 ms | 4.09 / 2.17 | 0.78 / 0.76 | 0.33 / 0.22 |
+//! | cap 12 ms | 3.63 / 3.12 | 0.78 / 0.76 | 0.21 / 0.17 |
+//! | cap 20 ms, MEMORY_S 0.3 s always | 2.88 / 2.42 | 1.37 / 1.33 | 0.33 / 0.22 |
+//! | cap 20 ms, long memory 0.3 s after 1 s | 4.09 / 2.17 | 1.42 / 0.73 | 0.33 / 0.22 |
+//! | **cap 20 ms, long memory 1 s after 1 s** | 4.09 / 2.17 | 1.27 / 1.21 | 0.33 / 0.22 |
+//! | the same, SUSTAIN_S 0.5 s | 4.08 / 2.17 | 1.42 / 0.73 | 0.33 / 0.22 |
+//! | the same, cap 16 / 18 / 22 / 24 ms | 4.09 / 2.17 | 1.27 / 0.64 / 1.27 / 0.64 (medians) | 0.28 - 0.39 / 0.22 |
+//! | no cap and a 128 ms watchdog (m_max 64; seeds 0-4) | 0.11 / 0.09 | 0.11 / 0.09 | 1.28 / 1.28 |
+//!
+//! The chosen row (bold) was then checked on seeds 20-59 (`--seeds 20..60`):
+//! median 3.99 on gusty-hover and gusty-slow-helix at 0.5 mm, at least
+//! 1.00 on gusty-paper-helix at every tolerance, but 0.99 on one
+//! gusty-slow-helix seed at 4 mm (also with caps 16 and 18 ms). The
+//! paper-helix figure at 4 mm hangs on where its onset step (at 6 s in
+//! every seed) falls between two watchdog samples, hence the jumps
+//! between neighbouring caps. The default
+//! budget 0.5 mm / 0.75 mrad is the grid tolerance with the best median
+//! ratio on the gust families. Results are reported on test seeds (1000
+//! and up) only.
+//!
+//! What no constant reconciles: on `mismatch-helix` the periodic curve is
+//! flat (its window error is the start transient's tail), so a policy
+//! beats periodic there only by holding more than 50 ticks on average.
+//! A watchdog that long leaves a gust's onset unseen for up to 128 ms,
+//! which costs the gust families a factor of ten (last row). Before the
+//! first gust the two cases look the same to any policy.
 //!
 //! ```
 //! use selftrig_scheduler::{Adaptive, DecisionInput, LinearDesign, TriggerPolicy};
@@ -49,7 +82,7 @@
 //! assert_eq!(p.decide(&input).m, 1); // no estimate yet
 //! input.t = 0.002;
 //! let quiet = p.decide(&input).m; // no drift: the watchdog's hold
-//! assert_eq!(quiet, 10); // (6 * 1 mm / 600 m/s^3)^(1/3) = 21.5 ms
+//! assert_eq!(quiet, 10); // (6 * 1 mm / 600 m/s^3)^(1/3) = 21.5 ms, capped at 20 ms
 //! input.t += f64::from(quiet) * 0.002;
 //! input.unmodelled_accel[3] = 0.05; // a gust's onset
 //! assert!(p.decide(&input).m < quiet);
@@ -66,6 +99,12 @@ use crate::MAX_HORIZON;
 pub const TREND: f64 = 1.0;
 /// Decay time of the held drift peak, s (frozen on training seeds).
 pub const MEMORY_S: f64 = 0.05;
+/// The decay time once the drift has bound every hold for [`SUSTAIN_S`], s
+/// (frozen on training seeds).
+pub const LONG_MEMORY_S: f64 = 1.0;
+/// How long the drift must bind every hold to count as continuous, s
+/// (frozen on training seeds).
+pub const SUSTAIN_S: f64 = 1.0;
 /// The onset jerk the watchdog guards against, m/s^3 (position; the
 /// attitude's, in quaternion vector part /s^3, is half): the watchdog is
 /// `tau_w = (6 tol / ONSET_JERK)^(1/3)`. Far above any gust's own onset (a
@@ -74,6 +113,11 @@ pub const MEMORY_S: f64 = 0.05;
 /// leaves (about a tenth of the budget), not against the whole budget
 /// (frozen on training seeds).
 pub const ONSET_JERK: f64 = 600.0;
+/// The longest watchdog hold, s, whatever the budget: a step (the paper
+/// helix's mass and inertia change at its onset) has no jerk limit, and
+/// every tick it goes unseen adds velocity error the loop then has to take
+/// out (frozen on training seeds).
+pub const MAX_WATCH_S: f64 = 0.02;
 /// The hold while the estimate is unreliable, ticks (frozen on training seeds).
 pub const FALLBACK_TICKS: u32 = 1;
 /// An error at the sample beyond this many budgets marks the estimate
@@ -108,6 +152,8 @@ pub struct Adaptive {
     j_att: f64,
     peak_pos: f64,
     peak_att: f64,
+    /// Since when the drift has bound every hold (NaN: the last hold was the watchdog's).
+    busy_since: f64,
 }
 
 #[inline]
@@ -138,7 +184,8 @@ impl Adaptive {
         let dt = design.dt();
         let watch_s = (6.0 * tol_pos / ONSET_JERK)
             .cbrt()
-            .min((6.0 * tol_att / ONSET_JERK).cbrt());
+            .min((6.0 * tol_att / ONSET_JERK).cbrt())
+            .min(MAX_WATCH_S);
         let watch = if watch_s / dt >= m_max as f64 {
             m_max as u32
         } else {
@@ -159,6 +206,7 @@ impl Adaptive {
             j_att: 0.0,
             peak_pos: 0.0,
             peak_att: 0.0,
+            busy_since: f64::NAN,
         })
     }
 
@@ -198,7 +246,15 @@ impl TriggerPolicy for Adaptive {
         let e_att = 2.0 * norm3(xi[0], xi[2], xi[4]);
         let jp = norm3(r[3], r[4], r[5]) / elapsed;
         let jq = norm3(r[0], r[1], r[2]) / elapsed;
-        let keep = (-elapsed / MEMORY_S).exp();
+        // A drift that has bound every hold for SUSTAIN_S is continuous, not
+        // a gust: hold its peak longer, so the hold settles to a steady
+        // interval (periodic sampling is what such drift calls for).
+        let memory = if input.t - self.busy_since > SUSTAIN_S {
+            LONG_MEMORY_S
+        } else {
+            MEMORY_S
+        };
+        let keep = (-elapsed / memory).exp();
         let pred_p = jp + TREND * (jp - self.j_pos).max(0.0);
         let pred_q = jq + TREND * (jq - self.j_att).max(0.0);
         self.j_pos = jp;
@@ -217,6 +273,11 @@ impl TriggerPolicy for Adaptive {
         } else {
             1
         };
+        if m >= self.watch {
+            self.busy_since = f64::NAN;
+        } else if self.busy_since.is_nan() {
+            self.busy_since = input.t;
+        }
         let hold = f64::from(m) * self.dt;
         let used = (self.peak_pos * hold / self.budget_pos).max(self.peak_att * hold / self.budget_att);
         Decision {
@@ -236,6 +297,7 @@ impl TriggerPolicy for Adaptive {
         self.j_att = 0.0;
         self.peak_pos = 0.0;
         self.peak_att = 0.0;
+        self.busy_since = f64::NAN;
     }
 }
 
@@ -258,13 +320,14 @@ mod tests {
         let d = LinearDesign::default();
         let tight = Adaptive::new(&d, 64, 0.0005, 0.00075).unwrap();
         let loose = Adaptive::new(&d, 64, 0.004, 0.006).unwrap();
-        // (6 * 0.5 mm / 600)^(1/3) = 17.1 ms = 8 ticks; 8x the budget, 2x the watchdog.
+        // (6 * 0.5 mm / 600)^(1/3) = 17.1 ms = 8 ticks; 8x the budget would
+        // be 2x the watchdog (34 ms), but MAX_WATCH_S caps it at 20 ms.
         assert_eq!(tight.watchdog_ticks(), 8);
-        assert_eq!(loose.watchdog_ticks(), 17);
+        assert_eq!(loose.watchdog_ticks(), 10);
         assert_eq!(
             Adaptive::new(&d, 64, 1.0, 1.0).unwrap().watchdog_ticks(),
-            64,
-            "capped by m_max"
+            10,
+            "capped by MAX_WATCH_S"
         );
         let mut p = Adaptive::new(&d, 5, 0.0005, 0.00075).unwrap();
         assert_eq!(p.watchdog_ticks(), 5);
@@ -292,6 +355,43 @@ mod tests {
             m = p.decide(&input(t, 0.0)).m;
         }
         assert_eq!(m, p.watchdog_ticks());
+    }
+
+    /// A drift that binds every hold for longer than SUSTAIN_S is held
+    /// with the long memory: after one strong sample the hold stays short
+    /// for about LONG_MEMORY_S instead of MEMORY_S. A gust-length burst
+    /// keeps the short memory.
+    #[test]
+    fn a_sustained_drift_is_held_longer_than_a_burst() {
+        let d = LinearDesign::default();
+        // Steady drift J = 1 m/s^3 (hold 3 ticks at 1 mm) for `busy` s, then
+        // one sample at J = 3, then quiet: ticks until the hold is back to
+        // the watchdog.
+        let recovery = |busy: f64| {
+            let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+            p.decide(&input(0.0, 0.0));
+            let mut t = 0.002;
+            let mut m = p.decide(&input(t, 0.0)).m;
+            while t < busy {
+                t += f64::from(m) * 0.002;
+                m = p.decide(&input(t, 1.0 * f64::from(m) * 0.002)).m;
+                assert!(m < p.watchdog_ticks());
+            }
+            t += f64::from(m) * 0.002;
+            m = p.decide(&input(t, 3.0 * f64::from(m) * 0.002)).m;
+            let start = t;
+            while m < p.watchdog_ticks() {
+                t += f64::from(m) * 0.002;
+                m = p.decide(&input(t, 0.0)).m;
+            }
+            t - start
+        };
+        let burst = recovery(0.5 * SUSTAIN_S);
+        let sustained = recovery(2.0 * SUSTAIN_S);
+        // The peak 3 (x2 with the trend) decays to the watchdog's 1.26 m/s^3:
+        // about 1.6 memory times.
+        assert!(burst < 3.0 * MEMORY_S, "{burst}");
+        assert!(sustained > 0.5 * LONG_MEMORY_S, "{sustained}");
     }
 
     #[test]
