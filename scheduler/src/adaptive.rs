@@ -50,21 +50,25 @@
 //! | cap 12 ms | 3.63 / 3.12 | 0.78 / 0.76 | 0.21 / 0.17 |
 //! | cap 20 ms, MEMORY_S 0.3 s always | 2.88 / 2.42 | 1.37 / 1.33 | 0.33 / 0.22 |
 //! | cap 20 ms, long memory 0.3 s after 1 s | 4.09 / 2.17 | 1.42 / 0.73 | 0.33 / 0.22 |
-//! | **cap 20 ms, long memory 1 s after 1 s** | 4.09 / 2.17 | 1.27 / 1.21 | 0.33 / 0.22 |
+//! | cap 20 ms, long memory 1 s after 1 s | 4.09 / 2.17 | 1.27 / 1.21 | 0.33 / 0.22 |
 //! | the same, SUSTAIN_S 0.5 s | 4.08 / 2.17 | 1.42 / 0.73 | 0.33 / 0.22 |
 //! | the same, cap 16 / 18 / 22 / 24 ms | 4.09 / 2.17 | 1.27 / 0.64 / 1.27 / 0.64 (medians) | 0.28 - 0.39 / 0.22 |
+//! | the same, TREND 0 | 4.17 / 3.49 | 1.45 / 1.35 (but 0.50 at 1 mm) | 0.33 / 0.22 |
+//! | **the same, ONSET_JERK 300 m/s^3** (20 ms watchdog from 0.5 mm up) | 4.33 / 2.25 | 1.27 / 1.21 | 0.33 / 0.26 |
 //! | no cap and a 128 ms watchdog (m_max 64; seeds 0-4) | 0.11 / 0.09 | 0.11 / 0.09 | 1.28 / 1.28 |
 //!
-//! The chosen row (bold) was then checked on seeds 20-59 (`--seeds 20..60`):
-//! median 3.99 on gusty-hover and gusty-slow-helix at 0.5 mm, at least
-//! 1.00 on gusty-paper-helix at every tolerance, but 0.99 on one
-//! gusty-slow-helix seed at 4 mm (also with caps 16 and 18 ms). The
-//! paper-helix figure at 4 mm hangs on where its onset step (at 6 s in
-//! every seed) falls between two watchdog samples, hence the jumps
-//! between neighbouring caps. The default
-//! budget 0.5 mm / 0.75 mrad is the grid tolerance with the best median
-//! ratio on the gust families. Results are reported on test seeds (1000
-//! and up) only.
+//! The bold row and "cap 20 ms, long memory 1 s after 1 s" (the same with
+//! ONSET_JERK 600) were then checked on seeds 20-59 (`--seeds 20..60`):
+//! median 4.22 and 4.22 on gusty-hover and gusty-slow-helix at 0.5 mm with
+//! ONSET_JERK 300, 3.99 and 3.99 with 600 (minimum 2.17 and 1.58 against
+//! 2.35 and 1.80); both at least 1.00 on gusty-paper-helix at every
+//! tolerance, and both 0.99 on one gusty-slow-helix seed at 4 mm (also with
+//! caps 16 and 18 ms). The constants are the bold row's. The paper-helix
+//! figure at 4 mm depends on where its onset step (at 6 s in every seed)
+//! falls between two watchdog samples, hence the jumps between neighbouring
+//! caps. The default budget 0.5 mm / 0.75 mrad is the grid tolerance with
+//! the best median ratio on the gust families. Results are reported on test
+//! seeds (1000 and up) only.
 //!
 //! What no constant reconciles: on `mismatch-helix` the periodic curve is
 //! flat (its window error is the start transient's tail), so a policy
@@ -82,7 +86,7 @@
 //! assert_eq!(p.decide(&input).m, 1); // no estimate yet
 //! input.t = 0.002;
 //! let quiet = p.decide(&input).m; // no drift: the watchdog's hold
-//! assert_eq!(quiet, 10); // (6 * 1 mm / 600 m/s^3)^(1/3) = 21.5 ms, capped at 20 ms
+//! assert_eq!(quiet, 10); // (6 * 1 mm / 300 m/s^3)^(1/3) = 27 ms, capped at 20 ms
 //! input.t += f64::from(quiet) * 0.002;
 //! input.unmodelled_accel[3] = 0.05; // a gust's onset
 //! assert!(p.decide(&input).m < quiet);
@@ -112,7 +116,7 @@ pub const SUSTAIN_S: f64 = 1.0;
 /// unseen growth must stay small against what the drift rule actually
 /// leaves (about a tenth of the budget), not against the whole budget
 /// (frozen on training seeds).
-pub const ONSET_JERK: f64 = 600.0;
+pub const ONSET_JERK: f64 = 300.0;
 /// The longest watchdog hold, s, whatever the budget: a step (the paper
 /// helix's mass and inertia change at its onset) has no jerk limit, and
 /// every tick it goes unseen adds velocity error the loop then has to take
@@ -320,10 +324,11 @@ mod tests {
         let d = LinearDesign::default();
         let tight = Adaptive::new(&d, 64, 0.0005, 0.00075).unwrap();
         let loose = Adaptive::new(&d, 64, 0.004, 0.006).unwrap();
-        // (6 * 0.5 mm / 600)^(1/3) = 17.1 ms = 8 ticks; 8x the budget would
-        // be 2x the watchdog (34 ms), but MAX_WATCH_S caps it at 20 ms.
-        assert_eq!(tight.watchdog_ticks(), 8);
+        // (6 * 0.5 mm / 300)^(1/3) = 21.5 ms and 8x the budget 2x that,
+        // both capped at MAX_WATCH_S = 20 ms; a budget 8x tighter halves it.
+        assert_eq!(tight.watchdog_ticks(), 10);
         assert_eq!(loose.watchdog_ticks(), 10);
+        assert_eq!(Adaptive::new(&d, 64, 0.0000625, 0.0001).unwrap().watchdog_ticks(), 5);
         assert_eq!(
             Adaptive::new(&d, 64, 1.0, 1.0).unwrap().watchdog_ticks(),
             10,
