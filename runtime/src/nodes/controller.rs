@@ -1,0 +1,167 @@
+//! [`ControllerNode`]: INDI plus the self-trigger, answering each Sample.
+
+use super::{ActivationOutcome, Rejection};
+use crate::integrity::{SeqVerdict, StreamIntegrity};
+use crate::messages::{Command, Sample, Schedule, LAYOUT_VERSION, MAX_HORIZON};
+use crate::policy::PolicySpec;
+use crate::record::{Log, SampleRow};
+use crate::scenario::Scenario;
+use crate::summary::{Sampling, SamplingAccumulator};
+use selftrig_controller::IndiController;
+use selftrig_plant::Forces;
+use selftrig_scheduler::{DecisionInput, TriggerPolicy};
+
+/// The controller: INDI plus the self-trigger; wakes on a Sample, answers with
+/// a Command and a Schedule.
+pub struct ControllerNode {
+    indi: IndiController,
+    policy: Box<dyn TriggerPolicy>,
+    horizon: [Forces; MAX_HORIZON],
+    epoch: u32,
+    seq: u64,
+    max_age_ns: u64,
+    integrity: StreamIntegrity,
+    control_refusals: u64,
+    sampling: SamplingAccumulator,
+    log: Log<SampleRow>,
+}
+
+impl ControllerNode {
+    pub fn new(scenario: &Scenario, policy: &PolicySpec, capacity: usize) -> Result<Self, crate::NodeError> {
+        Self::with_epoch(scenario, policy, capacity, 0)
+    }
+
+    /// A controller of generation `epoch` (bumped at each restart).
+    pub fn with_epoch(
+        scenario: &Scenario,
+        policy: &PolicySpec,
+        capacity: usize,
+        epoch: u32,
+    ) -> Result<Self, crate::NodeError> {
+        let indi = IndiController::new(scenario.indi_config(), scenario.trajectory())?;
+        Ok(Self {
+            indi,
+            policy: policy.build(scenario)?,
+            horizon: [Forces::zeros(); MAX_HORIZON],
+            epoch,
+            seq: 0,
+            max_age_ns: (scenario.graph.max_sample_age_s * 1e9) as u64,
+            integrity: StreamIntegrity::default(),
+            control_refusals: 0,
+            sampling: SamplingAccumulator::new(scenario),
+            log: Log::with_capacity(capacity),
+        })
+    }
+
+    /// Compute the command and schedule answering `s`, written in place
+    /// (into loaned shared memory in the iceoryx2 driver). `now_ns` is the
+    /// wall time of arrival, 0 in sim clock (no age check). `clock` times the
+    /// policy's decision (pass `None` for none).
+    pub fn on_sample(
+        &mut self,
+        s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
+        cmd: &mut Command,
+        sched: &mut Schedule,
+    ) -> Result<ActivationOutcome, Rejection> {
+        if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
+            return Err(Rejection::Duplicate);
+        }
+        let verdict = self.activate(s, now_ns, clock, cmd, sched);
+        match &verdict {
+            Err(Rejection::NonFinite) => self.integrity.non_finite += 1,
+            Err(Rejection::Stale { .. }) => self.integrity.stale += 1,
+            Err(Rejection::Control(_)) => self.control_refusals += 1,
+            _ => {}
+        }
+        self.integrity.consume(s.epoch, s.seq, verdict.is_ok());
+        verdict
+    }
+
+    fn activate(
+        &mut self,
+        s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
+        cmd: &mut Command,
+        sched: &mut Schedule,
+    ) -> Result<ActivationOutcome, Rejection> {
+        if !s.is_finite() {
+            return Err(Rejection::NonFinite);
+        }
+        if now_ns != 0 && s.read_ns != 0 && now_ns.saturating_sub(s.read_ns) > self.max_age_ns {
+            return Err(Rejection::Stale {
+                age_ms: (now_ns - s.read_ns) as f64 * 1e-6,
+            });
+        }
+        let reading = s.reading();
+        let xi = self.indi.tracking_error(&reading);
+        let input = DecisionInput {
+            t: s.t,
+            xi,
+            unmodelled_accel: self.indi.unmodelled_accel(&reading),
+        };
+        let t_decide = clock.map(|c| c()).unwrap_or(0);
+        let d = self.policy.decide(&input);
+        let decision_ns = clock.map(|c| c().saturating_sub(t_decide)).unwrap_or(0);
+        let m = d.m.clamp(1, MAX_HORIZON as u32);
+        self.indi.activate(&reading, &xi, m as usize, &mut self.horizon)?;
+        self.seq += 1;
+        cmd.layout = LAYOUT_VERSION;
+        cmd.epoch = self.epoch;
+        cmd.seq = self.seq;
+        cmd.sample_seq = s.seq;
+        cmd.first_tick = s.tick;
+        cmd.ticks = m;
+        cmd.sample_read_ns = s.read_ns;
+        for (dst, src) in cmd.forces.iter_mut().zip(&self.horizon[..m as usize]) {
+            *dst = (*src).into();
+        }
+        *sched = Schedule {
+            layout: LAYOUT_VERSION,
+            epoch: self.epoch,
+            seq: self.seq,
+            sample_seq: s.seq,
+            next_tick: s.tick + m as u64,
+            sample_read_ns: s.read_ns,
+            sent_ns: 0,
+        };
+        self.sampling.add(s.t, m);
+        self.log.push(SampleRow {
+            k: self.seq - 1,
+            tick: s.tick,
+            t: s.t,
+            m,
+            v: d.v,
+            margin: d.margin,
+        });
+        Ok(ActivationOutcome { m, v: d.v, decision_ns })
+    }
+
+    pub fn log(&self) -> &Log<SampleRow> {
+        &self.log
+    }
+
+    pub fn into_log(self) -> Log<SampleRow> {
+        self.log
+    }
+
+    /// Sampling statistics of every activation so far (also when the log keeps no rows).
+    pub fn sampling(&self, scenario: &Scenario) -> Sampling {
+        self.sampling.finish(scenario)
+    }
+
+    pub fn policy_name(&self) -> &'static str {
+        self.policy.name()
+    }
+
+    pub fn sample_integrity(&self) -> &StreamIntegrity {
+        &self.integrity
+    }
+
+    /// Samples the INDI law refused (near-singular attitude and the like).
+    pub fn control_refusals(&self) -> u64 {
+        self.control_refusals
+    }
+}

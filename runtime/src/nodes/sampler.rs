@@ -1,0 +1,84 @@
+//! [`SamplerNode`]: the sensor driver.
+
+use crate::integrity::{SeqVerdict, StreamIntegrity};
+use crate::messages::{Registers, Sample, Schedule, LAYOUT_VERSION};
+
+/// The sensor driver: reads the registers only at the tick it was told.
+#[derive(Debug, Default)]
+pub struct SamplerNode {
+    next_tick: u64,
+    epoch: u32,
+    seq: u64,
+    integrity: StreamIntegrity,
+}
+
+impl SamplerNode {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A sampler of generation `epoch` (bumped at each restart).
+    pub fn with_epoch(epoch: u32) -> Self {
+        Self {
+            epoch,
+            ..Self::default()
+        }
+    }
+
+    /// The tick of the next scheduled read.
+    pub fn next_tick(&self) -> u64 {
+        self.next_tick
+    }
+
+    pub fn due(&self, tick: u64) -> bool {
+        tick >= self.next_tick
+    }
+
+    /// Sequence number of the last sample read.
+    pub fn last_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Take a schedule if it answers the last sample; returns whether it did.
+    pub fn apply_schedule(&mut self, s: &Schedule) -> bool {
+        if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
+            return false;
+        }
+        let answers_last = s.sample_seq == self.seq;
+        if !answers_last {
+            self.integrity.stale += 1;
+        }
+        self.integrity.consume(s.epoch, s.seq, answers_last);
+        if answers_last {
+            self.next_tick = s.next_tick;
+        }
+        answers_last
+    }
+
+    /// No schedule came: read again at `tick` (resynchronises a restarted controller).
+    pub fn reschedule(&mut self, tick: u64) {
+        self.next_tick = tick;
+    }
+
+    pub fn schedule_integrity(&self) -> &StreamIntegrity {
+        &self.integrity
+    }
+
+    /// Turn a register read into a Sample (timestamps in ns, 0 in sim clock).
+    pub fn read(&mut self, regs: &Registers, scheduled_ns: u64, read_ns: u64) -> Sample {
+        self.seq += 1;
+        Sample {
+            layout: LAYOUT_VERSION,
+            epoch: self.epoch,
+            seq: self.seq,
+            tick: regs.tick,
+            t: regs.t,
+            scheduled_ns,
+            read_ns,
+            sent_ns: 0,
+            state: regs.state,
+            y_ddot: regs.y_ddot,
+            applied: regs.applied,
+        }
+    }
+}
