@@ -88,7 +88,7 @@ pub enum CommandRejection {
     /// Its sequence number is not newer than the last accepted one.
     Duplicate,
     #[error("command carries NaN or infinity, or an invalid horizon")]
-    /// NaN or infinity in a force, or a horizon of 0 or more than [`MAX_HORIZON`] ticks.
+    /// NaN or infinity in a force, or a horizon of 0 or more than [`MAX_HORIZON`](crate::messages::MAX_HORIZON) ticks.
     NonFinite,
     /// Its whole horizon had passed when it arrived: acting on it would
     /// replay old forces.
