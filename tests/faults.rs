@@ -90,7 +90,6 @@ fn assert_killed_node_recovers(node: &str) {
         "tracking error not bounded: {}",
         s["all"]
     );
-    assert!(s["all"]["pos_max_m"].as_f64().unwrap() < 0.5);
     assert!(
         s["samples"].as_u64().unwrap() > 500,
         "control resumed after the restart"
@@ -104,14 +103,16 @@ fn assert_killed_node_recovers(node: &str) {
     // That holds where the machine kept its deadlines. A VM frozen by its
     // host for tens of ms (counted: plant deadline misses, stale commands,
     // more failsafe spans than the kill's) leaves the vehicle without
-    // control as often, so the error need not decay; it must stay bounded
-    // (checked above) and the stalls must have been counted. (A stale
+    // control as often, so the error need not stay small or decay; it must
+    // stay bounded (checked above) and the stalls must have been counted. (A stale
     // command alone, with no extra failsafe, leaves the loop in control.)
     let n = |v: &Value| v.as_u64().unwrap();
     let plant_misses = n(&s["deadline_misses"]["plant"]);
     let stale = n(&s["integrity"]["command"]["stale"]);
     let engagements = n(&s["failsafe"]["engagements"]);
     if plant_misses == 0 && engagements == 1 {
+        let pos_max = s["all"]["pos_max_m"].as_f64().unwrap();
+        assert!(pos_max < 0.5, "position error up to {pos_max} m");
         assert!(
             at_end < 0.1 && at_end < 0.5 * after_gap,
             "position error {at_end} m in the last 0.5 s, {after_gap} m after the gap"

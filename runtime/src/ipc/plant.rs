@@ -67,6 +67,10 @@ pub(super) struct CommandReceiver {
 /// The command receiver thread, in error messages.
 const RECEIVER: &str = "plant command receiver";
 
+/// After the last tick, how long the command stream must be quiet before
+/// the receiver stops (a late answer to the last samples still counts).
+const END_DRAIN: Duration = Duration::from_millis(50);
+
 impl CommandReceiver {
     pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>) -> Result<Self, IpcError> {
         let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8));
@@ -122,6 +126,17 @@ impl CommandReceiver {
                         next_report += LATENCY_INTERVAL_NS;
                     }
                 }
+                // The run is over, but commands answering its last samples
+                // may still be on their way: take what arrives until the
+                // stream has been quiet for END_DRAIN, so every published
+                // command is accounted for (taken, stale or a gap), none
+                // silently left in the buffer.
+                while let Some(c) = inbox.next(END_DRAIN)? {
+                    stats.record_arrival(&c, now_ns());
+                    if q.force_push((c, now_ns())).is_some() {
+                        stats.queue_overflows += 1;
+                    }
+                }
                 stats.traffic = inbox.traffic;
                 Ok(stats)
             })
@@ -133,11 +148,15 @@ impl CommandReceiver {
         }
     }
 
-    pub(super) fn finish(self) -> Result<ReceiverStats, IpcError> {
+    /// Stop the thread once the stream is quiet; returns its statistics and
+    /// the commands that arrived after the physics thread's last tick.
+    pub(super) fn finish(self) -> Result<(ReceiverStats, Vec<Arrival>), IpcError> {
         self.done.store(true, Ordering::Relaxed);
-        self.handle
+        let stats = self
+            .handle
             .join()
-            .map_err(|_| IpcError::from(WaitError::ThreadDied(RECEIVER)))?
+            .map_err(|_| IpcError::from(WaitError::ThreadDied(RECEIVER)))??;
+        Ok((stats, std::iter::from_fn(|| self.queue.pop()).collect()))
     }
 }
 
@@ -302,8 +321,15 @@ pub(super) fn run_plant(
                 deadline_misses += 1;
             }
         }
-        stats = receiver.finish()?;
+        let (received, after_end) = receiver.finish()?;
+        stats = received;
         outcome?;
+        // Too late to act on, but counted like any other (the plant refuses
+        // or queues each by its horizon; none reaches the actuators).
+        for (c, arrived) in after_end {
+            check_layout(c.layout)?;
+            receive_and_note(&mut plant, &c, Some(arrived.saturating_sub(t0)), &mut events);
+        }
     }
     let dir = &cfg.out_dir;
     rundir::write_trajectory(dir, plant.log().rows())?;
