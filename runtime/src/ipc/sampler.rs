@@ -70,7 +70,7 @@ pub(super) fn run_sampler(
                 last_regs = Some(r);
             }
             match last_regs {
-                Some(r) if r.tick >= due => break r,
+                Some(r) if sampler.is_ready(&r) => break r,
                 _ => {}
             }
             match registers.next(patience)? {
@@ -86,10 +86,11 @@ pub(super) fn run_sampler(
             if read_ns - scheduled_ns > dt_ns / 2 {
                 late_wakeups += 1;
             }
-            if regs.tick > due {
+            let missed = sampler.ticks_missed(&regs);
+            if missed > 0 {
                 // Woke too late for the scheduled tick: the sample is of a later one.
                 deadline_misses += 1;
-                missed_ticks += regs.tick - due;
+                missed_ticks += missed;
             }
         }
         let mut s = sampler.read(&regs, scheduled_ns, read_ns);
@@ -117,11 +118,11 @@ pub(super) fn run_sampler(
                     // No answer: read again now (wall) or re-send this reading (sim).
                     resyncs += 1;
                     events.note(EventKind::ScheduleTimeout);
-                    let now_tick = match cfg.clock {
-                        Clock::Wall => (now_ns().saturating_sub(t0) / dt_ns).max(due + 1),
-                        Clock::Sim => due,
+                    let current_tick = match cfg.clock {
+                        Clock::Wall => Some(now_ns().saturating_sub(t0) / dt_ns),
+                        Clock::Sim => None,
                     };
-                    sampler.reschedule(now_tick);
+                    sampler.on_schedule_timeout(current_tick);
                     break;
                 }
             }

@@ -57,9 +57,27 @@ impl SamplerNode {
         answers_last
     }
 
-    /// No schedule came: read again at `tick` (resynchronises a restarted controller).
-    pub fn reschedule(&mut self, tick: u64) {
-        self.next_tick = tick;
+    /// Whether `regs` can serve the due read: they hold the due tick or a
+    /// later one (a sensor never serves an older reading).
+    pub fn is_ready(&self, regs: &Registers) -> bool {
+        regs.tick >= self.next_tick
+    }
+
+    /// Scheduled ticks that `regs` skipped: the sampler woke after the due
+    /// tick (a deadline miss when non-zero).
+    pub fn ticks_missed(&self, regs: &Registers) -> u64 {
+        regs.tick.saturating_sub(self.next_tick)
+    }
+
+    /// No schedule answered the last sample in time (a dead or restarted
+    /// controller): decide when to read again, which resynchronises it. In
+    /// lockstep (`current_tick` None) the plant waits on the same tick, so
+    /// read it again; in real time read at the current tick, never again the
+    /// tick just read.
+    pub fn on_schedule_timeout(&mut self, current_tick: Option<u64>) {
+        if let Some(now) = current_tick {
+            self.next_tick = now.max(self.next_tick + 1);
+        }
     }
 
     /// Counters of the schedule stream.
