@@ -21,7 +21,7 @@ fn read_report(dir: &Path, role: Role) -> Result<NodeReport, LaunchError> {
 }
 
 /// What summary.json says was summed over node generations.
-const GENERATIONS_COUNTED: &str = "all: earlier generations up to their last heartbeat (messages, bytes, activations) and their reaped CPU time; latency histograms and events of the last generation of each node";
+const GENERATIONS_COUNTED: &str = "all: earlier generations up to their last heartbeat (messages, bytes, activations) and their reaped CPU time; latency histograms and events of the last generation of each node; `samples`, the sampling statistics and the windows' sample counts of the controller's last generation only (a killed generation reports no per-window counts: after a controller restart `activations` > `samples`)";
 
 /// summary.json of a graph run: the same core as an in-process run, plus
 /// messaging, CPU, latency, integrity, real-time and supervision facts.
