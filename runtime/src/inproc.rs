@@ -51,6 +51,10 @@ impl Lockstep {
     pub fn tick(&mut self) -> Result<StepEvents, NodeError> {
         if self.sampler.due(self.plant.tick()) {
             let sample = self.sampler.read(&self.plant.registers(), 0, 0);
+            // An offline run stops at a refused sample (near-singular B(x)):
+            // the scenario is outside the controller's domain, and the run
+            // says where. The graph instead skips it, as a flying vehicle
+            // must (ipc/controller.rs), and the failsafe covers.
             self.controller
                 .on_sample(&sample, 0, None, &mut self.cmd, &mut self.sched)
                 .map_err(|e| NodeError::Control { t: sample.t, source: e })?;

@@ -108,6 +108,9 @@ pub(super) fn run_controller(
                 continue;
             }
             Err(Rejection::Control(e)) => {
+                // A running vehicle must not stop: skip the sample (no
+                // command; the plant holds, then the failsafe), count it.
+                // An in-process run aborts here instead (inproc.rs).
                 events.note(EventKind::ControlRefused);
                 eprintln!("warning: controller refused the sample at t = {:.3} s: {e}", s.t);
                 continue;
