@@ -105,14 +105,19 @@ impl CommandReceiver {
                 // End-to-end latency of the last interval, for soak logs.
                 let mut interval = LatencyHist::new("e2e_interval");
                 let mut next_report = now_ns() + LATENCY_INTERVAL_NS;
+                // Stamp an arrival and hand it to the physics thread; returns the stamp.
+                let hand_over = |c: Command, stats: &mut ReceiverStats| {
+                    let now = now_ns();
+                    stats.record_arrival(&c, now);
+                    if q.force_push((c, now)).is_some() {
+                        stats.queue_overflows += 1;
+                    }
+                    now
+                };
                 while !d.load(Ordering::Relaxed) && !stopped() {
                     if let Some(c) = inbox.next(Duration::from_millis(50))? {
-                        let now = now_ns();
-                        stats.record_arrival(&c, now);
+                        let now = hand_over(c, &mut stats);
                         interval.record_between(c.sample_read_ns, now);
-                        if q.force_push((c, now)).is_some() {
-                            stats.queue_overflows += 1;
-                        }
                     }
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
@@ -132,10 +137,7 @@ impl CommandReceiver {
                 // command is accounted for (taken, stale or a gap), none
                 // silently left in the buffer.
                 while let Some(c) = inbox.next(END_DRAIN)? {
-                    stats.record_arrival(&c, now_ns());
-                    if q.force_push((c, now_ns())).is_some() {
-                        stats.queue_overflows += 1;
-                    }
+                    hand_over(c, &mut stats);
                 }
                 stats.traffic = inbox.traffic;
                 Ok(stats)

@@ -3,8 +3,9 @@
 //! injected fault with its detection.
 
 use super::Restart;
-use crate::control::{EventKind, NodeEvent};
+use crate::control::EventKind;
 use crate::ipc::Role;
+use crate::summary::ListedEvent;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
 use std::time::Duration;
@@ -166,7 +167,7 @@ pub struct InjectedFault {
 /// Returns how many were not detected.
 pub(super) fn attach_faults(
     within: f64,
-    events: &[NodeEvent],
+    events: &[ListedEvent],
     restart_log: &[Restart],
     faults: &mut [InjectedFault],
 ) -> usize {

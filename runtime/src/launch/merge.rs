@@ -4,7 +4,7 @@
 use super::faults::attach_faults;
 use super::supervisor::Supervisor;
 use super::{LaunchError, LaunchSpec};
-use crate::control::{NodeEvent, Totals};
+use crate::control::Totals;
 use crate::ipc::{Clock, NodeReport, Role, ServiceNames};
 use crate::messages::{Command, Sample, Schedule};
 use crate::summary::{
@@ -125,16 +125,9 @@ pub(super) fn merge_reports(
         })
         .collect();
     events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-    let typed: Vec<NodeEvent> = events
-        .iter()
-        .map(|e| NodeEvent {
-            at_s: e.at_s,
-            kind: e.kind,
-        })
-        .collect();
     let faults_undetected = attach_faults(
         spec.scenario.graph.fault_detect_within_s,
-        &typed,
+        &events,
         &sup.restart_log,
         &mut sup.injected,
     );

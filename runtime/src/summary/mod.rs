@@ -215,9 +215,10 @@ impl RunSummary {
             return Err(SummaryError::Schema { found });
         }
         let invalid = |e: serde_json::Error| SummaryError::Invalid(e.to_string());
-        let core: Summary = serde_json::from_value(v.clone()).map_err(invalid)?;
-        Ok(match core.clock {
-            RunClock::InProcess => RunSummary::InProcess(Box::new(core)),
+        // The clock says which layout the rest follows: read it, then parse once.
+        let clock = obj.get("clock").cloned().unwrap_or_default();
+        Ok(match serde_json::from_value(clock).map_err(invalid)? {
+            RunClock::InProcess => RunSummary::InProcess(Box::new(serde_json::from_value(v).map_err(invalid)?)),
             RunClock::Sim | RunClock::Wall => RunSummary::Graph(Box::new(serde_json::from_value(v).map_err(invalid)?)),
         })
     }
