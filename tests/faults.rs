@@ -106,6 +106,7 @@ fn assert_killed_node_recovers(node: &str) {
     // control as often, so the error need not stay small or decay; it must
     // stay bounded (checked above) and the stalls must have been counted. (A stale
     // command alone, with no extra failsafe, leaves the loop in control.)
+    // An extra span with nothing late counted anywhere fails the test.
     let n = |v: &Value| v.as_u64().unwrap();
     let plant_misses = n(&s["deadline_misses"]["plant"]);
     let stale = n(&s["integrity"]["command"]["stale"]);
@@ -122,10 +123,15 @@ fn assert_killed_node_recovers(node: &str) {
             "the machine missed deadlines (plant {plant_misses}, stale commands {stale}, failsafe engagements {engagements}): \
              error {at_end} m in the last 0.5 s, {after_gap} m after the gap, only bounded"
         );
+        // Late work anywhere in the loop explains a failsafe span: the plant
+        // late, a command too late to use, or the sampler or controller late
+        // for its tick (no sample, so no command, until it catches up).
+        let misses = &s["deadline_misses"];
+        let late_nodes = n(&misses["sampler"]) + n(&misses["controller"]) + n(&s["missed_sample_ticks"]);
         assert!(
-            plant_misses > 0 || stale > 0,
-            "failsafe engaged {engagements} times for one kill with no stall counted: {}",
-            s["failsafe"]
+            plant_misses > 0 || stale > 0 || late_nodes > 0,
+            "failsafe engaged {engagements} times for one kill with no stall counted: {} deadline misses {} missed ticks {} resyncs {} events {}",
+            s["failsafe"], s["deadline_misses"], s["missed_sample_ticks"], s["integrity"]["sampler_resyncs"], s["events"]
         );
     }
     // The killed generation's messages and CPU still count.
