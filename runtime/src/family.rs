@@ -244,10 +244,10 @@ impl FromStr for Family {
 
 /// SplitMix64 (Steele, Lea, Flood 2014): tiny, fixed, good enough to draw
 /// a few dozen parameters.
-struct SplitMix(u64);
+pub(crate) struct SplitMix(pub(crate) u64);
 
 impl SplitMix {
-    fn next_u64(&mut self) -> u64 {
+    pub(crate) fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -256,7 +256,7 @@ impl SplitMix {
     }
 
     /// Uniform in [lo, hi), rounded to 4 decimals so the TOML stays readable.
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+    pub(crate) fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
         let u = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         round4(lo + (hi - lo) * u)
     }

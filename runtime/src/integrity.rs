@@ -23,6 +23,18 @@ pub struct StreamIntegrity {
     last: Option<(u32, u64)>,
 }
 
+impl std::ops::AddAssign for StreamIntegrity {
+    /// Counters of several streams of one kind together (the loops of a graph).
+    fn add_assign(&mut self, o: Self) {
+        self.accepted += o.accepted;
+        self.gaps += o.gaps;
+        self.duplicates += o.duplicates;
+        self.stale += o.stale;
+        self.non_finite += o.non_finite;
+        self.publisher_restarts += o.publisher_restarts;
+    }
+}
+
 /// What to do with a received message, by its (epoch, seq).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SeqVerdict {

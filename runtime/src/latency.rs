@@ -71,6 +71,12 @@ impl LatencyHist {
         }
     }
 
+    /// Add every value of `other` (same bounds): a process-wide histogram
+    /// merged from its loops' ones.
+    pub fn add(&mut self, other: &LatencyHist) {
+        let _ = self.hist.add(&other.hist);
+    }
+
     /// Forget every value (for interval histograms).
     pub fn reset(&mut self) {
         self.hist.reset();

@@ -299,6 +299,7 @@ pub fn run_one(
         faults: o.faults.to_vec(),
         record_trajectory: true,
         machine: if clock == Clock::Wall { o.machine } else { None },
+        loops: Default::default(),
     };
     let bar = if quiet {
         ProgressBar::hidden()

@@ -1,7 +1,8 @@
-//! The controller process: answers each sample with a command and a schedule.
+//! The controller process: answers each loop's samples with a command and a
+//! schedule, all loops served by one thread woken by one `WaitSet`.
 
 use crate::clock::now_ns;
-use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine};
+use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Sample, Schedule};
 use crate::nodes::{ControllerNode, Rejection};
@@ -13,72 +14,50 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use super::multiplex::{attach_loops, waitset};
 use super::{
     await_readers, await_start, check_layout, percentiles, serve_injected_stall, stopped, take_flag, totals,
-    write_report, Clock, EventLog, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames, Svc,
-    WaitMode, DROP_NEXT_COMMAND, EPOCH,
+    write_loop_reports, Clock, EventLog, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames,
+    Subscription, Svc, WaitMode, DROP_NEXT_COMMAND, EPOCH,
 };
 
-pub(super) fn run_controller(
-    cfg: &NodeConfig,
-    scenario: &Scenario,
-    names: &ServiceNames,
-    node: &Node<Svc>,
-    rt: RtApplied,
-) -> Result<(), IpcError> {
-    let mut samples = Inbox::<Sample>::open(node, names, "sample", cfg.wait)?;
-    // The plant's command receiver always blocks on the event (it never
-    // busy-polls), so commands are notified even with `--wait busy`.
-    let mut commands = Outbox::<Command>::open(node, names, "command", WaitMode::Block)?;
-    let mut schedules = Outbox::<Schedule>::open(node, names, "schedule", cfg.wait)?;
-    await_readers(&["plant on command", "sampler on schedule"], || {
-        vec![commands.readers(), schedules.readers()]
-    })?;
-    say(&FromNode::Ready);
-    let t0 = await_start()?;
-    let epoch = EPOCH.load(Ordering::Acquire);
-    let log_rows = if cfg.record_trajectory {
-        scenario.ticks() as usize
-    } else {
-        0
-    };
-    let mut controller = ControllerNode::with_epoch(scenario, &cfg.policy, log_rows, epoch as u32)?;
-    let mut hop = LatencyHist::new("sampler_to_controller");
-    let mut compute = LatencyHist::new("controller_compute");
-    let mut decision = LatencyHist::new("scheduler_decision");
-    let mut sched = Schedule::default();
-    let mut activations = 0u64;
-    let mut events = EventLog::new(t0);
-    let mut heartbeat = Heartbeat::new();
-    let end_tick = scenario.ticks();
-    let wall = cfg.clock == Clock::Wall;
-    let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
-    let mut deadline_misses = 0u64;
-    while !stopped() {
-        if heartbeat.due() {
-            say(&FromNode::Heartbeat(HeartbeatLine {
-                progress: activations,
-                totals: totals([None, Some(&commands.traffic), Some(&schedules.traffic)], activations),
-                plant: None,
-            }));
-        }
-        let Some(s) = samples.next(Duration::from_millis(100))? else {
-            continue;
-        };
+/// One control loop: its ports, its control law and what it measured.
+struct Lane {
+    samples: Subscription<Sample>,
+    commands: Outbox<Command>,
+    schedules: Outbox<Schedule>,
+    controller: ControllerNode,
+    scenario: Scenario,
+    sched: Schedule,
+    hop: LatencyHist,
+    compute: LatencyHist,
+    decision: LatencyHist,
+    activations: u64,
+    deadline_misses: u64,
+    events: EventLog,
+    /// Its last schedule reached the end of the run.
+    finished: bool,
+}
+
+impl Lane {
+    /// Answer one sample: command, then schedule, in place in shared memory.
+    fn on_sample(&mut self, s: Sample, t0: u64, wall: bool) -> Result<(), IpcError> {
         if serve_injected_stall() {
-            events.note(EventKind::InjectedStall);
+            self.events.note(EventKind::InjectedStall);
         }
         let t_in = now_ns();
         check_layout(s.layout)?;
-        hop.record_between(s.sent_ns, t_in);
+        self.hop.record_between(s.sent_ns, t_in);
+        let arrival = if wall { t_in } else { 0 };
         let drop_command = take_flag(&DROP_NEXT_COMMAND);
+        let (controller, sched) = (&mut self.controller, &mut self.sched);
         let outcome = if drop_command {
             // Fault injection: compute as usual but do not publish the command.
             let mut scratch = Command::default();
-            controller.on_sample(&s, if wall { t_in } else { 0 }, Some(now_ns), &mut scratch, &mut sched)
+            controller.on_sample(&s, arrival, Some(now_ns), &mut scratch, sched)
         } else {
-            commands.try_send(|c| {
-                let o = controller.on_sample(&s, if wall { t_in } else { 0 }, Some(now_ns), c, &mut sched)?;
+            self.commands.try_send(|c| {
+                let o = controller.on_sample(&s, arrival, Some(now_ns), c, sched)?;
                 c.sent_ns = now_ns();
                 Ok::<_, Rejection>(o)
             })?
@@ -86,73 +65,181 @@ pub(super) fn run_controller(
         match outcome {
             Ok(o) => {
                 if drop_command {
-                    events.note(EventKind::InjectedCommandDrop);
+                    self.events.note(EventKind::InjectedCommandDrop);
                 }
-                decision.record(o.decision_ns.max(1));
+                self.decision.record(o.decision_ns.max(1));
             }
             Err(Rejection::Duplicate) => {
-                events.note(EventKind::DuplicateSample);
-                continue;
+                self.events.note(EventKind::DuplicateSample);
+                return Ok(());
             }
             Err(Rejection::NonFinite) => {
-                events.note(EventKind::NonFiniteSample);
-                continue;
+                self.events.note(EventKind::NonFiniteSample);
+                return Ok(());
             }
             Err(Rejection::Stale { .. }) => {
                 // Too old to act on: its answer will never be in time.
-                events.note(EventKind::StaleSample);
+                self.events.note(EventKind::StaleSample);
                 if wall {
-                    deadline_misses += 1;
-                    events.note(EventKind::ControllerDeadlineMiss);
+                    self.deadline_misses += 1;
+                    self.events.note(EventKind::ControllerDeadlineMiss);
                 }
-                continue;
+                return Ok(());
             }
             Err(Rejection::Control(e)) => {
                 // A running vehicle must not stop: skip the sample (no
                 // command; the plant holds, then the failsafe), count it.
                 // An in-process run aborts here instead (inproc.rs).
-                events.note(EventKind::ControlRefused);
+                self.events.note(EventKind::ControlRefused);
                 eprintln!("warning: controller refused the sample at t = {:.3} s: {e}", s.t);
-                continue;
+                return Ok(());
             }
         }
-        schedules.send(|m| {
+        let sched = self.sched;
+        self.schedules.send(|m| {
             *m = sched;
             m.sent_ns = now_ns();
         })?;
         let done = now_ns();
-        compute.record_between(t_in, done);
-        activations += 1;
+        self.compute.record_between(t_in, done);
+        self.activations += 1;
         // The controller's deadline: the command must be out before the
         // tick of its sample ends (from then on the plant holds old forces).
+        let dt_ns = (self.scenario.control.dt_s * 1e9).round() as u64;
         if wall && done > t0 + (s.tick + 1) * dt_ns {
-            deadline_misses += 1;
-            events.note(EventKind::ControllerDeadlineMiss);
+            self.deadline_misses += 1;
+            self.events.note(EventKind::ControllerDeadlineMiss);
         }
-        if sched.next_tick >= end_tick {
-            break;
+        if sched.next_tick >= self.scenario.ticks() {
+            self.finished = true;
+        }
+        Ok(())
+    }
+
+    fn report(self, rt: &RtApplied, epoch: u64) -> (NodeReport, Vec<LatencyHist>, Vec<crate::record::SampleRow>) {
+        let report = NodeReport {
+            traffic: BTreeMap::from([
+                ("sample".into(), self.samples.traffic),
+                ("command".into(), self.commands.traffic),
+                ("schedule".into(), self.schedules.traffic),
+            ]),
+            latency_ns: percentiles(&[&self.hop, &self.compute, &self.decision]),
+            activations: self.activations,
+            deadline_misses: self.deadline_misses,
+            sampling: Some(self.controller.sampling(&self.scenario)),
+            epoch,
+            integrity: BTreeMap::from([("sample".to_string(), *self.controller.sample_integrity())]),
+            control_refusals: self.controller.control_refusals(),
+            events: self.events.into_events(),
+            ..NodeReport::new(Role::Controller, rt.clone())
+        };
+        let rows = self.controller.into_log().into_rows();
+        (report, vec![self.hop, self.compute, self.decision], rows)
+    }
+}
+
+pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+    let base = cfg.scenario()?;
+    let n = cfg.loops.count();
+    let mut lanes = Vec::with_capacity(n);
+    let mut wakes = Vec::with_capacity(n);
+    for i in 0..n {
+        let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
+        let (samples, wake) = super::Inbox::<Sample>::open(node, &names, "sample", cfg.wait)?.split();
+        // The plant's command receiver always blocks on the event (it never
+        // busy-polls), so commands are notified even with `--wait busy`.
+        let commands = Outbox::<Command>::open(node, &names, "command", WaitMode::Block)?;
+        let schedules = Outbox::<Schedule>::open(node, &names, "schedule", cfg.wait)?;
+        wakes.push(wake);
+        lanes.push((samples, commands, schedules, cfg.loops.scenario_of(&base, i)));
+    }
+    await_readers(&["plant on command", "sampler on schedule"], || {
+        lanes
+            .iter()
+            .flat_map(|(_, c, s, _)| [c.readers(), s.readers()])
+            .collect()
+    })?;
+    say(&FromNode::Ready);
+    let t0 = await_start()?;
+    let epoch = EPOCH.load(Ordering::Acquire);
+    let mut lanes = lanes
+        .into_iter()
+        .map(|(samples, commands, schedules, scenario)| {
+            let log_rows = if cfg.record_trajectory {
+                scenario.ticks() as usize
+            } else {
+                0
+            };
+            Ok(Lane {
+                controller: ControllerNode::with_epoch(&scenario, &cfg.policy, log_rows, epoch as u32)?,
+                samples,
+                commands,
+                schedules,
+                scenario,
+                sched: Schedule::default(),
+                hop: LatencyHist::new("sampler_to_controller"),
+                compute: LatencyHist::new("controller_compute"),
+                decision: LatencyHist::new("scheduler_decision"),
+                activations: 0,
+                deadline_misses: 0,
+                events: EventLog::new(t0),
+                finished: false,
+            })
+        })
+        .collect::<Result<Vec<_>, IpcError>>()?;
+    let ws = waitset()?;
+    let (_guards, index) = attach_loops(&ws, &wakes, "a sample listener")?;
+    let wall = cfg.clock == Clock::Wall;
+    let mut heartbeat = Heartbeat::new();
+    let mut ready = Vec::with_capacity(n);
+    let mut unfinished = n;
+    while unfinished > 0 && !stopped() {
+        if heartbeat.due() {
+            let mut sum = Totals::default();
+            for l in &lanes {
+                sum += totals(
+                    [None, Some(&l.commands.traffic), Some(&l.schedules.traffic)],
+                    l.activations,
+                );
+            }
+            say(&FromNode::Heartbeat(HeartbeatLine {
+                progress: sum.activations,
+                totals: sum,
+                plant: None,
+            }));
+        }
+        match cfg.wait {
+            WaitMode::Block => {
+                index.wait(&ws, Duration::from_millis(100), None, &mut ready)?;
+                for &i in &ready {
+                    wakes[i].drain()?;
+                }
+            }
+            WaitMode::Busy => {
+                ready.clear();
+                ready.extend(0..n);
+                std::hint::spin_loop();
+            }
+        }
+        for &i in &ready {
+            let lane = &mut lanes[i];
+            while let Some(s) = lane.samples.try_next()? {
+                let was_finished = lane.finished;
+                lane.on_sample(s, t0, wall)?;
+                if lane.finished && !was_finished {
+                    unfinished -= 1;
+                }
+            }
         }
     }
     let dir = &cfg.out_dir;
-    rundir::write_samples(dir, controller.log().rows())?;
-    let hists = [&hop, &compute, &decision];
-    let report = NodeReport {
-        traffic: BTreeMap::from([
-            ("sample".into(), samples.traffic),
-            ("command".into(), commands.traffic),
-            ("schedule".into(), schedules.traffic),
-        ]),
-        latency_ns: percentiles(&hists),
-        activations,
-        deadline_misses,
-        sampling: Some(controller.sampling(scenario)),
-        epoch,
-        integrity: BTreeMap::from([("sample".to_string(), *controller.sample_integrity())]),
-        control_refusals: controller.control_refusals(),
-        events: events.into_events(),
-        ..NodeReport::new(Role::Controller, rt)
-    };
-    write_report(dir, &report, &hists)?;
+    let mut reports = Vec::with_capacity(n);
+    for (i, lane) in lanes.into_iter().enumerate() {
+        let (report, hists, rows) = lane.report(&rt, epoch);
+        rundir::write_samples(&cfg.loops.dir(dir, i), &rows)?;
+        reports.push((report, hists));
+    }
+    write_loop_reports(cfg, reports)?;
     say(&FromNode::Done);
     Ok(())
 }

@@ -16,6 +16,10 @@
 //! | `command.ready`      | event   | controller | plant              |
 //! | `schedule.ready`     | event   | controller | sampler            |
 //!
+//! A graph of several loops (`--loops N`) has one such set per loop, under
+//! `selftrig/<run-id>/loop<i>/`; each node process serves all its loops from
+//! one thread woken by one iceoryx2 `WaitSet` (`multiplex.rs`).
+//!
 //! Every pub-sub service leaves room for two more subscribers (introspection
 //! such as `iox2 service hz`). Registers are the vehicle's sensor hardware and
 //! are not counted as messaging; Sample, Command and Schedule are.
@@ -25,6 +29,7 @@
 //! gets `START <t0_ns>`, prints `DONE` when its results are written. A closed
 //! stdin stops the node, so no node outlives its launcher.
 
+use crate::loops::LoopSpec;
 use crate::policy::PolicySpec;
 use crate::rt::RtRequest;
 use crate::scenario::Scenario;
@@ -37,11 +42,13 @@ use std::path::{Path, PathBuf};
 mod controller;
 mod errors;
 mod lifecycle;
+mod multiplex;
 mod plant;
 mod ports;
 mod report;
 mod resources;
 mod sampler;
+mod timer;
 
 use controller::run_controller;
 pub use errors::{HandshakeError, IpcError, OpenError, ReportError, SendError, WaitError};
@@ -140,6 +147,10 @@ pub struct NodeConfig {
     pub wait: WaitMode,
     /// RT placement per node name.
     pub rt: BTreeMap<String, RtRequest>,
+    /// How many loops the graph hosts and what each flies (one, unless
+    /// `--loops`).
+    #[serde(default)]
+    pub loops: LoopSpec,
     /// Keep every tick in trajectory.csv and every activation in samples.csv
     /// (a long soak keeps only statistics, so memory stays flat).
     #[serde(default = "yes")]
@@ -165,15 +176,13 @@ pub fn node_main(role: Role, config_path: &Path) -> Result<(), IpcError> {
     let text = std::fs::read_to_string(config_path)
         .map_err(|e| IpcError::Config(format!("{}: {e}", config_path.display())))?;
     let cfg: NodeConfig = serde_json::from_str(&text).map_err(|e| IpcError::Config(e.to_string()))?;
-    let scenario = cfg.scenario()?;
     spawn_control_reader();
     let rt_req = cfg.rt.get(role.name()).copied().unwrap_or_default();
     let (rt, _dma_guard) = crate::rt::apply(&rt_req, role.name());
-    let names = ServiceNames::new(&cfg.run_id);
     let node = create_node(&format!("selftrig-{}-{}", role.name(), cfg.run_id))?;
     match role {
-        Role::Plant => run_plant(&cfg, &scenario, &names, &node, rt),
-        Role::Sampler => run_sampler(&cfg, &scenario, &names, &node, rt),
-        Role::Controller => run_controller(&cfg, &scenario, &names, &node, rt),
+        Role::Plant => run_plant(&cfg, &node, rt),
+        Role::Sampler => run_sampler(&cfg, &node, rt),
+        Role::Controller => run_controller(&cfg, &node, rt),
     }
 }

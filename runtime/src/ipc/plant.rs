@@ -8,14 +8,14 @@ use crate::messages::{Command, Registers};
 use crate::nodes::{ActuatorMode, CommandRejection, PlantNode, StepEvents};
 use crate::rt::RtApplied;
 use crate::rundir;
-use crate::scenario::Scenario;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use super::multiplex::{attach_loops, waitset};
 use super::{
-    await_readers, await_start, check_layout, create_node, percentiles, stopped, write_report, Clock, EventLog,
+    await_readers, await_start, check_layout, create_node, percentiles, stopped, write_loop_reports, Clock, EventLog,
     HandshakeError, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role, ServiceNames, Svc,
     Traffic, WaitError, WaitMode, EPOCH, LATENCY_INTERVAL_NS,
 };
@@ -46,8 +46,8 @@ impl ReceiverStats {
     }
 }
 
-/// A command and the wall time it arrived at, ns (CLOCK_MONOTONIC).
-pub(super) type Arrival = (Command, u64);
+/// A command, the loop it is for and the wall time it arrived at, ns (CLOCK_MONOTONIC).
+pub(super) type Arrival = (Command, usize, u64);
 
 /// In real time the plant's physics thread keeps its deadlines with
 /// `clock_nanosleep` (iceoryx2's timed waits are only as fine as the kernel
@@ -57,11 +57,12 @@ pub(super) type Arrival = (Command, u64);
 /// SCHED_FIFO level above the physics thread: when the physics thread
 /// catches up after the machine stalled, it must not starve the receiver
 /// (the subscriber's buffer would overflow and commands would be lost), and
-/// arrivals are stamped when they happen.
+/// arrivals are stamped when they happen. One receiver serves every loop,
+/// woken by one WaitSet over their command listeners.
 pub(super) struct CommandReceiver {
     queue: std::sync::Arc<crossbeam_queue::ArrayQueue<Arrival>>,
     done: std::sync::Arc<AtomicBool>,
-    handle: std::thread::JoinHandle<Result<ReceiverStats, IpcError>>,
+    handle: std::thread::JoinHandle<Result<Vec<ReceiverStats>, IpcError>>,
 }
 
 /// The command receiver thread, in error messages.
@@ -73,24 +74,32 @@ const END_DRAIN: Duration = Duration::from_millis(50);
 
 impl CommandReceiver {
     pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>) -> Result<Self, IpcError> {
-        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8));
+        let n = cfg.loops.count();
+        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8 * n));
         let done = std::sync::Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (q, d, run_id) = (queue.clone(), done.clone(), cfg.run_id.clone());
+        let (q, d, run_id, loops) = (queue.clone(), done.clone(), cfg.run_id.clone(), cfg.loops);
         let handle = std::thread::Builder::new()
             .name("plant-commands".into())
-            .spawn(move || -> Result<ReceiverStats, IpcError> {
+            .spawn(move || -> Result<Vec<ReceiverStats>, IpcError> {
                 if let Some(p) = physics_priority {
                     if let Err(e) = crate::rt::set_fifo(p.saturating_add(1).min(98)) {
                         eprintln!("warning: plant command receiver keeps its priority: {e}");
                     }
                 }
                 // iceoryx2 ipc ports cannot cross threads: this thread owns its own node.
-                let names = ServiceNames::new(&run_id);
                 let opened = create_node(&format!("selftrig-plant-rx-{run_id}")).and_then(|node| {
-                    Inbox::<Command>::open(&node, &names, "command", WaitMode::Block).map(|i| (node, i))
+                    let mut subs = Vec::with_capacity(n);
+                    let mut wakes = Vec::with_capacity(n);
+                    for i in 0..n {
+                        let names = ServiceNames::of_loop(&run_id, &loops, i);
+                        let (sub, wake) = Inbox::<Command>::open(&node, &names, "command", WaitMode::Block)?.split();
+                        subs.push(sub);
+                        wakes.push(wake);
+                    }
+                    Ok((node, subs, wakes))
                 });
-                let (_node, mut inbox) = match opened {
+                let (_node, mut subs, wakes) = match opened {
                     Ok(v) => {
                         let _ = ready_tx.send(Ok(()));
                         v
@@ -101,24 +110,34 @@ impl CommandReceiver {
                         return Err(WaitError::ThreadDied(RECEIVER).into());
                     }
                 };
-                let mut stats = ReceiverStats::new();
+                let ws = waitset()?;
+                let (_guards, index) = attach_loops(&ws, &wakes, "a command listener")?;
+                let mut stats: Vec<ReceiverStats> = (0..n).map(|_| ReceiverStats::new()).collect();
                 // End-to-end latency of the last interval, for soak logs.
                 let mut interval = LatencyHist::new("e2e_interval");
                 let mut next_report = now_ns() + LATENCY_INTERVAL_NS;
-                // Stamp an arrival and hand it to the physics thread; returns the stamp.
-                let hand_over = |c: Command, stats: &mut ReceiverStats| {
-                    let now = now_ns();
-                    stats.record_arrival(&c, now);
-                    if q.force_push((c, now)).is_some() {
-                        stats.queue_overflows += 1;
+                let mut ready = Vec::with_capacity(n);
+                // Take every command of the loops that woke: stamp each
+                // arrival and hand it to the physics thread; how many came.
+                let mut take = |ready: &[usize], stats: &mut [ReceiverStats], interval: &mut LatencyHist| {
+                    let mut got = 0;
+                    for &i in ready {
+                        wakes[i].drain()?;
+                        while let Some(c) = subs[i].try_next()? {
+                            let now = now_ns();
+                            stats[i].record_arrival(&c, now);
+                            interval.record_between(c.sample_read_ns, now);
+                            if q.force_push((c, i, now)).is_some() {
+                                stats[i].queue_overflows += 1;
+                            }
+                            got += 1;
+                        }
                     }
-                    now
+                    Ok::<usize, IpcError>(got)
                 };
                 while !d.load(Ordering::Relaxed) && !stopped() {
-                    if let Some(c) = inbox.next(Duration::from_millis(50))? {
-                        let now = hand_over(c, &mut stats);
-                        interval.record_between(c.sample_read_ns, now);
-                    }
+                    index.wait(&ws, Duration::from_millis(50), None, &mut ready)?;
+                    take(&ready, &mut stats, &mut interval)?;
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
                         say(&FromNode::Latency(IntervalLatency {
@@ -133,13 +152,21 @@ impl CommandReceiver {
                 }
                 // The run is over, but commands answering its last samples
                 // may still be on their way: take what arrives until the
-                // stream has been quiet for END_DRAIN, so every published
+                // streams have been quiet for END_DRAIN, so every published
                 // command is accounted for (taken, stale or a gap), none
-                // silently left in the buffer.
-                while let Some(c) = inbox.next(END_DRAIN)? {
-                    hand_over(c, &mut stats);
+                // silently left in a buffer.
+                let all: Vec<usize> = (0..n).collect();
+                take(&all, &mut stats, &mut interval)?;
+                loop {
+                    index.wait(&ws, END_DRAIN, None, &mut ready)?;
+                    if take(&ready, &mut stats, &mut interval)? == 0 && take(&all, &mut stats, &mut interval)? == 0 {
+                        break;
+                    }
                 }
-                stats.traffic = inbox.traffic;
+                drop(take);
+                for (st, sub) in stats.iter_mut().zip(&subs) {
+                    st.traffic = sub.traffic;
+                }
                 Ok(stats)
             })
             .map_err(|e| IpcError::Report(ReportError::Io(e)))?;
@@ -150,9 +177,10 @@ impl CommandReceiver {
         }
     }
 
-    /// Stop the thread once the stream is quiet; returns its statistics and
-    /// the commands that arrived after the physics thread's last tick.
-    pub(super) fn finish(self) -> Result<(ReceiverStats, Vec<Arrival>), IpcError> {
+    /// Stop the thread once the streams are quiet; returns each loop's
+    /// statistics and the commands that arrived after the physics thread's
+    /// last tick.
+    pub(super) fn finish(self) -> Result<(Vec<ReceiverStats>, Vec<Arrival>), IpcError> {
         self.done.store(true, Ordering::Relaxed);
         let stats = self
             .handle
@@ -196,49 +224,107 @@ pub(super) fn note_step(step: StepEvents, events: &mut EventLog) {
     }
 }
 
-/// The plant's heartbeat: progress, totals, and the worst tracking since the last one.
-pub(super) fn plant_heartbeat(plant: &mut PlantNode) {
-    let (pos, att) = plant.take_interval_max();
+/// The plant's heartbeat: progress, totals, and the worst tracking over
+/// every loop since the last one.
+pub(super) fn plant_heartbeat(lanes: &mut [Lane]) {
+    let mut health = PlantHealth::default();
+    for l in lanes.iter_mut() {
+        let (pos, att) = l.plant.take_interval_max();
+        health.max_pos_err_m = health.max_pos_err_m.max(pos);
+        health.max_att_err_rad = health.max_att_err_rad.max(att);
+        health.failsafe |= l.plant.mode() == ActuatorMode::Failsafe;
+        health.commands_lost_or_corrupt += l.plant.command_integrity().lost_or_corrupt();
+        health.commands_late += l.plant.command_integrity().stale;
+    }
     say(&FromNode::Heartbeat(HeartbeatLine {
-        progress: plant.tick(),
+        progress: lanes.first().map_or(0, |l| l.plant.tick()),
         // The plant publishes only registers: sensor hardware, not counted messaging.
         totals: Totals::default(),
-        plant: Some(PlantHealth {
-            max_pos_err_m: pos,
-            max_att_err_rad: att,
-            failsafe: plant.mode() == ActuatorMode::Failsafe,
-            commands_lost_or_corrupt: plant.command_integrity().lost_or_corrupt(),
-            commands_late: plant.command_integrity().stale,
-        }),
+        plant: Some(health),
     }));
 }
 
-pub(super) fn run_plant(
-    cfg: &NodeConfig,
-    scenario: &Scenario,
-    names: &ServiceNames,
-    node: &Node<Svc>,
-    rt: RtApplied,
-) -> Result<(), IpcError> {
-    let mut registers = Outbox::<Registers>::open(node, names, "registers", cfg.wait)?;
-    // The plant is the physical world: it never busy-polls.
-    let (mut inbox, receiver) = match cfg.clock {
-        Clock::Sim => (
-            Some(Inbox::<Command>::open(node, names, "command", WaitMode::Block)?),
-            None,
-        ),
-        Clock::Wall => (None, Some(CommandReceiver::spawn(cfg, rt.fifo_priority)?)),
+/// One vehicle: its physics and actuators, its sensor registers, its
+/// command stream (lockstep) and what happened to it.
+pub(super) struct Lane {
+    plant: PlantNode,
+    registers: Outbox<Registers>,
+    /// Lockstep only: the commands, waited for directly.
+    commands: Option<Inbox<Command>>,
+    stats: ReceiverStats,
+    events: EventLog,
+}
+
+impl Lane {
+    fn publish(&mut self) -> Result<(), IpcError> {
+        let regs = self.plant.registers();
+        self.registers.send(|r| {
+            *r = regs;
+            r.published_ns = now_ns();
+        })?;
+        Ok(())
+    }
+
+    /// Lockstep: wait for the command answering this loop's registers
+    /// (which takes effect the scenario's modelled command latency later).
+    fn await_command(&mut self) -> Result<(), IpcError> {
+        let Some(inbox) = self.commands.as_mut() else {
+            return Ok(());
+        };
+        loop {
+            let c = match inbox.next(Duration::from_secs(30))? {
+                Some(c) => c,
+                None if stopped() => return Err(HandshakeError::Stopped.into()),
+                None => return Err(WaitError::NothingFor(Duration::from_secs(30), "a command").into()),
+            };
+            check_layout(c.layout)?;
+            self.stats.record_arrival(&c, now_ns());
+            receive_and_note(&mut self.plant, &c, None, &mut self.events);
+            if c.first_tick == self.plant.tick() {
+                return Ok(());
+            }
+        }
+    }
+}
+
+pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
+    let base = cfg.scenario()?;
+    let n = cfg.loops.count();
+    let mut ports = Vec::with_capacity(n);
+    for i in 0..n {
+        let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
+        let registers = Outbox::<Registers>::open(node, &names, "registers", cfg.wait)?;
+        // The plant is the physical world: it never busy-polls.
+        let commands = match cfg.clock {
+            Clock::Sim => Some(Inbox::<Command>::open(node, &names, "command", WaitMode::Block)?),
+            Clock::Wall => None,
+        };
+        ports.push((registers, commands));
+    }
+    let receiver = match cfg.clock {
+        Clock::Sim => None,
+        Clock::Wall => Some(CommandReceiver::spawn(cfg, rt.fifo_priority)?),
     };
-    await_readers(&["sampler on registers"], || vec![registers.readers()])?;
+    await_readers(&["sampler on registers"], || {
+        ports.iter().map(|p| p.0.readers()).collect()
+    })?;
     say(&FromNode::Ready);
     let t0 = await_start()?;
-    let ticks = scenario.ticks();
-    let dt_ns = (scenario.control.dt_s * 1e9).round() as u64;
+    let ticks = base.ticks();
+    let dt_ns = (base.control.dt_s * 1e9).round() as u64;
     let log_rows = if cfg.record_trajectory { ticks as usize } else { 0 };
-    let mut plant = PlantNode::with_log_capacity(scenario, ticks, log_rows);
-    let mut events = EventLog::new(t0);
+    let mut lanes: Vec<Lane> = ports
+        .into_iter()
+        .enumerate()
+        .map(|(i, (registers, commands))| Lane {
+            plant: PlantNode::with_log_capacity(&cfg.loops.scenario_of(&base, i), ticks, log_rows),
+            registers,
+            commands,
+            stats: ReceiverStats::new(),
+            events: EventLog::new(t0),
+        })
+        .collect();
     let mut heartbeat = Heartbeat::new();
-    let mut stats = ReceiverStats::new();
     let mut overrun = LatencyHist::new("plant_step_overrun");
     let mut deadline_misses = 0u64;
     let progress_every = (ticks / 50).max(1);
@@ -249,72 +335,66 @@ pub(super) fn run_plant(
             next_progress = tick + progress_every;
         }
     };
-    let publish = |registers: &mut Outbox<Registers>, plant: &PlantNode| {
-        let regs = plant.registers();
-        registers.send(|r| {
-            *r = regs;
-            r.published_ns = now_ns();
-        })
-    };
-    if let Some(inbox) = inbox.as_mut() {
-        // Lockstep: integrate exactly to the next scheduled sample, expose
-        // it, and wait for the command that answers it (which takes effect
-        // the scenario's modelled command latency later).
-        while !plant.finished() {
-            if plant.tick() == plant.horizon_end() {
-                publish(&mut registers, &plant)?;
-                loop {
-                    let c = match inbox.next(Duration::from_secs(30))? {
-                        Some(c) => c,
-                        None if stopped() => return Err(HandshakeError::Stopped.into()),
-                        None => return Err(WaitError::NothingFor(Duration::from_secs(30), "a command").into()),
-                    };
-                    check_layout(c.layout)?;
-                    stats.record_arrival(&c, now_ns());
-                    receive_and_note(&mut plant, &c, None, &mut events);
-                    if c.first_tick == plant.tick() {
-                        break;
-                    }
-                }
-                report_progress(plant.tick());
+    if receiver.is_none() {
+        // Lockstep: integrate every vehicle exactly to its next scheduled
+        // sample, expose it, and wait for the command that answers it.
+        for tick in 0..ticks {
+            let mut any = false;
+            for l in lanes.iter_mut().filter(|l| l.plant.horizon_end() == tick) {
+                l.publish()?;
+                any = true;
             }
-            note_step(plant.step(), &mut events);
+            for l in lanes.iter_mut().filter(|l| l.plant.horizon_end() == tick) {
+                l.await_command()?;
+            }
+            if any {
+                report_progress(tick);
+            }
+            for l in lanes.iter_mut() {
+                note_step(l.plant.step(), &mut l.events);
+            }
             if heartbeat.due() {
-                plant_heartbeat(&mut plant);
+                plant_heartbeat(&mut lanes);
             }
         }
-        stats.traffic = inbox.traffic;
+        for l in lanes.iter_mut() {
+            if let Some(inbox) = &l.commands {
+                l.stats.traffic = inbox.traffic;
+            }
+        }
     }
     if let Some(receiver) = receiver {
         // Real time: at each tick boundary integrate the tick that just ended,
         // each command taking effect from the instant it arrived, then expose
-        // the new state.
+        // the new state of every vehicle.
         let mut outcome = Ok(());
-        for k in 0..=ticks {
+        'ticks: for k in 0..=ticks {
             let deadline = t0 + k * dt_ns;
             sleep_until(deadline);
             if stopped() {
                 outcome = Err(HandshakeError::Stopped.into());
                 break;
             }
-            while let Some((c, arrived)) = receiver.queue.pop() {
+            while let Some((c, i, arrived)) = receiver.queue.pop() {
                 if let Err(e) = check_layout(c.layout) {
                     outcome = Err(e);
-                    break;
+                    break 'ticks;
                 }
-                receive_and_note(&mut plant, &c, Some(arrived.saturating_sub(t0)), &mut events);
-            }
-            if outcome.is_err() {
-                break;
+                let l = &mut lanes[i];
+                receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
             }
             if k > 0 {
-                note_step(plant.step(), &mut events);
+                for l in lanes.iter_mut() {
+                    note_step(l.plant.step(), &mut l.events);
+                }
             }
             if heartbeat.due() {
-                plant_heartbeat(&mut plant);
+                plant_heartbeat(&mut lanes);
             }
             if k < ticks {
-                publish(&mut registers, &plant)?;
+                for l in lanes.iter_mut() {
+                    l.publish()?;
+                }
             }
             report_progress(k);
             let late = now_ns().saturating_sub(deadline);
@@ -324,35 +404,47 @@ pub(super) fn run_plant(
             }
         }
         let (received, after_end) = receiver.finish()?;
-        stats = received;
+        for (l, st) in lanes.iter_mut().zip(received) {
+            l.stats = st;
+        }
         outcome?;
         // Too late to act on, but counted like any other (the plant refuses
         // or queues each by its horizon; none reaches the actuators).
-        for (c, arrived) in after_end {
+        for (c, i, arrived) in after_end {
             check_layout(c.layout)?;
-            receive_and_note(&mut plant, &c, Some(arrived.saturating_sub(t0)), &mut events);
+            let l = &mut lanes[i];
+            receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
         }
     }
     let dir = &cfg.out_dir;
-    rundir::write_trajectory(dir, plant.log().rows())?;
-    let hists = [&stats.e2e, &stats.hop, &overrun, plant.apply_delay()];
-    let report = NodeReport {
-        traffic: BTreeMap::from([
-            ("registers".into(), registers.traffic),
-            ("command".into(), stats.traffic),
-        ]),
-        latency_ns: percentiles(&hists),
-        deadline_misses,
-        tracking: Some(plant.tracking()),
-        epoch: EPOCH.load(Ordering::Acquire),
-        integrity: BTreeMap::from([("command".to_string(), *plant.command_integrity())]),
-        failsafe: plant.failsafe_spans().to_vec(),
-        commands_applied_after_tick: plant.applied_after_tick(),
-        command_queue_overflows: stats.queue_overflows,
-        events: events.into_events(),
-        ..NodeReport::new(Role::Plant, rt)
-    };
-    write_report(dir, &report, &hists)?;
+    let mut reports = Vec::with_capacity(n);
+    for (i, l) in lanes.into_iter().enumerate() {
+        rundir::write_trajectory(&cfg.loops.dir(dir, i), l.plant.log().rows())?;
+        let report = NodeReport {
+            traffic: BTreeMap::from([
+                ("registers".into(), l.registers.traffic),
+                ("command".into(), l.stats.traffic),
+            ]),
+            latency_ns: percentiles(&[&l.stats.e2e, &l.stats.hop, &overrun, l.plant.apply_delay()]),
+            // The physics thread's deadlines are the process's: counted once.
+            deadline_misses: if i == 0 || cfg.loops.is_single() {
+                deadline_misses
+            } else {
+                0
+            },
+            tracking: Some(l.plant.tracking()),
+            epoch: EPOCH.load(Ordering::Acquire),
+            integrity: BTreeMap::from([("command".to_string(), *l.plant.command_integrity())]),
+            failsafe: l.plant.failsafe_spans().to_vec(),
+            commands_applied_after_tick: l.plant.applied_after_tick(),
+            command_queue_overflows: l.stats.queue_overflows,
+            events: l.events.into_events(),
+            ..NodeReport::new(Role::Plant, rt.clone())
+        };
+        let hists = vec![l.stats.e2e, l.stats.hop, overrun.clone(), l.plant.apply_delay().clone()];
+        reports.push((report, hists));
+    }
+    write_loop_reports(cfg, reports)?;
     say(&FromNode::Done);
     Ok(())
 }

@@ -4,6 +4,7 @@
 
 use crate::clock::now_ns;
 use crate::control::Totals;
+use crate::loops::LoopSpec;
 use crate::messages::LAYOUT_VERSION;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -29,6 +30,18 @@ impl ServiceNames {
     pub fn new(run_id: &str) -> Self {
         Self {
             prefix: format!("{SERVICE_ROOT}/{run_id}"),
+        }
+    }
+
+    /// The names of loop `i` of a run of `loops`: `selftrig/<run-id>/loop<i>`,
+    /// or the run's own names when it has a single loop.
+    pub fn of_loop(run_id: &str, loops: &LoopSpec, i: usize) -> Self {
+        if loops.is_single() {
+            Self::new(run_id)
+        } else {
+            Self {
+                prefix: format!("{SERVICE_ROOT}/{run_id}/loop{i}"),
+            }
         }
     }
 
@@ -275,6 +288,23 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         }
     }
 
+    /// Its subscriber and its listener apart, so that one event multiplexer
+    /// (a `WaitSet`) can borrow every listener of a node while the node
+    /// keeps receiving on the subscribers.
+    pub(super) fn split(self) -> (Subscription<T>, Wake) {
+        (
+            Subscription {
+                subscriber: self.subscriber,
+                traffic: self.traffic,
+                _service: self._service,
+            },
+            Wake {
+                listener: self.listener,
+                _event: self._event,
+            },
+        )
+    }
+
     /// Drain everything pending and keep the newest.
     pub(crate) fn latest(&mut self) -> Result<Option<T>, WaitError> {
         let mut last = None;
@@ -285,6 +315,62 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
         }
         Ok(last)
+    }
+}
+
+/// The receiving half of a split [`Inbox`]: takes messages, never waits.
+pub(super) struct Subscription<T: Debug + ZeroCopySend + 'static> {
+    subscriber: Subscriber<Svc, T, ()>,
+    pub(super) traffic: Traffic,
+    _service: publish_subscribe::PortFactory<Svc, T, ()>,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
+    /// The next message, if one is there now.
+    pub(super) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
+        match self.subscriber.receive().map_err(WaitError::Receive)? {
+            Some(s) => {
+                self.traffic.received += 1;
+                Ok(Some(*s.payload()))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Take everything pending and keep the newest.
+    pub(super) fn latest(&mut self) -> Result<Option<T>, WaitError> {
+        let mut last = None;
+        while let Some(m) = self.try_next()? {
+            last = Some(m);
+        }
+        Ok(last)
+    }
+}
+
+/// The waking half of a split [`Inbox`]: its listener, for a `WaitSet`.
+pub(super) struct Wake {
+    listener: Listener<Svc>,
+    _event: event::PortFactory<Svc>,
+}
+
+impl Wake {
+    /// What a `WaitSet` attaches.
+    pub(super) fn listener(&self) -> &Listener<Svc> {
+        &self.listener
+    }
+
+    /// Consume every pending notification (a WaitSet keeps reporting a
+    /// listener until it is drained).
+    pub(super) fn drain(&self) -> Result<(), WaitError> {
+        self.listener.try_wait(|_| {}).map(|_| ()).map_err(WaitError::Listen)
+    }
+
+    /// Block until notified or `timeout` (one input only, never a WaitSet's).
+    pub(super) fn timed_wait(&self, timeout: Duration) -> Result<(), WaitError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(WaitError::Listen)
     }
 }
 

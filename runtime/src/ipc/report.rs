@@ -129,6 +129,73 @@ pub(super) fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHis
     Ok(())
 }
 
+/// Write what a node measured: for a single loop its report in the run
+/// directory as always; for several, each loop's report in `DIR/loop<i>/`
+/// and the process's, merged over its loops, in `DIR` (traffic, counters and
+/// integrity summed, histograms added, events of every loop in time order,
+/// the process's CPU once).
+pub(super) fn write_loop_reports(
+    cfg: &super::NodeConfig,
+    loops: Vec<(NodeReport, Vec<LatencyHist>)>,
+) -> Result<(), ReportError> {
+    let dir = &cfg.out_dir;
+    if cfg.loops.is_single() {
+        for (report, hists) in &loops {
+            write_report(dir, report, &hists.iter().collect::<Vec<_>>())?;
+        }
+        return Ok(());
+    }
+    let mut merged: Option<(NodeReport, Vec<LatencyHist>)> = None;
+    for (i, (report, hists)) in loops.into_iter().enumerate() {
+        let loop_dir = cfg.loops.dir(dir, i);
+        write_report(&loop_dir, &report, &hists.iter().collect::<Vec<_>>())?;
+        match merged.as_mut() {
+            None => merged = Some((report, hists)),
+            Some((m, mh)) => {
+                merge_into(m, report);
+                for (a, b) in mh.iter_mut().zip(&hists) {
+                    a.add(b);
+                }
+            }
+        }
+    }
+    if let Some((mut m, mh)) = merged {
+        m.latency_ns = percentiles(&mh.iter().collect::<Vec<_>>());
+        m.usage = crate::clock::process_usage();
+        // Per-loop figures stay in the loop directories.
+        m.tracking = None;
+        m.sampling = None;
+        m.events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        m.failsafe.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        write_report(dir, &m, &mh.iter().collect::<Vec<_>>())?;
+    }
+    Ok(())
+}
+
+/// Add one loop's report to the process's.
+fn merge_into(m: &mut NodeReport, r: NodeReport) {
+    for (k, t) in r.traffic {
+        let e = m.traffic.entry(k).or_default();
+        e.published += t.published;
+        e.deliveries += t.deliveries;
+        e.received += t.received;
+        e.bytes_published += t.bytes_published;
+    }
+    for (k, i) in r.integrity {
+        *m.integrity.entry(k).or_default() += i;
+    }
+    m.deadline_misses += r.deadline_misses;
+    m.late_wakeups += r.late_wakeups;
+    m.activations += r.activations;
+    m.control_refusals += r.control_refusals;
+    m.resyncs += r.resyncs;
+    m.missed_ticks += r.missed_ticks;
+    m.commands_applied_after_tick += r.commands_applied_after_tick;
+    m.command_queue_overflows += r.command_queue_overflows;
+    m.failsafe.extend(r.failsafe);
+    m.events.extend(r.events);
+}
+
 pub(super) fn percentiles(hists: &[&LatencyHist]) -> BTreeMap<String, Percentiles> {
     hists.iter().map(|h| (h.name.to_string(), h.percentiles())).collect()
 }

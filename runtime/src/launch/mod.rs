@@ -25,6 +25,7 @@
 //!     faults: Vec::new(),
 //!     record_trajectory: true,
 //!     machine: None,
+//!     loops: Default::default(),
 //! };
 //! let out = launch(&spec, &mut |_fraction| {}).unwrap();
 //! println!("{} samples, {} messages", out.summary.core.samples, out.summary.facts.messages.total);
@@ -74,6 +75,8 @@ pub struct LaunchSpec {
     pub record_trajectory: bool,
     /// The machine's wake-up floor, probed before the run (summary.json `machine`).
     pub machine: Option<crate::probe::MachineFloor>,
+    /// How many loops the graph hosts (`--loops`) and what each flies.
+    pub loops: crate::loops::LoopSpec,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -213,6 +216,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
         wait: spec.wait,
         rt: spec.rt.clone(),
         record_trajectory: spec.record_trajectory,
+        loops: spec.loops,
     };
     let cfg_path = dir.join("node-config.json");
     rundir::write_json(&cfg_path, &cfg)?;
