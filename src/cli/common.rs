@@ -1,6 +1,7 @@
 //! Options shared by several subcommands, and the CLI's error type.
 
 use clap::Args;
+use selftrig_runtime::loops::LoopSpec;
 // The enum-valued options (--policy, --reference, --rule, --actuation) parse
 // straight into the scenario's enums: they derive `clap::ValueEnum` under
 // the runtime's `clap` feature, so there is no CLI copy of them.
@@ -128,6 +129,48 @@ pub struct LoopOpts {
     pub duration: Option<f64>,
     #[command(flatten)]
     pub latency: LatencyModelArg,
+    #[command(flatten)]
+    pub loops: LoopsArg,
+}
+
+/// `--loops N [--loops-seed S]`: several independent vehicles in one graph.
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct LoopsArg {
+    /// Independent control loops (vehicles) the graph hosts, 1 to 256: the
+    /// plant process simulates all of them, the sampler serves all their
+    /// sensor streams, the controller runs all their control laws; records
+    /// per loop in DIR/loop<i>/ and one summary.json over all [default: 1].
+    #[arg(long, value_name = "N")]
+    pub loops: Option<u64>,
+    /// Give loop i its own gusts: the scenario's, each moved by up to 0.5 s
+    /// and scaled by 0.8-1.2, drawn from seed S+i (without it every loop
+    /// flies the scenario as it is; a scenario without gusts is the same
+    /// for every loop).
+    #[arg(long, value_name = "S", requires = "loops")]
+    pub loops_seed: Option<u64>,
+}
+
+impl LoopsArg {
+    /// The loops, checked: one clear line naming the flag.
+    pub fn spec(&self) -> Result<LoopSpec, CliError> {
+        LoopSpec::new(self.loops.unwrap_or(1), self.loops_seed).map_err(|e| CliError::Usage(e.to_string()))
+    }
+
+    /// The loops of a run that records every tick of every loop: their rows
+    /// together stay within what one recorded run may keep.
+    pub fn recorded_spec(&self, scenario: &Scenario) -> Result<LoopSpec, CliError> {
+        let spec = self.spec()?;
+        let rows = scenario.ticks().saturating_mul(spec.count() as u64);
+        if rows > MAX_RECORDED_TICKS {
+            return Err(CliError::Usage(format!(
+                "--loops {} x {} ticks = {rows} recorded rows, over the limit of {MAX_RECORDED_TICKS}; \
+                 use fewer loops or a shorter --duration",
+                spec.count(),
+                scenario.ticks()
+            )));
+        }
+        Ok(spec)
+    }
 }
 
 impl LoopOpts {

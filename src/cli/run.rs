@@ -6,6 +6,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
 use selftrig_runtime::launch::{launch, Fault, LaunchSpec};
+use selftrig_runtime::loops::LoopSpec;
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::{self, MachineFloor, ProbeSpec};
 use selftrig_runtime::rt::{available_cpus, RtRequest};
@@ -123,7 +124,9 @@ then prints a comparison.
 Examples:
   selftrig run                                   the main job: real time, default scenario
   selftrig run --clock sim --policy periodic     lockstep, bit-identical to `selftrig sim`
-  selftrig run --wait busy --dma-latency-hold    lowest latency (root)")]
+  selftrig run --wait busy --dma-latency-hold    lowest latency (root)
+  selftrig run --loops 8 --loops-seed 1 --scenario gusty-hover
+                                                 eight vehicles in one graph, each its own gusts")]
 pub struct RunArgs {
     #[command(flatten)]
     pub closed_loop: LoopOpts,
@@ -277,6 +280,10 @@ pub struct GraphOptions<'a> {
     pub quiet: bool,
     /// The machine floor measured before this invocation's wall-clock runs.
     pub machine: Option<MachineFloor>,
+    /// How many loops the graph hosts.
+    pub loops: LoopSpec,
+    /// Keep every tick and activation (false: statistics only).
+    pub record: bool,
 }
 
 /// Run one policy through the graph, with a progress bar.
@@ -297,9 +304,9 @@ pub fn run_one(
         out_dir: dir,
         exe,
         faults: o.faults.to_vec(),
-        record_trajectory: true,
+        record_trajectory: o.record,
         machine: if clock == Clock::Wall { o.machine } else { None },
-        loops: Default::default(),
+        loops: o.loops,
     };
     let bar = if quiet {
         ProgressBar::hidden()
@@ -317,6 +324,7 @@ pub fn run_one(
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let clock: Clock = a.clock.into();
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
+    let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
@@ -340,6 +348,8 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         faults: &a.inject,
         quiet: a.json,
         machine,
+        loops,
+        record: true,
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();
     if a.closed_loop.policy.policy.is_some() {

@@ -2,7 +2,10 @@
 
 use super::common::{CliError, LoopOpts};
 use clap::Args;
-use selftrig_runtime::{inproc, rundir, summary::Summary};
+use selftrig_runtime::loops::LoopSpec;
+use selftrig_runtime::policy::PolicySpec;
+use selftrig_runtime::scenario::Scenario;
+use selftrig_runtime::{inproc, record, rundir, summary::Summary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,6 +23,10 @@ pub struct SimArgs {
 
 pub fn run(a: SimArgs) -> Result<ExitCode, CliError> {
     let (scenario, policy) = a.closed_loop.load(true)?;
+    let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
+    if !loops.is_single() {
+        return run_loops(&a, &scenario, &policy, &loops);
+    }
     let out = inproc::simulate(&scenario, &policy).map_err(|e| CliError::Run(e.to_string()))?;
     if let Some(dir) = &a.out {
         rundir::write_run(dir, &out.trajectory, &out.samples, &out.summary)
@@ -35,6 +42,46 @@ pub fn run(a: SimArgs) -> Result<ExitCode, CliError> {
         if let Some(dir) = &a.out {
             println!("wrote {}/{{trajectory.csv,samples.csv,summary.json}}", dir.display());
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--loops N`: each loop flown on its own, in order (the loops are
+/// independent: a graph of N is byte-identical to these); records in
+/// `DIR/loop<i>/` beside each loop's scenario.toml, the summary over all.
+fn run_loops(a: &SimArgs, scenario: &Scenario, policy: &PolicySpec, loops: &LoopSpec) -> Result<ExitCode, CliError> {
+    let mut cores = Vec::with_capacity(loops.count());
+    for i in 0..loops.count() {
+        let s = loops.scenario_of(scenario, i);
+        let out = inproc::simulate(&s, policy).map_err(|e| CliError::Run(format!("loop {i}: {e}")))?;
+        if let Some(dir) = &a.out {
+            let dir = loops.dir(dir, i);
+            let text = toml::to_string(&s).map_err(|e| CliError::Run(e.to_string()))?;
+            std::fs::create_dir_all(&dir)
+                .and_then(|_| record::write_atomic(&dir.join("scenario.toml"), text.as_bytes()))
+                .and_then(|_| rundir::write_run(&dir, &out.trajectory, &out.samples, &out.summary))
+                .map_err(CliError::io(format!("writing {}", dir.display())))?;
+        }
+        if !a.json {
+            println!(
+                "loop {i:>3}: samples {:>6}  perturbed pos rms {:.3} mm  bounded {}",
+                out.summary.samples,
+                out.summary.perturbed.pos_rms_m * 1e3,
+                out.summary.bounded
+            );
+        }
+        cores.push(out.summary);
+    }
+    let all = Summary::of_loops(&cores).expect("at least one loop");
+    if let Some(dir) = &a.out {
+        rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &all)
+            .map_err(CliError::io(format!("writing {}", dir.display())))?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&all).expect("summary serialises"));
+    } else {
+        println!("all {} loops:", loops.count());
+        print_summary(&all);
     }
     Ok(ExitCode::SUCCESS)
 }

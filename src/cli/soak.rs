@@ -3,7 +3,7 @@
 //! bounded, no message lost beyond injected faults, memory, file descriptors
 //! and iceoryx2 resources flat. Exits non-zero naming the failed check.
 
-use super::common::{CliError, PolicyOpts, ScenarioArg};
+use super::common::{CliError, LoopsArg, PolicyOpts, ScenarioArg};
 use super::run::{probe_machine, rt_requests_for, ClockArg, ProbeArgs, RtArgs};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -43,6 +43,8 @@ pub struct SoakArgs {
     pub scenario: ScenarioArg,
     #[command(flatten)]
     pub policy: PolicyOpts,
+    #[command(flatten)]
+    pub loops: LoopsArg,
     /// How long to run, seconds.
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
@@ -287,7 +289,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         faults: faults.clone(),
         record_trajectory: false,
         machine,
-        loops: Default::default(),
+        loops: a.loops.spec()?,
     };
     let bar = ProgressBar::new(a.duration as u64);
     bar.set_style(

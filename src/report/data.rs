@@ -46,6 +46,16 @@ impl Run {
         })
     }
 
+    /// Where its trajectory.csv and samples.csv are: the run directory, or
+    /// for a graph of several loops its first loop's (`loop0/`), which the
+    /// figures show.
+    pub fn records_dir(&self) -> PathBuf {
+        match self.graph() {
+            Some(g) if !g.loops.is_empty() => self.dir.join("loop0"),
+            _ => self.dir.clone(),
+        }
+    }
+
     /// What every run reports.
     pub fn core(&self) -> &Summary {
         self.summary.core()

@@ -418,14 +418,19 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     }
     let dir = &cfg.out_dir;
     let mut reports = Vec::with_capacity(n);
+    // The physics thread's deadlines and overruns are the process's, not a
+    // loop's: counted once, in loop 0 (so the process's merged report holds
+    // them once).
+    let no_overrun = LatencyHist::new("plant_step_overrun");
     for (i, l) in lanes.into_iter().enumerate() {
+        let overrun = if i == 0 { &overrun } else { &no_overrun };
         rundir::write_trajectory(&cfg.loops.dir(dir, i), l.plant.log().rows())?;
         let report = NodeReport {
             traffic: BTreeMap::from([
                 ("registers".into(), l.registers.traffic),
                 ("command".into(), l.stats.traffic),
             ]),
-            latency_ns: percentiles(&[&l.stats.e2e, &l.stats.hop, &overrun, l.plant.apply_delay()]),
+            latency_ns: percentiles(&[&l.stats.e2e, &l.stats.hop, overrun, l.plant.apply_delay()]),
             // The physics thread's deadlines are the process's: counted once.
             deadline_misses: if i == 0 || cfg.loops.is_single() {
                 deadline_misses

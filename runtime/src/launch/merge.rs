@@ -31,29 +31,117 @@ const GENERATIONS_COUNTED: &str = "all: earlier generations up to their last hea
 /// and reaped CPU time (`ended_generations`). Latency histograms and events
 /// are those of the generations that wrote a report; the events, in time
 /// order, also decide which injected faults were detected.
+///
+/// A graph of several loops gets one summary.json per loop in `loop<i>/`
+/// (its own reports; messages and activations of the last generation only)
+/// beside its scenario.toml, and the run's summary.json over all loops: the
+/// core from the loops' ([`Summary::of_loops`]), the rest from the
+/// processes' merged reports, each loop's figures in `loops`.
 pub(super) fn merge_reports(
     spec: &LaunchSpec,
     pids: &BTreeMap<String, u32>,
     run_id: &str,
     sup: &mut Supervisor,
 ) -> Result<GraphSummary, LaunchError> {
-    let dir = &spec.out_dir;
+    let whole = Merge {
+        dir: &spec.out_dir,
+        scenario: &spec.scenario,
+        names: ServiceNames::new(run_id),
+        core: None,
+        ended: &sup.ended,
+    };
+    if spec.loops.is_single() {
+        let mut injected = std::mem::take(&mut sup.injected);
+        let s = merge_dir(spec, pids, run_id, sup, &whole, &mut injected);
+        sup.injected = injected;
+        return s;
+    }
+    let mut loops = Vec::with_capacity(spec.loops.count());
+    let mut figures = Vec::with_capacity(spec.loops.count());
+    for i in 0..spec.loops.count() {
+        let dir = spec.loops.dir(&spec.out_dir, i);
+        let scenario = spec.loops.scenario_of(&spec.scenario, i);
+        let text = toml::to_string(&scenario).map_err(|e| LaunchError::Report(e.to_string()))?;
+        crate::record::write_atomic(&dir.join("scenario.toml"), text.as_bytes())?;
+        let one = Merge {
+            dir: &dir,
+            scenario: &scenario,
+            names: ServiceNames::of_loop(run_id, &spec.loops, i),
+            core: None,
+            ended: &[],
+        };
+        // A loop's own record of which fault it saw; the run's is below.
+        let mut injected = sup.injected.clone();
+        let s = merge_dir(spec, pids, run_id, sup, &one, &mut injected)?;
+        crate::rundir::write_json(&dir.join(crate::rundir::SUMMARY_FILE), &s)?;
+        figures.push(crate::summary::LoopFigures::of(i, &s));
+        loops.push(s.core);
+    }
+    let core = Summary::of_loops(&loops);
+    let ended = sup.ended.clone();
+    let mut injected = std::mem::take(&mut sup.injected);
+    let mut s = merge_dir(
+        spec,
+        pids,
+        run_id,
+        sup,
+        &Merge {
+            core,
+            ended: &ended,
+            ..whole
+        },
+        &mut injected,
+    )?;
+    sup.injected = injected;
+    s.facts.loops = figures;
+    Ok(s)
+}
+
+/// What one merge reads and how.
+struct Merge<'a> {
+    /// Where the node reports are.
+    dir: &'a Path,
+    /// What was flown there.
+    scenario: &'a crate::scenario::Scenario,
+    /// Its services.
+    names: ServiceNames,
+    /// The core, when the reports carry no tracking of their own (a graph's
+    /// process reports merged over its loops).
+    core: Option<Summary>,
+    /// Earlier generations to count.
+    ended: &'a [super::EndedGeneration],
+}
+
+fn merge_dir(
+    spec: &LaunchSpec,
+    pids: &BTreeMap<String, u32>,
+    run_id: &str,
+    sup: &Supervisor,
+    m: &Merge,
+    injected: &mut [crate::launch::InjectedFault],
+) -> Result<GraphSummary, LaunchError> {
+    let dir = m.dir;
     let reports = PerNode {
         plant: read_report(dir, Role::Plant)?,
         sampler: read_report(dir, Role::Sampler)?,
         controller: read_report(dir, Role::Controller)?,
     };
     let (plant, sampler, controller) = (&reports.plant, &reports.sampler, &reports.controller);
-    let tracking: Tracking = plant
-        .tracking
-        .ok_or_else(|| LaunchError::Report("plant report lacks tracking".into()))?;
-    let sampling = controller
-        .sampling
-        .ok_or_else(|| LaunchError::Report("controller report lacks sampling".into()))?;
-    let core = Summary::new(&spec.scenario, &spec.policy, spec.clock.into(), &tracking, &sampling);
+    let core = match &m.core {
+        Some(c) => c.clone(),
+        None => {
+            let tracking: Tracking = plant
+                .tracking
+                .ok_or_else(|| LaunchError::Report("plant report lacks tracking".into()))?;
+            let sampling = controller
+                .sampling
+                .ok_or_else(|| LaunchError::Report("controller report lacks sampling".into()))?;
+            Summary::new(m.scenario, &spec.policy, spec.clock.into(), &tracking, &sampling)
+        }
+    };
     let mut earlier = PerNode::<Totals>::default();
     let mut earlier_cpu = PerNode::<f64>::default();
-    for g in &sup.ended {
+    for g in m.ended {
         let (t, c) = match g.node {
             Role::Plant => (&mut earlier.plant, &mut earlier_cpu.plant),
             Role::Sampler => (&mut earlier.sampler, &mut earlier_cpu.sampler),
@@ -102,8 +190,9 @@ pub(super) fn merge_reports(
         total_s: plant
             .failsafe
             .iter()
-            .map(|f| f.end_s.unwrap_or(spec.scenario.duration_s) - f.start_s)
-            .sum(),
+            .map(|f| f.end_s.unwrap_or(m.scenario.duration_s) - f.start_s)
+            // (an empty f64 sum is -0.0)
+            .fold(0.0, |a, b| a + b),
         spans: plant
             .failsafe
             .iter()
@@ -126,14 +215,14 @@ pub(super) fn merge_reports(
         .collect();
     events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     let faults_undetected = attach_faults(
-        spec.scenario.graph.fault_detect_within_s,
+        m.scenario.graph.fault_detect_within_s,
         &events,
         &sup.restart_log,
-        &mut sup.injected,
+        injected,
     );
     let facts = GraphFacts {
         run_id: run_id.to_string(),
-        service_prefix: ServiceNames::new(run_id).prefix().to_string(),
+        service_prefix: m.names.prefix().to_string(),
         wait: spec.wait,
         pids: pids.clone(),
         messages,
@@ -171,8 +260,9 @@ pub(super) fn merge_reports(
         faults_undetected,
         restarts: sup.restarts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         restart_log: sup.restart_log.clone(),
-        faults: sup.injected.clone(),
+        faults: injected.to_vec(),
         cleanup_failures: sup.cleanup_failures.clone(),
+        loops: Vec::new(),
     };
     Ok(GraphSummary { core, facts })
 }

@@ -206,6 +206,9 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     for stale in [rundir::SUMMARY_FILE, "INCOMPLETE.json"] {
         let _ = std::fs::remove_file(dir.join(stale));
     }
+    for i in 0..spec.loops.count() {
+        std::fs::create_dir_all(spec.loops.dir(dir, i))?;
+    }
     let run_id = new_run_id();
     let cfg = NodeConfig {
         run_id: run_id.clone(),

@@ -217,4 +217,53 @@ pub struct GraphFacts {
     /// Dead nodes' iceoryx2 resources the launcher could not remove (empty
     /// on a healthy machine).
     pub cleanup_failures: Vec<String>,
+    /// Each loop's figures when the graph hosted several (`--loops`; then
+    /// the core's samples and windows are over all loops, messages, bytes
+    /// and CPU the processes' totals, and each loop's own summary.json is in
+    /// `loop<i>/`). Empty for a single loop.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loops: Vec<LoopFigures>,
+}
+
+/// One loop of a graph of several, as its own summary says.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopFigures {
+    /// Its index (`loop<i>/`).
+    pub index: usize,
+    /// Controller activations.
+    pub samples: u64,
+    /// Counted messages it sent (samples, commands, schedules).
+    pub messages: u64,
+    /// Position error RMS over `[onset, end]`, m.
+    pub perturbed_pos_rms_m: f64,
+    /// Worst position error of the run, m.
+    pub pos_max_m: f64,
+    /// Time its actuators ran the failsafe, s.
+    pub failsafe_s: f64,
+    /// Scheduled sample ticks its sampler woke too late for.
+    pub missed_sample_ticks: u64,
+    /// Commands of its loop that took effect after their sampled tick.
+    pub commands_applied_after_tick: u64,
+    /// Its end-to-end latency (sample read to command arrival), ns.
+    pub e2e_ns: Option<Percentiles>,
+    /// Its errors stayed within the divergence bounds.
+    pub bounded: bool,
+}
+
+impl LoopFigures {
+    /// Loop `index`'s figures from its summary.
+    pub fn of(index: usize, s: &GraphSummary) -> Self {
+        Self {
+            index,
+            samples: s.core.samples,
+            messages: s.facts.messages.total,
+            perturbed_pos_rms_m: s.core.perturbed.pos_rms_m,
+            pos_max_m: s.core.all.pos_max_m,
+            failsafe_s: s.facts.failsafe.total_s,
+            missed_sample_ticks: s.facts.missed_sample_ticks,
+            commands_applied_after_tick: s.facts.commands_applied_after_tick,
+            e2e_ns: s.facts.latency_ns.get("e2e").copied(),
+            bounded: s.core.bounded,
+        }
+    }
 }

@@ -146,6 +146,29 @@ impl Summary {
         }
     }
 
+    /// The core of several loops flown together (`--loops`): samples summed,
+    /// windows over every loop's ticks ([`WindowStats::of_loops`]), the mean
+    /// interval per loop, bounded only if every loop was. `None` for none.
+    pub fn of_loops(loops: &[Summary]) -> Option<Summary> {
+        let first = loops.first()?;
+        let samples: u64 = loops.iter().map(|l| l.samples).sum();
+        Some(Summary {
+            samples,
+            mean_interval_ms: if samples > 0 {
+                first.duration_s * 1e3 * loops.len() as f64 / samples as f64
+            } else {
+                0.0
+            },
+            min_interval_ticks: loops.iter().map(|l| l.min_interval_ticks).min().unwrap_or(0),
+            max_interval_ticks: loops.iter().map(|l| l.max_interval_ticks).max().unwrap_or(0),
+            bounded: loops.iter().all(|l| l.bounded),
+            all: WindowStats::of_loops(loops.iter().map(|l| &l.all)),
+            steady: WindowStats::of_loops(loops.iter().map(|l| &l.steady)),
+            perturbed: WindowStats::of_loops(loops.iter().map(|l| &l.perturbed)),
+            ..first.clone()
+        })
+    }
+
     /// The three tracking windows, in the order of [`WINDOWS`].
     pub fn windows(&self) -> [&WindowStats; 3] {
         [&self.all, &self.steady, &self.perturbed]

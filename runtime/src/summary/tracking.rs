@@ -25,6 +25,28 @@ pub struct WindowStats {
     pub samples: u64,
 }
 
+impl WindowStats {
+    /// One window over several loops flown together: RMS over every loop's
+    /// ticks, the worst maximum, ticks and samples summed.
+    pub fn of_loops<'a>(loops: impl IntoIterator<Item = &'a WindowStats>) -> WindowStats {
+        let mut w = WindowStats::default();
+        let (mut pos_sq, mut att_sq) = (0.0, 0.0);
+        for l in loops {
+            pos_sq += l.pos_rms_m * l.pos_rms_m * l.ticks as f64;
+            att_sq += l.att_rms_rad * l.att_rms_rad * l.ticks as f64;
+            w.pos_max_m = w.pos_max_m.max(l.pos_max_m);
+            w.att_max_rad = w.att_max_rad.max(l.att_max_rad);
+            w.ticks += l.ticks;
+            w.samples += l.samples;
+        }
+        if w.ticks > 0 {
+            w.pos_rms_m = (pos_sq / w.ticks as f64).sqrt();
+            w.att_rms_rad = (att_sq / w.ticks as f64).sqrt();
+        }
+        w
+    }
+}
+
 /// Position error beyond which a run counts as diverged, m.
 pub const BOUND_POS_M: f64 = 2.0;
 /// Attitude error beyond which a run counts as diverged, rad.

@@ -118,8 +118,8 @@ pub struct RunData<'a> {
 impl<'a> RunData<'a> {
     /// Read what the figures of `run` need.
     pub fn load(run: &'a Run) -> Result<Self, ReportError> {
-        let traj = read_trajectory(&run.dir)?;
-        let samples = read_samples(&run.dir)?;
+        let traj = read_trajectory(&run.records_dir())?;
+        let samples = read_samples(&run.records_dir())?;
         let lyap = Lyapunov::from_run(run, &traj);
         let mut hists = Vec::new();
         for path in run.hlogs() {

@@ -1,0 +1,178 @@
+//! Many loops in one graph (`--loops N`): the three processes serve N
+//! independent vehicles; each loop is exactly what it would be alone, real
+//! time completes with per-loop records, a killed controller takes all its
+//! loops down and every one recovers, and nothing is left behind.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+
+fn n(v: &Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
+}
+
+/// Every loop's own summary, in order.
+fn loop_summaries(dir: &Path, loops: usize) -> Vec<Value> {
+    (0..loops)
+        .map(|i| read_json(&dir.join(format!("loop{i}/summary.json"))))
+        .collect()
+}
+
+#[test]
+fn four_loops_in_sim_clock_are_byte_identical_to_four_single_loop_sims() {
+    let tmp = tempfile::tempdir().unwrap();
+    let graph = tmp.path().join("graph");
+    let common = [
+        "--clock",
+        "sim",
+        "--scenario",
+        "gusty-hover",
+        "--policy",
+        "adaptive",
+        "--duration",
+        "3",
+        "--loops",
+        "4",
+        "--loops-seed",
+        "3",
+    ];
+    let s = run_graph(&graph, &common);
+    let loops = loop_summaries(&graph, 4);
+    let mut scenarios = Vec::new();
+    for i in 0..4 {
+        let dir = graph.join(format!("loop{i}"));
+        let scenario = dir.join("scenario.toml");
+        scenarios.push(std::fs::read_to_string(&scenario).unwrap());
+        let alone = tmp.path().join(format!("alone{i}"));
+        ok(&selftrig(&[
+            "sim",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--policy",
+            "adaptive",
+            "--out",
+            alone.to_str().unwrap(),
+        ]));
+        for f in ["trajectory.csv", "samples.csv"] {
+            let a = std::fs::read(dir.join(f)).unwrap();
+            let b = std::fs::read(alone.join(f)).unwrap();
+            assert!(a == b, "loop {i}: {f} differs from the same scenario flown alone");
+        }
+        // Its own services, its own stream.
+        assert!(
+            loops[i]["service_prefix"]
+                .as_str()
+                .unwrap()
+                .ends_with(&format!("/loop{i}")),
+            "{}",
+            loops[i]["service_prefix"]
+        );
+        assert_eq!(n(&loops[i]["messages"]["sample"]), n(&loops[i]["samples"]));
+    }
+    // The seed gave each loop its own gusts.
+    for i in 1..4 {
+        assert_ne!(scenarios[0], scenarios[i], "loop {i} flies loop 0's gusts");
+    }
+    // The run's summary is over all loops.
+    let total: u64 = loops.iter().map(|l| n(&l["samples"])).sum();
+    assert_eq!(n(&s["samples"]), total);
+    assert_eq!(n(&s["messages"]["sample"]), total);
+    assert_eq!(s["loops"].as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
+    let _turn = wall_clock_turn();
+    let tmp = tempfile::tempdir().unwrap();
+    let s = run_graph(
+        tmp.path(),
+        &[
+            "--clock",
+            "wall",
+            "--policy",
+            "adaptive",
+            "--scenario",
+            "gusty-hover",
+            "--duration",
+            "2",
+            "--loops",
+            "8",
+            "--no-probe",
+        ],
+    );
+    let loops = loop_summaries(tmp.path(), 8);
+    let figures = s["loops"].as_array().unwrap();
+    assert_eq!(figures.len(), 8);
+    let mut total = 0;
+    for (i, l) in loops.iter().enumerate() {
+        assert!(n(&l["samples"]) > 0, "loop {i} never sampled");
+        assert!(l["bounded"].as_bool().unwrap(), "loop {i}: {}", l["all"]);
+        // Every command of the loop is accounted for: taken, stale or a gap.
+        let c = &l["integrity"]["command"];
+        assert_eq!(
+            n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]),
+            n(&l["messages"]["command"]),
+            "loop {i}: {c}"
+        );
+        // Its ticks were each sampled or counted as missed.
+        assert_eq!(n(&figures[i]["samples"]), n(&l["samples"]));
+        total += n(&l["samples"]);
+    }
+    assert_eq!(n(&s["samples"]), total);
+    assert_eq!(n(&s["messages"]["sample"]), total);
+    // One plant publishing every loop's registers every tick.
+    assert_eq!(n(&s["messages"]["registers_uncounted"]), 8 * 1000);
+}
+
+#[test]
+fn killed_controller_with_four_loops_restarts_and_every_loop_recovers() {
+    let _turn = wall_clock_turn();
+    let tmp = tempfile::tempdir().unwrap();
+    let s = run_graph(
+        tmp.path(),
+        &[
+            "--clock",
+            "wall",
+            "--policy",
+            "periodic",
+            "--duration",
+            "4",
+            "--loops",
+            "4",
+            "--no-probe",
+            "--inject",
+            "kill:controller@1.5s",
+        ],
+    );
+    assert_eq!(n(&s["restarts"]["controller"]), 1, "{}", s["restart_log"]);
+    let t = s["faults"][0]["injected_at_s"].as_f64().unwrap();
+    for (i, l) in loop_summaries(tmp.path(), 4).iter().enumerate() {
+        // Each loop's failsafe covered its own gap and let go once the
+        // restarted controller answered again.
+        let spans: Vec<(f64, Option<f64>)> = l["failsafe"]["spans"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| (f["start_s"].as_f64().unwrap(), f["end_s"].as_f64()))
+            .filter(|(start, _)| *start >= t - 0.01)
+            .collect();
+        assert!(
+            !spans.is_empty(),
+            "loop {i}: no failsafe after the kill: {}",
+            l["failsafe"]
+        );
+        assert!(
+            spans.iter().all(|s| s.1.is_some()),
+            "loop {i}: failsafe never released: {spans:?}"
+        );
+        assert!(l["bounded"].as_bool().unwrap(), "loop {i}: {}", l["all"]);
+        // The new generation controls every loop (samples are its own).
+        assert!(
+            n(&l["samples"]) > 500,
+            "loop {i}: {} samples after the restart",
+            l["samples"]
+        );
+    }
+}
