@@ -165,6 +165,7 @@ fn a_node_from_a_different_build_gets_a_clear_error() {
         wait: selftrig_runtime::ipc::WaitMode::Block,
         rt: Default::default(),
         record_trajectory: true,
+        loops: Default::default(),
     };
     let cfg_path = tmp.path().join("node-config.json");
     std::fs::write(&cfg_path, serde_json::to_string(&cfg).unwrap()).unwrap();
@@ -354,6 +355,15 @@ fn absurd_command_line_numbers_exit_2_naming_the_option() {
             &["run", "--inject", "stall:controller:-5ms@1s", "--duration", "1"],
             "bad stall duration",
         ),
+        (&["sim", "--loops", "0"], "--loops"),
+        (&["run", "--loops", "100000", "--duration", "1"], "--loops"),
+        (&["sim", "--loops", "18446744073709551615"], "--loops"),
+        (&["sim", "--loops", "200", "--duration", "20"], "recorded rows"),
+        (&["bench", "capacity", "--step-s", "0"], "--step-s"),
+        (&["bench", "capacity", "--step-s", "nan"], "--step-s"),
+        (&["bench", "capacity", "--max-loops", "0"], "--max-loops"),
+        (&["bench", "capacity", "--max-loops", "1e9"], "max-loops"),
+        (&["bench", "capacity", "--refine", "99"], "--refine"),
     ] {
         assert_usage_error(args, what);
     }

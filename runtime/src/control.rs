@@ -53,6 +53,9 @@ pub enum FromNode {
     Ready,
     /// Results written; the node exits.
     Done,
+    /// Writing results, still alive (a node of many loops writes many
+    /// files; the hang watchdog must not take that for a hang).
+    Writing,
     /// The plant reached `tick` (drives progress bars).
     Progress {
         /// The plant's current tick.
@@ -158,6 +161,7 @@ impl fmt::Display for FromNode {
         match self {
             FromNode::Ready => write!(f, "READY"),
             FromNode::Done => write!(f, "DONE"),
+            FromNode::Writing => write!(f, "WRITING"),
             FromNode::Progress { tick } => write!(f, "PROGRESS {tick}"),
             FromNode::Heartbeat(h) => {
                 let Totals {
@@ -257,6 +261,7 @@ impl FromNode {
         let msg = match keyword {
             Some("READY") => FromNode::Ready,
             Some("DONE") => FromNode::Done,
+            Some("WRITING") => FromNode::Writing,
             Some("PROGRESS") => FromNode::Progress {
                 tick: w.next("PROGRESS needs a tick")?,
             },
@@ -383,6 +388,7 @@ mod tests {
         for m in [
             FromNode::Ready,
             FromNode::Done,
+            FromNode::Writing,
             FromNode::Progress { tick: 9 },
             FromNode::Heartbeat(Heartbeat::default()),
             FromNode::Heartbeat(Heartbeat {

@@ -33,6 +33,9 @@ pub enum BenchCommand {
     /// The machine's wake-up floor alone: the probe `run --clock wall` runs first.
     #[command(long_about = MACHINE_ABOUT)]
     Machine(MachineArgs),
+    /// How many loops one graph serves in real time, per policy, and the ratio to periodic.
+    #[command(long_about = capacity::CAPACITY_ABOUT)]
+    Capacity(capacity::CapacityArgs),
     /// One end of the raw ping-pong (started by `bench latency`).
     #[command(hide = true)]
     LatencyPeer(latency::LatencyPeerArgs),
@@ -120,12 +123,16 @@ pub fn run(c: BenchCommand) -> Result<ExitCode, CliError> {
         BenchCommand::Sim(a) => run_sim(a),
         BenchCommand::Latency(a) => latency::run_latency(a),
         BenchCommand::Machine(a) => run_machine(a),
+        BenchCommand::Capacity(a) => capacity::run_capacity(a),
         BenchCommand::LatencyPeer(a) => latency::run_peer(a),
     }
 }
 
 /// `bench latency`: the process graph against raw iceoryx2.
 mod latency;
+
+/// `bench capacity`: loops per graph, per policy.
+mod capacity;
 
 /// The horizons the scheduler benchmark compares.
 const M_MAX: [usize; 2] = [10, 50];

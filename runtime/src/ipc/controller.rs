@@ -235,6 +235,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
     let dir = &cfg.out_dir;
     let mut reports = Vec::with_capacity(n);
     for (i, lane) in lanes.into_iter().enumerate() {
+        say(&FromNode::Writing);
         let (report, hists, rows) = lane.report(&rt, epoch);
         rundir::write_samples(&cfg.loops.dir(dir, i), &rows)?;
         reports.push((report, hists));

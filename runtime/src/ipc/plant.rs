@@ -383,18 +383,19 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 let l = &mut lanes[i];
                 receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
             }
-            if k > 0 {
-                for l in lanes.iter_mut() {
+            // Each vehicle's registers go out as soon as its tick is
+            // integrated: a sampler due on loop i waits for vehicle i, not
+            // for all N.
+            for l in lanes.iter_mut() {
+                if k > 0 {
                     note_step(l.plant.step(), &mut l.events);
+                }
+                if k < ticks {
+                    l.publish()?;
                 }
             }
             if heartbeat.due() {
                 plant_heartbeat(&mut lanes);
-            }
-            if k < ticks {
-                for l in lanes.iter_mut() {
-                    l.publish()?;
-                }
             }
             report_progress(k);
             let late = now_ns().saturating_sub(deadline);
@@ -423,6 +424,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     // them once).
     let no_overrun = LatencyHist::new("plant_step_overrun");
     for (i, l) in lanes.into_iter().enumerate() {
+        say(&FromNode::Writing);
         let overrun = if i == 0 { &overrun } else { &no_overrun };
         rundir::write_trajectory(&cfg.loops.dir(dir, i), l.plant.log().rows())?;
         let report = NodeReport {

@@ -147,6 +147,7 @@ pub(super) fn write_loop_reports(
     }
     let mut merged: Option<(NodeReport, Vec<LatencyHist>)> = None;
     for (i, (report, hists)) in loops.into_iter().enumerate() {
+        crate::control::say(&crate::control::FromNode::Writing);
         let loop_dir = cfg.loops.dir(dir, i);
         write_report(&loop_dir, &report, &hists.iter().collect::<Vec<_>>())?;
         match merged.as_mut() {

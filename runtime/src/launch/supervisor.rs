@@ -335,7 +335,8 @@ impl<'a> Supervisor<'a> {
                             r.restarted_at_s = Some(at);
                         }
                     }
-                    Ok(FromNode::Ready) => {}
+                    // Any line is a sign of life (counted above).
+                    Ok(FromNode::Ready | FromNode::Writing) => {}
                     Ok(FromNode::Progress { tick }) => observer.progress((tick as f64 / ticks).min(1.0)),
                     Ok(msg @ FromNode::Heartbeat(hb)) => {
                         p.last_totals = hb.totals;
