@@ -167,5 +167,53 @@ fn simulation(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, controller, plant, simulation);
+/// The controller process of a graph of N loops does, per activation, what
+/// one loop does (`ControllerNode::on_sample` on that loop's state) plus an
+/// O(1) lookup of the loop that woke; here the node logic alone, one
+/// activation per loop in turn, so that N = 64 loops' states (about 64 x 30 KB
+/// of tables and logs) compete for the caches as they do in the process.
+/// Reported per activation (Throughput = N): the same at N = 1 and N = 64 up
+/// to cache effects. The plant's tick of N vehicles likewise, per vehicle.
+fn loops(c: &mut Criterion) {
+    let sc = scenario();
+    let spec = policy_spec_st(&sc);
+    let mut g = c.benchmark_group("loops");
+    g.measurement_time(Duration::from_secs(3));
+    for n in [1usize, 64] {
+        let mut lanes: Vec<_> = (0..n)
+            .map(|_| {
+                let (pn, mut sn, cn) = lockstep_at(&sc, &spec, WARM_TICKS).into_nodes();
+                let sample = sn.read(&pn.registers(), 0, 0);
+                (cn, sample, pn)
+            })
+            .collect();
+        let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_function(format!("controller-activation/n{n}"), |b| {
+            b.iter(|| {
+                for (cn, sample, _) in lanes.iter_mut() {
+                    sample.seq += 1;
+                    cn.on_sample(black_box(&*sample), 0, None, &mut cmd, &mut sched)
+                        .unwrap();
+                }
+            })
+        });
+        let vehicles: Vec<Plant> = (0..n).map(|_| warmed_up().0).collect();
+        g.bench_function(format!("plant-tick-per-vehicle/n{n}"), |b| {
+            b.iter_batched_ref(
+                || vehicles.clone(),
+                |v| {
+                    for p in v.iter_mut() {
+                        p.advance(black_box(&Forces::zeros()), 0.002);
+                    }
+                },
+                BatchSize::SmallInput,
+            )
+        });
+        drop(lanes.drain(..));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, controller, plant, simulation, loops);
 criterion_main!(benches);
