@@ -13,6 +13,14 @@ fn n(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
 }
 
+/// A real-time graph run of `extra`, taking its turn.
+fn wall_run(dir: &Path, extra: &[&str]) -> Value {
+    let _turn = wall_clock_turn();
+    let mut args = vec!["--clock", "wall", "--no-probe"];
+    args.extend_from_slice(extra);
+    run_graph(dir, &args)
+}
+
 /// Every loop's own summary, in order.
 fn loop_summaries(dir: &Path, loops: usize) -> Vec<Value> {
     (0..loops)
@@ -41,7 +49,7 @@ fn four_loops_in_sim_clock_are_byte_identical_to_four_single_loop_sims() {
     let s = run_graph(&graph, &common);
     let loops = loop_summaries(&graph, 4);
     let mut scenarios = Vec::new();
-    for i in 0..4 {
+    for (i, one) in loops.iter().enumerate() {
         let dir = graph.join(format!("loop{i}"));
         let scenario = dir.join("scenario.toml");
         scenarios.push(std::fs::read_to_string(&scenario).unwrap());
@@ -62,18 +70,15 @@ fn four_loops_in_sim_clock_are_byte_identical_to_four_single_loop_sims() {
         }
         // Its own services, its own stream.
         assert!(
-            loops[i]["service_prefix"]
-                .as_str()
-                .unwrap()
-                .ends_with(&format!("/loop{i}")),
+            one["service_prefix"].as_str().unwrap().ends_with(&format!("/loop{i}")),
             "{}",
-            loops[i]["service_prefix"]
+            one["service_prefix"]
         );
-        assert_eq!(n(&loops[i]["messages"]["sample"]), n(&loops[i]["samples"]));
+        assert_eq!(n(&one["messages"]["sample"]), n(&one["samples"]));
     }
     // The seed gave each loop its own gusts.
-    for i in 1..4 {
-        assert_ne!(scenarios[0], scenarios[i], "loop {i} flies loop 0's gusts");
+    for (i, other) in scenarios.iter().enumerate().skip(1) {
+        assert_ne!(&scenarios[0], other, "loop {i} flies loop 0's gusts");
     }
     // The run's summary is over all loops.
     let total: u64 = loops.iter().map(|l| n(&l["samples"])).sum();
@@ -84,13 +89,10 @@ fn four_loops_in_sim_clock_are_byte_identical_to_four_single_loop_sims() {
 
 #[test]
 fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
-    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
-    let s = run_graph(
+    let s = wall_run(
         tmp.path(),
         &[
-            "--clock",
-            "wall",
             "--policy",
             "adaptive",
             "--scenario",
@@ -99,7 +101,6 @@ fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
             "2",
             "--loops",
             "8",
-            "--no-probe",
         ],
     );
     let loops = loop_summaries(tmp.path(), 8);
@@ -128,20 +129,16 @@ fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
 
 #[test]
 fn killed_controller_with_four_loops_restarts_and_every_loop_recovers() {
-    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
-    let s = run_graph(
+    let s = wall_run(
         tmp.path(),
         &[
-            "--clock",
-            "wall",
             "--policy",
             "periodic",
             "--duration",
             "4",
             "--loops",
             "4",
-            "--no-probe",
             "--inject",
             "kill:controller@1.5s",
         ],

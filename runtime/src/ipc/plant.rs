@@ -163,7 +163,6 @@ impl CommandReceiver {
                         break;
                     }
                 }
-                drop(take);
                 for (st, sub) in stats.iter_mut().zip(&subs) {
                     st.traffic = sub.traffic;
                 }
@@ -359,7 +358,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         }
         for l in lanes.iter_mut() {
             if let Some(inbox) = &l.commands {
-                l.stats.traffic = inbox.traffic;
+                l.stats.traffic = inbox.traffic();
             }
         }
     }

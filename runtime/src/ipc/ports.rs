@@ -131,6 +131,16 @@ pub struct Traffic {
     pub bytes_published: u64,
 }
 
+impl std::ops::AddAssign for Traffic {
+    /// The counts of several streams of one kind together (a graph's loops).
+    fn add_assign(&mut self, o: Self) {
+        self.published += o.published;
+        self.deliveries += o.deliveries;
+        self.received += o.received;
+        self.bytes_published += o.bytes_published;
+    }
+}
+
 /// Running totals of the counted streams a node publishes, for its heartbeat.
 pub(super) fn totals(streams: [Option<&Traffic>; 3], activations: u64) -> Totals {
     let [sample, command, schedule] = streams.map(|t| t.copied().unwrap_or_default());
@@ -218,12 +228,9 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
 
 /// A subscriber and the listener that wakes on its notifications.
 pub(crate) struct Inbox<T: Debug + ZeroCopySend + 'static> {
-    subscriber: Subscriber<Svc, T, ()>,
-    listener: Listener<Svc>,
+    sub: Subscription<T>,
+    wake: Wake,
     wait: WaitMode,
-    pub(crate) traffic: Traffic,
-    _service: publish_subscribe::PortFactory<Svc, T, ()>,
-    _event: event::PortFactory<Svc>,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
@@ -236,34 +243,37 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
-            subscriber: s
-                .subscriber_builder()
-                .buffer_size(4)
-                .create()
-                .map_err(|source| OpenError::Subscriber {
+            sub: Subscription {
+                subscriber: s
+                    .subscriber_builder()
+                    .buffer_size(4)
+                    .create()
+                    .map_err(|source| OpenError::Subscriber {
+                        service: service.to_string(),
+                        source,
+                    })?,
+                traffic: Traffic::default(),
+                _service: s,
+            },
+            wake: Wake {
+                listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
                     service: service.to_string(),
                     source,
                 })?,
-            listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
-                service: service.to_string(),
-                source,
-            })?,
+                _event: e,
+            },
             wait,
-            traffic: Traffic::default(),
-            _service: s,
-            _event: e,
         })
+    }
+
+    /// Messages it received so far.
+    pub(crate) fn traffic(&self) -> Traffic {
+        self.sub.traffic
     }
 
     /// The next message, if one is there now.
     pub(super) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
-        match self.subscriber.receive().map_err(WaitError::Receive)? {
-            Some(s) => {
-                self.traffic.received += 1;
-                Ok(Some(*s.payload()))
-            }
-            None => Ok(None),
-        }
+        self.sub.try_next()
     }
 
     /// The next message, waiting at most `timeout` (or until stopped).
@@ -278,11 +288,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 return Ok(None);
             }
             match self.wait {
-                WaitMode::Block => {
-                    // Wake at least every 50 ms to notice a stop request.
-                    let slice = Duration::from_nanos((deadline - now).min(50_000_000));
-                    self.listener.timed_wait(|_| {}, slice).map_err(WaitError::Listen)?;
-                }
+                // Wake at least every 50 ms to notice a stop request.
+                WaitMode::Block => self
+                    .wake
+                    .timed_wait(Duration::from_nanos((deadline - now).min(50_000_000)))?,
                 WaitMode::Busy => std::hint::spin_loop(),
             }
         }
@@ -292,27 +301,14 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     /// (a `WaitSet`) can borrow every listener of a node while the node
     /// keeps receiving on the subscribers.
     pub(super) fn split(self) -> (Subscription<T>, Wake) {
-        (
-            Subscription {
-                subscriber: self.subscriber,
-                traffic: self.traffic,
-                _service: self._service,
-            },
-            Wake {
-                listener: self.listener,
-                _event: self._event,
-            },
-        )
+        (self.sub, self.wake)
     }
 
     /// Drain everything pending and keep the newest.
     pub(crate) fn latest(&mut self) -> Result<Option<T>, WaitError> {
-        let mut last = None;
-        while let Some(m) = self.try_next()? {
-            last = Some(m);
-        }
+        let last = self.sub.latest()?;
         if self.wait == WaitMode::Block {
-            self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
+            self.wake.drain()?;
         }
         Ok(last)
     }

@@ -176,11 +176,7 @@ pub(super) fn write_loop_reports(
 /// Add one loop's report to the process's.
 fn merge_into(m: &mut NodeReport, r: NodeReport) {
     for (k, t) in r.traffic {
-        let e = m.traffic.entry(k).or_default();
-        e.published += t.published;
-        e.deliveries += t.deliveries;
-        e.received += t.received;
-        e.bytes_published += t.bytes_published;
+        *m.traffic.entry(k).or_default() += t;
     }
     for (k, i) in r.integrity {
         *m.integrity.entry(k).or_default() += i;

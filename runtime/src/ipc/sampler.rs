@@ -301,15 +301,15 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         }
         // Serve what woke: the schedule listener (index i) or, in lockstep,
         // the register listener (n + i) of loop i.
-        for k in 0..ready.len() {
-            let i = ready[k] % n;
+        for &woke in &ready {
+            let i = woke % n;
             let lane = &mut lanes[i];
             if lane.done {
                 continue;
             }
             let answered = lane.take_schedules()?;
             // (in real time only a resync puts a register index here)
-            let was_reading = ready[k] >= n && lane.waiting == Waiting::Read;
+            let was_reading = woke >= n && lane.waiting == Waiting::Read;
             if lane.finished() {
                 lane.done = true;
                 unfinished -= 1;

@@ -443,7 +443,8 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
     let e2e_p99_us = us("e2e", |p| p.p99);
     let worst = f.loops.iter().map(|l| l.perturbed_pos_rms_m).fold(0.0f64, f64::max);
     let mut broke = Vec::new();
-    if !(e2e_p99_us < dt_us) {
+    // (a NaN latency, no command measured, breaks it too)
+    if e2e_p99_us.is_nan() || e2e_p99_us >= dt_us {
         broke.push(format!("e2e p99 {e2e_p99_us:.0} us >= one tick"));
     }
     // The failsafe is the machine's doing only when a CPU stalled for longer
@@ -515,7 +516,7 @@ fn print_table(r: &Capacity) {
     println!("criterion: {}", r.criterion);
     println!();
     println!(
-        "{:<16} {:>5} {:>5} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>8} {:>8}  {}",
+        "{:<16} {:>5} {:>5} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>8} {:>8}  broke",
         "policy",
         "loops",
         "held",
@@ -528,7 +529,6 @@ fn print_table(r: &Capacity) {
         "plt ms/lp",
         "late %",
         "floor %",
-        "broke"
     );
     for p in &r.policies {
         for s in &p.steps {

@@ -150,7 +150,7 @@ impl Figure for CapacityPlot<'_> {
                         .map(|s| (s.loops as f64, s.plant_ms_per_loop_s))
                         .filter(|(_, v)| v.is_finite() && *v > 0.0)
                         .collect();
-                    chart.draw_series(DashedLineSeries::new(plant, 6, 4, color.stroke_width(1).into()))?;
+                    chart.draw_series(DashedLineSeries::new(plant, 6, 4, color.stroke_width(1)))?;
                 }
             }
             draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
