@@ -108,6 +108,10 @@ pub(crate) fn event_service(
 ) -> Result<event::PortFactory<Svc>, OpenError> {
     node.service_builder(&names.name(service)?)
         .event()
+        // Only event id 0 is ever sent ("a message is there"): a listener's
+        // drain walks every id up to this one (iceoryx2's default is 255,
+        // which made draining the costliest step of a wake).
+        .event_id_max_value(1)
         .max_notifiers(2)
         .max_listeners(3)
         .max_nodes(8)
