@@ -5,7 +5,7 @@
 # Paste the output as is: every figure is what the command printed in this
 # one invocation (no best-of-several).
 #
-#   scripts/readme-results.sh > results.md      # about 5-8 minutes
+#   scripts/readme-results.sh > results.md      # about 12-15 minutes
 #
 # Environment: OUT=DIR keeps the run directories there (default: a fresh
 # temporary directory, kept and named at the end); SOAK_S=N soak length in
@@ -87,6 +87,12 @@ run sweep "$OUT/sweep.txt" sweep --quiet --out "$OUT/sweep"
 
 # Held-out evaluation on the test seeds of the scenario families.
 run eval "$OUT/eval.txt" eval --seeds test --out "$OUT/eval"
+
+# Loops per graph: capacity per policy, ratio to periodic (its figure is
+# copied to docs/img/ for the README).
+run capacity "$OUT/capacity.txt" bench capacity --out "$OUT/capacity"
+mkdir -p docs/img
+cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 
 # A short soak under random faults (the README's is 600 s; SOAK_S=600).
 run soak "$OUT/soak.txt" soak --duration "$SOAK_S" --faults random --seed 11 --out "$OUT/soak"
@@ -305,6 +311,12 @@ code(open(os.path.join(out, "sweep.txt")).read())
 print("### Held-out evaluation (test seeds)\n")
 cmd("eval")
 code(open(os.path.join(out, "eval.txt")).read())
+
+# Loops per graph.
+print("### Loops per graph (capacity)\n")
+cmd("capacity")
+code(open(os.path.join(out, "capacity.txt")).read())
+print("![capacity: p99 latency, control CPU and CPU per loop against the number of loops](docs/img/capacity.png)\n")
 
 # The soak.
 print("### Soak\n")
