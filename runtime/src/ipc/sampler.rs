@@ -65,6 +65,7 @@ struct Lane {
 /// Timing shared by every lane (they fly one tick grid).
 struct Timing {
     wall: bool,
+    wait: WaitMode,
     t0: u64,
     dt_ns: u64,
     resync_ns: u64,
@@ -105,7 +106,11 @@ impl Lane {
             if now_ns() - waited_since > PATIENCE.as_nanos() as u64 {
                 return Err(WaitError::NothingFor(PATIENCE, "sensor registers").into());
             }
-            wake.timed_wait(Duration::from_millis(50))?;
+            match time.wait {
+                WaitMode::Block => wake.timed_wait(Duration::from_millis(50))?,
+                // Busy: nothing notifies, so poll.
+                WaitMode::Busy => std::hint::spin_loop(),
+            }
         };
         check_layout(regs.layout)?;
         let due = self.sampler.next_tick();
@@ -215,6 +220,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
     let wall = cfg.clock == Clock::Wall;
     let time = Timing {
         wall,
+        wait: cfg.wait,
         t0,
         dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
         resync_ns: match cfg.clock {
@@ -357,6 +363,13 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 }
             }
             WaitMode::Busy => {
+                // Spin while a schedule is awaited; with none awaited, sleep
+                // to the next due read as the blocking sampler does (a
+                // spinner at SCHED_OTHER would be descheduled at random).
+                if !lanes.iter().any(|l| matches!(l.waiting, Waiting::Schedule { .. })) {
+                    let until = next_due.unwrap_or(next_scan).min(next_scan);
+                    crate::clock::sleep_until(until);
+                }
                 ready.clear();
                 ready.extend(0..attached.len());
                 std::hint::spin_loop();
