@@ -52,6 +52,11 @@ pub struct MachineFloor {
     pub count: u64,
     /// Wake-ups more than one period late (the plant would miss a deadline).
     pub late_periods: u64,
+    /// Wake-ups more than half a period late: the machine stopped this
+    /// thread long enough that a node busy for the rest of the tick (the
+    /// plant integrating its vehicles) would miss its deadline.
+    #[serde(default)]
+    pub stalls: u64,
     /// The probe's period, ns (the plant's tick).
     pub period_ns: u64,
     /// CPU the probe ran on, if pinning was granted.
@@ -109,6 +114,7 @@ fn measure(spec: &ProbeSpec) -> MachineFloor {
     let period = spec.period_ns;
     let mut hist = LatencyHist::new("machine_wakeup_latency");
     let mut late_periods = 0u64;
+    let mut stalls = 0u64;
     let start = now_ns();
     let end = start + spec.duration.as_nanos() as u64;
     // First boundary one period out, as cyclictest starts.
@@ -120,6 +126,9 @@ fn measure(spec: &ProbeSpec) -> MachineFloor {
         hist.record(late.max(1));
         if late > period {
             late_periods += 1;
+        }
+        if late > period / 2 {
+            stalls += 1;
         }
         next += period;
         // Skip the boundaries already past (cyclictest does the same).
@@ -139,6 +148,7 @@ fn measure(spec: &ProbeSpec) -> MachineFloor {
         max_ns: p.max,
         count: p.count,
         late_periods,
+        stalls,
         period_ns: period,
         cpu: applied.cpu,
         fifo_priority: applied.fifo_priority,
