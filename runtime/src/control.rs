@@ -354,6 +354,23 @@ pub struct NodeEvent {
     pub kind: EventKind,
 }
 
+/// A child's control lines as they arrive, read on a helper thread; `None`
+/// once its stdout closed (every line it printed has been read).
+pub(crate) fn line_channel(stdout: std::process::ChildStdout) -> std::sync::mpsc::Receiver<Option<String>> {
+    use std::io::BufRead;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(Some(line)).is_err() {
+                return;
+            }
+        }
+        let _ = tx.send(None);
+    });
+    rx
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -24,6 +24,7 @@ pub mod integrity;
 pub mod ipc;
 pub mod latency;
 pub mod launch;
+pub mod link;
 pub mod messages;
 pub mod nodes;
 pub mod pingpong;

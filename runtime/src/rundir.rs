@@ -41,3 +41,17 @@ pub fn write_run(
     write_samples(dir, samples)?;
     write_json(&dir.join(SUMMARY_FILE), summary)
 }
+
+/// The last non-empty line of a node's log, as `: <line>` (empty when there
+/// is none), to say why a process died.
+pub fn last_log_line(path: &Path) -> String {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(|l| format!(": {}", l.trim()))
+        })
+        .unwrap_or_default()
+}

@@ -5,6 +5,7 @@ mod bench;
 mod common;
 mod design;
 mod eval;
+mod link;
 mod node;
 mod report;
 mod run;

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 #[derive(Debug, Clone, Args)]
 pub struct NodeArgs {
-    /// plant, sampler or controller.
+    /// plant, sampler, controller or bridge.
     pub role: String,
     /// The node-config.json the launcher wrote.
     #[arg(long)]
@@ -17,6 +17,9 @@ pub struct NodeArgs {
 }
 
 pub fn run(a: NodeArgs) -> Result<ExitCode, CliError> {
+    if a.role == "bridge" {
+        return super::link::bridge_node(&a.config);
+    }
     let role = Role::parse(&a.role)
         .ok_or_else(|| CliError::Usage(format!("unknown node role `{}` (plant, sampler, controller)", a.role)))?;
     node_main(role, &a.config).map_err(|e| CliError::Run(format!("{} node: {e}", role.name())))?;

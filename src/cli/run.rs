@@ -151,6 +151,12 @@ pub struct RunArgs {
     /// Print the summaries as one JSON object keyed by label.
     #[arg(long)]
     pub json: bool,
+    /// Run vehicle (plant, sampler) and ground (controller) in two network
+    /// namespaces joined by a veth shaped to RATE in each direction, a Zenoh
+    /// bridge per site: 1mbit, 500kbit, unlimited (root, iproute2, wall clock,
+    /// `--features link`).
+    #[arg(long, value_name = "RATE")]
+    pub link: Option<selftrig_runtime::link::LinkRate>,
 }
 
 impl RunArgs {
@@ -277,6 +283,8 @@ pub struct GraphOptions<'a> {
     pub quiet: bool,
     /// The machine floor measured before this invocation's wall-clock runs.
     pub machine: Option<MachineFloor>,
+    /// The two-site link of wall-clock runs (`--link`).
+    pub link: Option<selftrig_runtime::link::LinkRate>,
 }
 
 /// Run one policy through the graph, with a progress bar.
@@ -299,6 +307,7 @@ pub fn run_one(
         faults: o.faults.to_vec(),
         record_trajectory: true,
         machine: if clock == Clock::Wall { o.machine } else { None },
+        link: if clock == Clock::Wall { o.link } else { None },
     };
     let bar = if quiet {
         ProgressBar::hidden()
@@ -315,6 +324,7 @@ pub fn run_one(
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let clock: Clock = a.clock.into();
+    super::link::check(a.link, clock)?;
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
@@ -339,6 +349,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         faults: &a.inject,
         quiet: a.json,
         machine,
+        link: a.link,
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();
     if a.closed_loop.policy.policy.is_some() {

@@ -287,6 +287,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         faults: faults.clone(),
         record_trajectory: false,
         machine,
+        link: None,
     };
     let bar = ProgressBar::new(a.duration as u64);
     bar.set_style(

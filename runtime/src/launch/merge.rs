@@ -164,6 +164,7 @@ pub(super) fn merge_reports(
             schedule: sampler.integrity.get("schedule").copied(),
             sampler_resyncs: sampler.resyncs,
             control_refusals: controller.control_refusals,
+            link_decode_errors: None,
         },
         failsafe,
         events,
@@ -173,6 +174,7 @@ pub(super) fn merge_reports(
         restart_log: sup.restart_log.clone(),
         faults: sup.injected.clone(),
         cleanup_failures: sup.cleanup_failures.clone(),
+        link: None,
     };
     Ok(GraphSummary { core, facts })
 }

@@ -25,6 +25,7 @@
 //!     faults: Vec::new(),
 //!     record_trajectory: true,
 //!     machine: None,
+//!     link: None,
 //! };
 //! let out = launch(&spec, &mut |_fraction| {}).unwrap();
 //! println!("{} samples, {} messages", out.summary.core.samples, out.summary.facts.messages.total);
@@ -74,6 +75,9 @@ pub struct LaunchSpec {
     pub record_trajectory: bool,
     /// The machine's wake-up floor, probed before the run (summary.json `machine`).
     pub machine: Option<crate::probe::MachineFloor>,
+    /// Split the graph across two network namespaces joined by a link of
+    /// this rate, with a bridge per site (`--link`; see [`crate::link`]).
+    pub link: Option<crate::link::LinkRate>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -117,6 +121,9 @@ pub enum LaunchError {
     #[error("reading node results: {0}")]
     /// A node report was missing or unreadable.
     Report(String),
+    #[error("link: {0}")]
+    /// The two-site link could not be set up (see [`crate::link`]).
+    Link(String),
 }
 
 /// What a finished run produced.
@@ -216,6 +223,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     };
     let cfg_path = dir.join("node-config.json");
     rundir::write_json(&cfg_path, &cfg)?;
+    let link = crate::link::LinkRun::start(spec, &cfg, &cfg_path, &run_id)?;
     let mut sup = Supervisor::new(spec, cfg_path, run_id.clone());
     let mut result = Ok(());
     for role in Role::ALL {
@@ -233,6 +241,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     }
     let ended_cleanly = result.is_ok();
     teardown(&mut sup.procs, ended_cleanly);
+    let link = link.map(crate::link::LinkRun::finish);
     sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
     let pids: BTreeMap<String, u32> = sup
         .procs
@@ -241,7 +250,8 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
         .collect();
     match result {
         Ok(()) => {
-            let summary = merge::merge_reports(spec, &pids, &run_id, &mut sup)?;
+            let mut summary = merge::merge_reports(spec, &pids, &run_id, &mut sup)?;
+            link.into_iter().for_each(|l| crate::link::attach(&mut summary, l));
             rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &summary)?;
             Ok(LaunchOutcome { summary, pids, run_id })
         }

@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStdin, Stdio};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
 use std::time::Duration;
 
@@ -189,9 +189,7 @@ impl<'a> Supervisor<'a> {
             .create(true)
             .append(true)
             .open(dir.join(format!("{}.log", role.name())))?;
-        let mut child = Command::new(&self.spec.exe)
-            .args(["node", role.name(), "--config"])
-            .arg(&self.cfg_path)
+        let mut child = crate::link::node_command(self.spec.link, &self.spec.exe, &self.run_id, role, &self.cfg_path)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::from(log))
@@ -497,15 +495,7 @@ impl<'a> Supervisor<'a> {
 
 /// The node's last stderr line, to say why it died.
 fn last_log_line(dir: &Path, role: Role) -> String {
-    std::fs::read_to_string(dir.join(format!("{}.log", role.name())))
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .map(|l| format!(": {}", l.trim()))
-        })
-        .unwrap_or_default()
+    rundir::last_log_line(&dir.join(format!("{}.log", role.name())))
 }
 
 /// Stop every node: close stdin (a node stops when it does), then SIGTERM,

@@ -4,10 +4,10 @@
 use super::report::{report_of, Hist};
 use super::{PingPongError, PingPongOutcome, PingPongSpec, Side};
 use crate::ipc::{install_stop_handlers, stop_requested};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::Path;
 use std::process::{Child, Command as Process, Stdio};
-use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 struct Peer {
@@ -31,17 +31,7 @@ impl Peer {
                 side: side.name(),
                 detail: format!("cannot start {}: {e}", exe.display()),
             })?;
-        let stdout = child.stdout.take().expect("piped");
-        let (tx, rx) = channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send(Some(line)).is_err() {
-                    return;
-                }
-            }
-            let _ = tx.send(None);
-        });
+        let rx = crate::control::line_channel(child.stdout.take().expect("piped"));
         Ok(Self { side, child, lines: rx })
     }
 

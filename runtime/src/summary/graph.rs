@@ -115,6 +115,9 @@ pub struct IntegritySummary {
     pub sampler_resyncs: u64,
     /// Samples the controller refused to act on (near-singular B(x) and the like).
     pub control_refusals: u64,
+    /// Frames the link's bridges refused to decode (`--link` runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link_decode_errors: Option<u64>,
 }
 
 /// One stretch of failsafe forces.
@@ -217,4 +220,7 @@ pub struct GraphFacts {
     /// Dead nodes' iceoryx2 resources the launcher could not remove (empty
     /// on a healthy machine).
     pub cleanup_failures: Vec<String>,
+    /// The link between the two sites (`--link` runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<super::LinkSummary>,
 }

@@ -22,9 +22,11 @@
 //! ```
 
 mod graph;
+mod link;
 mod tracking;
 
 pub use graph::*;
+pub use link::*;
 pub use tracking::*;
 
 use crate::policy::PolicySpec;

@@ -204,6 +204,7 @@ impl Bench<'_> {
             faults: Vec::new(),
             record_trajectory: true,
             machine: Some(machine),
+            link: None,
         };
         let out = launch(&spec, &mut |_| {}).map_err(|e| CliError::Run(format!("graph ({}): {e}", c.label())))?;
         Ok(out.summary)

@@ -1,0 +1,302 @@
+//! Two network namespaces joined by a shaped veth pair (`selftrig run
+//! --link RATE`), as an RAII guard: dropping it deletes both namespaces,
+//! which deletes the veth with them. Everything goes through `ip` and `tc`
+//! (iproute2), run as child processes with fixed argument lists.
+
+use super::rate::LinkRate;
+use super::Site;
+use serde::{Deserialize, Serialize};
+use std::process::Command;
+
+/// The vehicle side's address on the veth (the vehicle bridge listens here).
+pub const VEHICLE_ADDR: &str = "10.77.0.1";
+/// The ground side's address.
+pub const GROUND_ADDR: &str = "10.77.0.2";
+/// Both addresses' prefix length: a point-to-point /30.
+const PREFIX: &str = "/30";
+/// The vehicle bridge's Zenoh TCP port.
+pub const ZENOH_PORT: u16 = 7447;
+
+/// Longest time a packet may wait in the token bucket before the kernel
+/// drops it: 20 ms is 10 ticks of 2 ms, the default longest hold (M_max);
+/// a sample or command older than that is worth nothing, so a deeper queue
+/// would only add delay.
+const TBF_LATENCY: &str = "20ms";
+
+/// Bucket depth, bytes: two full Ethernet frames (the kernel cannot pass a
+/// packet larger than the bucket) or 10 ms at the rate, whichever is more
+/// (the kernel refills at timer granularity). Small, so the rate holds at
+/// the scale of a few ticks, not seconds.
+fn tbf_burst_bytes(bps: u64) -> u64 {
+    (2 * 1514).max(bps / 8 / 100)
+}
+
+/// Why the link could not be set up or read.
+#[derive(Debug, thiserror::Error)]
+pub enum NetnsError {
+    /// Namespaces need root.
+    #[error("--link needs root (network namespaces and tc); run as root or drop --link")]
+    NotRoot,
+    /// A tool is missing.
+    #[error("--link needs `{0}` (iproute2), which is not on PATH; install iproute2")]
+    Missing(&'static str),
+    /// A command failed.
+    #[error("`{cmd}` failed: {stderr}")]
+    Command {
+        /// The command line.
+        cmd: String,
+        /// What it printed.
+        stderr: String,
+    },
+    /// A command's output could not be read.
+    #[error("`{cmd}` printed output this build cannot read: {why}")]
+    Output {
+        /// The command line.
+        cmd: String,
+        /// Why.
+        why: String,
+    },
+}
+
+/// Root, `ip` and `tc`: what `--link` needs, checked before anything is created.
+pub fn preflight() -> Result<(), NetnsError> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return Err(NetnsError::NotRoot);
+    }
+    for tool in ["ip", "tc"] {
+        let found = Command::new(tool)
+            .arg("-V")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok();
+        if !found {
+            return Err(NetnsError::Missing(tool));
+        }
+    }
+    Ok(())
+}
+
+/// Names of a run's namespaces and veth ends, derived from its run id.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NetnsNames {
+    /// The vehicle's namespace (plant, sampler, vehicle bridge).
+    pub vehicle: String,
+    /// The ground's namespace (controller, ground bridge).
+    pub ground: String,
+    /// The veth end in the vehicle namespace.
+    pub veth_vehicle: String,
+    /// The veth end in the ground namespace.
+    pub veth_ground: String,
+}
+
+impl NetnsNames {
+    /// The names for run `run_id`: a 32-bit FNV-1a hash of it, because an
+    /// interface name has at most 15 bytes and run ids are longer.
+    pub fn of(run_id: &str) -> Self {
+        let tag = format!("{:08x}", super::fnv1a(run_id.as_bytes()));
+        Self {
+            vehicle: format!("st-{tag}-v"),
+            ground: format!("st-{tag}-g"),
+            veth_vehicle: format!("stv{tag}"),
+            veth_ground: format!("stg{tag}"),
+        }
+    }
+
+    /// The namespace of `site`.
+    pub fn netns(&self, site: Site) -> &str {
+        match site {
+            Site::Vehicle => &self.vehicle,
+            Site::Ground => &self.ground,
+        }
+    }
+
+    fn veth(&self, site: Site) -> &str {
+        match site {
+            Site::Vehicle => &self.veth_vehicle,
+            Site::Ground => &self.veth_ground,
+        }
+    }
+}
+
+fn run(args: &[&str]) -> Result<String, NetnsError> {
+    let cmd = args.join(" ");
+    let out = Command::new(args[0])
+        .args(&args[1..])
+        .output()
+        .map_err(|e| NetnsError::Command {
+            cmd: cmd.clone(),
+            stderr: e.to_string(),
+        })?;
+    if !out.status.success() {
+        return Err(NetnsError::Command {
+            cmd,
+            stderr: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        });
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// Packets and bytes one veth end sent, and what the kernel dropped there.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EndCounters {
+    /// Bytes sent (Ethernet frames, as the veth counts them).
+    pub tx_bytes: u64,
+    /// Packets sent.
+    pub tx_packets: u64,
+    /// Packets the veth dropped.
+    pub tx_dropped: u64,
+    /// Packets the token bucket dropped (waited past its latency).
+    pub qdisc_drops: u64,
+    /// Times the token bucket held a packet back (it was over the rate).
+    pub qdisc_overlimits: u64,
+}
+
+/// The run's two namespaces and the veth between them, removed on drop.
+#[derive(Debug)]
+pub struct NetnsGuard {
+    names: NetnsNames,
+    created: Vec<String>,
+}
+
+impl NetnsGuard {
+    /// Create both namespaces, the veth pair with its addresses, and (unless
+    /// `rate` is unlimited) a token-bucket filter on each end's egress, so
+    /// both directions are shaped. What was created before a failure is
+    /// removed again.
+    pub fn create(run_id: &str, rate: LinkRate) -> Result<Self, NetnsError> {
+        let names = NetnsNames::of(run_id);
+        let mut guard = NetnsGuard {
+            names: names.clone(),
+            created: Vec::new(),
+        };
+        for ns in [&names.vehicle, &names.ground] {
+            run(&["ip", "netns", "add", ns])?;
+            guard.created.push(ns.clone());
+        }
+        run(&[
+            "ip",
+            "link",
+            "add",
+            &names.veth_vehicle,
+            "netns",
+            &names.vehicle,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &names.veth_ground,
+            "netns",
+            &names.ground,
+        ])?;
+        let burst = rate.bps().map(|b| format!("{}b", tbf_burst_bytes(b)));
+        for (site, addr) in [(Site::Vehicle, VEHICLE_ADDR), (Site::Ground, GROUND_ADDR)] {
+            let (ns, dev) = (names.netns(site), names.veth(site));
+            run(&["ip", "-n", ns, "addr", "add", &format!("{addr}{PREFIX}"), "dev", dev])?;
+            run(&["ip", "-n", ns, "link", "set", "lo", "up"])?;
+            run(&["ip", "-n", ns, "link", "set", dev, "up"])?;
+            if let (Some(bps), Some(burst)) = (rate.bps(), &burst) {
+                run(&[
+                    "tc",
+                    "-n",
+                    ns,
+                    "qdisc",
+                    "add",
+                    "dev",
+                    dev,
+                    "root",
+                    "tbf",
+                    "rate",
+                    &format!("{bps}bit"),
+                    "burst",
+                    burst,
+                    "latency",
+                    TBF_LATENCY,
+                ])?;
+            }
+        }
+        Ok(guard)
+    }
+
+    /// The names.
+    pub fn names(&self) -> &NetnsNames {
+        &self.names
+    }
+
+    /// What `site`'s veth end sent and dropped so far.
+    pub fn counters(&self, site: Site) -> Result<EndCounters, NetnsError> {
+        let (ns, dev) = (self.names.netns(site), self.names.veth(site));
+        let parse = |args: &[&str]| -> Result<serde_json::Value, NetnsError> {
+            let text = run(args)?;
+            serde_json::from_str(&text).map_err(|e| NetnsError::Output {
+                cmd: args.join(" "),
+                why: e.to_string(),
+            })
+        };
+        let link = parse(&["ip", "-n", ns, "-s", "-j", "link", "show", "dev", dev])?;
+        let tx = &link[0]["stats64"]["tx"];
+        let field = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or(0);
+        let qdisc = parse(&["tc", "-n", ns, "-s", "-j", "qdisc", "show", "dev", dev])?;
+        let qdiscs = qdisc.as_array().cloned().unwrap_or_default();
+        Ok(EndCounters {
+            tx_bytes: field(tx, "bytes"),
+            tx_packets: field(tx, "packets"),
+            tx_dropped: field(tx, "dropped"),
+            qdisc_drops: qdiscs.iter().map(|q| field(q, "drops")).sum(),
+            qdisc_overlimits: qdiscs.iter().map(|q| field(q, "overlimits")).sum(),
+        })
+    }
+}
+
+impl Drop for NetnsGuard {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes the veth end inside it, and with it the
+        // peer. The guard's owner has stopped every process it started in
+        // them before (a namespace with a live process would outlive its name).
+        for ns in self.created.drain(..).rev() {
+            if let Err(e) = run(&["ip", "netns", "del", &ns]) {
+                eprintln!("warning: removing network namespace {ns}: {e}");
+            }
+        }
+    }
+}
+
+/// Whether a namespace of this name exists (leak checks).
+pub fn netns_exists(name: &str) -> bool {
+    std::path::Path::new("/run/netns").join(name).exists()
+}
+
+/// Whether an interface of this name exists in the launcher's namespace or
+/// any named one (leak checks).
+pub fn interface_exists(name: &str) -> bool {
+    let here = run(&["ip", "-o", "link", "show"]).unwrap_or_default();
+    let in_named = run(&["ip", "-all", "netns", "exec", "ip", "-o", "link", "show"]).unwrap_or_default();
+    here.lines().chain(in_named.lines()).any(|l| {
+        l.split(':')
+            .nth(1)
+            .is_some_and(|n| n.trim().split('@').next() == Some(name))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_fit_the_kernels_limits_and_differ_per_run() {
+        let a = NetnsNames::of("123456-987654321-0");
+        let b = NetnsNames::of("123456-987654321-1");
+        assert_ne!(a, b);
+        for n in [&a.veth_vehicle, &a.veth_ground] {
+            assert!(n.len() <= 15, "{n}");
+        }
+        assert_eq!(a, NetnsNames::of("123456-987654321-0"));
+    }
+
+    #[test]
+    fn the_bucket_holds_two_frames_at_least() {
+        assert_eq!(tbf_burst_bytes(250_000), 3028);
+        assert_eq!(tbf_burst_bytes(100_000_000), 125_000);
+    }
+}

@@ -1,0 +1,317 @@
+//! The launcher's side of a `--link` run: the namespaces, each site's
+//! node config, the two bridge processes (started and made ready before the
+//! graph's nodes, stopped after them) and the link's figures for
+//! summary.json. Everything it creates it removes again, on every path:
+//! [`LinkRun`]'s drop kills the bridges it started (by pid) and its
+//! [`NetnsGuard`] deletes the namespaces.
+
+use super::netns::{self, EndCounters, NetnsGuard};
+use super::{BridgeConfig, LinkRate, Site};
+use crate::clock::now_ns;
+use crate::control::FromNode;
+use crate::ipc::NodeConfig;
+use crate::launch::{LaunchError, LaunchSpec};
+use crate::rundir;
+use crate::summary::{BridgeReport, GraphSummary, LinkDirections, LinkSummary};
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Stdio};
+use std::sync::mpsc::Receiver;
+use std::time::Duration;
+
+/// How long both bridges may take to find each other.
+const READY_S: u64 = 40;
+/// How long a stopped bridge may take to write its report and exit.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
+struct BridgeProc {
+    site: Site,
+    child: Child,
+    stdin: Option<ChildStdin>,
+    lines: Receiver<Option<String>>,
+    ready: bool,
+}
+
+impl BridgeProc {
+    fn alive(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Close its stdin (a stop), then SIGTERM, then SIGKILL, by its pid.
+    fn stop(&mut self) {
+        self.stdin.take();
+        let start = std::time::Instant::now();
+        let mut termed = false;
+        while self.alive() {
+            if start.elapsed() > STOP_GRACE {
+                let _ = self.child.kill();
+                break;
+            }
+            if !termed && start.elapsed() > STOP_GRACE / 2 {
+                // SAFETY: signalling a child we spawned and have not reaped.
+                unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+                termed = true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for BridgeProc {
+    fn drop(&mut self) {
+        if self.alive() {
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+}
+
+/// A live link: its namespaces and its bridges. Fields drop in order: the
+/// bridges (killed) before the namespaces (deleted).
+pub struct LinkRun {
+    bridges: Vec<BridgeProc>,
+    netns: NetnsGuard,
+    rate: LinkRate,
+    dir: PathBuf,
+    run_id: String,
+}
+
+fn link_err(e: impl std::fmt::Display) -> LaunchError {
+    LaunchError::Link(e.to_string())
+}
+
+impl LinkRun {
+    /// Set up the link of `spec` (nothing when it has none): namespaces and
+    /// shaping, each site's node config next to `cfg_path` (the run's id
+    /// suffixed by the site), and both bridges, returned once each has
+    /// found the other.
+    pub fn start(
+        spec: &LaunchSpec,
+        cfg: &NodeConfig,
+        cfg_path: &Path,
+        run_id: &str,
+    ) -> Result<Option<LinkRun>, LaunchError> {
+        let Some(rate) = spec.link else { return Ok(None) };
+        if spec.clock == crate::ipc::Clock::Sim {
+            return Err(link_err("the link runs in wall clock only (drop --clock sim)"));
+        }
+        netns::preflight().map_err(link_err)?;
+        let guard = NetnsGuard::create(run_id, rate).map_err(link_err)?;
+        let mut run = LinkRun {
+            bridges: Vec::new(),
+            netns: guard,
+            rate,
+            dir: spec.out_dir.clone(),
+            run_id: run_id.to_string(),
+        };
+        for site in Site::ALL {
+            let mut c = cfg.clone();
+            c.run_id = site.local_run_id(run_id);
+            rundir::write_json(&super::site_config_path(cfg_path, site), &c)?;
+        }
+        let endpoint = format!("tcp/{}:{}", netns::VEHICLE_ADDR, netns::ZENOH_PORT);
+        for site in Site::ALL {
+            let bridge = BridgeConfig {
+                site,
+                run_id: run_id.to_string(),
+                local_run_id: site.local_run_id(run_id),
+                listen: if site == Site::Vehicle {
+                    vec![endpoint.clone()]
+                } else {
+                    vec![]
+                },
+                connect: if site == Site::Ground {
+                    vec![endpoint.clone()]
+                } else {
+                    vec![]
+                },
+                out_dir: spec.out_dir.clone(),
+                wait: spec.wait,
+            };
+            let path = spec.out_dir.join(format!("bridge-config-{}.json", site.name()));
+            rundir::write_json(&path, &bridge)?;
+            run.spawn(site, &spec.exe, &path)?;
+            // Written as soon as a pid exists, so even an interrupted run
+            // names what it started.
+            run.write_record()?;
+        }
+        run.await_ready()?;
+        Ok(Some(run))
+    }
+
+    fn log_path(&self, site: Site) -> PathBuf {
+        self.dir.join(format!("bridge-{}.log", site.name()))
+    }
+
+    fn spawn(&mut self, site: Site, exe: &Path, config: &Path) -> Result<(), LaunchError> {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.log_path(site))?;
+        let mut child = super::in_netns(self.netns.names().netns(site), exe)
+            .args(["node", "bridge", "--config"])
+            .arg(config)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(log))
+            .spawn()
+            .map_err(|source| LaunchError::Spawn {
+                role: "bridge",
+                exe: exe.display().to_string(),
+                source,
+            })?;
+        let rx = crate::control::line_channel(child.stdout.take().expect("piped"));
+        let stdin = child.stdin.take();
+        self.bridges.push(BridgeProc {
+            site,
+            child,
+            stdin,
+            lines: rx,
+            ready: false,
+        });
+        Ok(())
+    }
+
+    /// `DIR/link.json`: the namespaces and bridge pids of this run (leak checks).
+    fn write_record(&self) -> Result<(), LaunchError> {
+        let pids: BTreeMap<&str, u32> = self.bridges.iter().map(|b| (b.site.name(), b.child.id())).collect();
+        rundir::write_json(
+            &self.dir.join("link.json"),
+            &json!({ "run_id": self.run_id, "netns": self.netns.names(), "bridge_pids": pids, "rate": self.rate.to_string() }),
+        )?;
+        Ok(())
+    }
+
+    fn await_ready(&mut self) -> Result<(), LaunchError> {
+        let until = now_ns() + READY_S * 1_000_000_000;
+        while self.bridges.iter().any(|b| !b.ready) {
+            if crate::ipc::stop_requested() {
+                return Err(LaunchError::Interrupted(self.dir.clone()));
+            }
+            if now_ns() > until {
+                return Err(LaunchError::Timeout {
+                    secs: READY_S,
+                    what: "the two bridges to connect across the link".into(),
+                });
+            }
+            for i in 0..self.bridges.len() {
+                let b = &mut self.bridges[i];
+                while let Ok(Some(line)) = b.lines.try_recv() {
+                    b.ready |= FromNode::parse(&line) == Ok(FromNode::Ready);
+                }
+                if let Ok(Some(status)) = b.child.try_wait() {
+                    let site = b.site;
+                    return Err(LaunchError::NodeFailed {
+                        role: "bridge",
+                        detail: format!(
+                            "the {} bridge exited ({status}) before it was ready{}",
+                            site.name(),
+                            rundir::last_log_line(&self.log_path(site))
+                        ),
+                    });
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+
+    /// Stop both bridges (after the graph's nodes are gone), read the link's
+    /// counters and the bridges' reports, and remove the namespaces.
+    pub fn finish(mut self) -> LinkSummary {
+        let mut failures = Vec::new();
+        for b in &mut self.bridges {
+            // Drain what it printed, so an exit is judged on everything.
+            while let Ok(Some(_)) = b.lines.recv_timeout(Duration::from_millis(1)) {}
+            if let Ok(Some(status)) = b.child.try_wait() {
+                failures.push(format!(
+                    "the {} bridge exited ({status}) during the run{}",
+                    b.site.name(),
+                    rundir::last_log_line(&self.dir.join(format!("bridge-{}.log", b.site.name())))
+                ));
+            }
+            b.stop();
+        }
+        let ends: BTreeMap<Site, Result<EndCounters, String>> = Site::ALL
+            .into_iter()
+            .map(|s| (s, self.netns.counters(s).map_err(|e| e.to_string())))
+            .collect();
+        let mut counted =
+            "from the link's creation to the end of the run (the Zenoh session's handshake and keep-alives included)"
+                .to_string();
+        let end = |s: Site| match &ends[&s] {
+            Ok(c) => *c,
+            Err(_) => EndCounters::default(),
+        };
+        for (s, r) in &ends {
+            if let Err(e) = r {
+                counted.push_str(&format!("; the {} end's counters could not be read: {e}", s.name()));
+            }
+        }
+        let (v, g) = (end(Site::Vehicle), end(Site::Ground));
+        let bridges = Site::ALL
+            .into_iter()
+            .filter_map(|s| {
+                let path = self.dir.join(format!("bridge-{}.json", s.name()));
+                let text = std::fs::read_to_string(path).ok()?;
+                let report: BridgeReport = serde_json::from_str(&text).ok()?;
+                Some((s.name().to_string(), report))
+            })
+            .collect();
+        LinkSummary {
+            rate_bps: self.rate.bps(),
+            rate: self.rate.to_string(),
+            bytes: LinkDirections {
+                to_ground: v.tx_bytes,
+                to_vehicle: g.tx_bytes,
+            },
+            packets: LinkDirections {
+                to_ground: v.tx_packets,
+                to_vehicle: g.tx_packets,
+            },
+            drops: v.qdisc_drops + g.qdisc_drops + v.tx_dropped + g.tx_dropped,
+            overlimits: LinkDirections {
+                to_ground: v.qdisc_overlimits,
+                to_vehicle: g.qdisc_overlimits,
+            },
+            counted,
+            netns: Site::ALL
+                .into_iter()
+                .map(|s| (s.name().to_string(), self.netns.names().netns(s).to_string()))
+                .collect(),
+            service_prefixes: Site::ALL
+                .into_iter()
+                .map(|s| {
+                    let id = s.local_run_id(&self.run_id);
+                    (
+                        s.name().to_string(),
+                        crate::ipc::ServiceNames::new(&id).prefix().to_string(),
+                    )
+                })
+                .collect(),
+            bridges,
+            bridge_pids: self
+                .bridges
+                .iter()
+                .map(|b| (b.site.name().to_string(), b.child.id()))
+                .collect(),
+            bridge_failures: failures,
+        }
+        // `self` drops here: the bridges are reaped, the namespaces deleted.
+    }
+}
+
+/// Put a link's figures into a graph run's summary: `link`, the bridges'
+/// decode errors under `integrity`, and their `network_*` latency hops.
+pub fn attach(summary: &mut GraphSummary, link: LinkSummary) {
+    let facts = &mut summary.facts;
+    facts.integrity.link_decode_errors = Some(link.decode_errors());
+    for b in link.bridges.values() {
+        for (hop, p) in &b.network_ns {
+            facts.latency_ns.insert(hop.clone(), *p);
+        }
+    }
+    facts.link = Some(link);
+}

@@ -1,0 +1,204 @@
+//! The two-site graph through a shaped link (`selftrig run --link RATE`):
+//! vehicle and ground in two network namespaces, a Zenoh bridge per site.
+//! Needs root and iproute2; without them each test says why it skips.
+#![cfg(feature = "link")]
+
+mod common;
+
+use common::*;
+use selftrig_runtime::link::netns::{interface_exists, netns_exists};
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn tmpdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
+
+/// Why this machine cannot run a link, if it cannot.
+fn cannot_link() -> Option<&'static str> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return Some("not root (network namespaces need it)");
+    }
+    for (tool, why) in [("ip", "no `ip` (iproute2)"), ("tc", "no `tc` (iproute2)")] {
+        if Command::new(tool).arg("-V").output().is_err() {
+            return Some(why);
+        }
+    }
+    None
+}
+
+macro_rules! require_link {
+    () => {
+        if let Some(why) = cannot_link() {
+            eprintln!("skipping: {why}");
+            return;
+        }
+    };
+}
+
+/// Nothing of the run is left: no graph or bridge process, no iceoryx2
+/// resource of either site, no namespace, no veth end.
+fn assert_link_gone(dir: &Path) {
+    assert_no_leftovers(dir);
+    let link = read_json(&dir.join("link.json"));
+    let run_id = link["run_id"].as_str().expect("run_id");
+    for site in ["vehicle", "ground"] {
+        let id = format!("{run_id}-{site}");
+        let left = selftrig_runtime::ipc::run_resources(&id).expect("listing iceoryx2 resources");
+        assert!(
+            left.is_empty(),
+            "{site} site's iceoryx2 resources left behind: {left:?}"
+        );
+        let pid = link["bridge_pids"][site].as_u64().expect("bridge pid") as u32;
+        assert!(!pid_alive(pid), "the {site} bridge ({pid}) outlived the launcher");
+    }
+    for key in ["vehicle", "ground"] {
+        let ns = link["netns"][key].as_str().expect("netns name");
+        assert!(!netns_exists(ns), "network namespace {ns} left behind");
+    }
+    for key in ["veth_vehicle", "veth_ground"] {
+        let dev = link["netns"][key].as_str().expect("veth name");
+        assert!(!interface_exists(dev), "veth {dev} left behind");
+    }
+}
+
+fn link_run(dir: &Path, rate: &str, policy: &str) -> Value {
+    let d = dir.to_str().unwrap();
+    let out = selftrig(&[
+        "run",
+        "--out",
+        d,
+        "--no-probe",
+        "--policy",
+        policy,
+        "--duration",
+        "3",
+        "--link",
+        rate,
+    ]);
+    ok(&out);
+    assert_link_gone(dir);
+    read_json(&dir.join("summary.json"))
+}
+
+/// Bytes on the wire, both directions; checks on the way that the link
+/// carried the run.
+fn wire_bytes(s: &Value, rate: &str) -> u64 {
+    let link = &s["link"];
+    assert_eq!(link["rate"], rate, "{link}");
+    assert_eq!(link["bridge_failures"].as_array().map(Vec::len), Some(0), "{link}");
+    assert_eq!(s["integrity"]["link_decode_errors"], 0, "{link}");
+    // The controller acted on samples that crossed the link, and the plant
+    // on commands that came back.
+    let ground_in = link["bridges"]["ground"]["streams"]["sample"]["frames"]
+        .as_u64()
+        .unwrap();
+    let vehicle_in = link["bridges"]["vehicle"]["streams"]["command"]["frames"]
+        .as_u64()
+        .unwrap();
+    assert!(ground_in > 0 && vehicle_in > 0, "{link}");
+    assert!(s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0, "{s}");
+    assert!(s["latency_ns"]["network_sample"]["count"].as_u64().unwrap() > 0, "{s}");
+    let (g, v) = (
+        link["bytes"]["to_ground"].as_u64().unwrap(),
+        link["bytes"]["to_vehicle"].as_u64().unwrap(),
+    );
+    assert!(g > 0 && v > 0, "{link}");
+    g + v
+}
+
+fn self_triggered_sends_fewer_bytes_than_periodic_at(rate: &str) {
+    let _turn = wall_clock_turn();
+    let (a, b) = (tmpdir(), tmpdir());
+    let st = link_run(a.path(), rate, "self-triggered");
+    let p1 = link_run(b.path(), rate, "periodic");
+    let (st_bytes, p1_bytes) = (wire_bytes(&st, rate), wire_bytes(&p1, rate));
+    eprintln!(
+        "{rate}: self-triggered {st_bytes} B ({} samples), periodic {p1_bytes} B ({} samples)",
+        st["samples"], p1["samples"]
+    );
+    assert!(
+        st_bytes < p1_bytes,
+        "at {rate} self-triggered put {st_bytes} B on the wire, periodic {p1_bytes} B"
+    );
+}
+
+#[test]
+fn self_triggered_sends_fewer_bytes_than_periodic_at_1mbit() {
+    require_link!();
+    self_triggered_sends_fewer_bytes_than_periodic_at("1mbit");
+}
+
+#[test]
+fn self_triggered_sends_fewer_bytes_than_periodic_unlimited() {
+    require_link!();
+    self_triggered_sends_fewer_bytes_than_periodic_at("unlimited");
+}
+
+#[test]
+fn sigterm_to_the_launcher_removes_the_link() {
+    require_link!();
+    let _turn = wall_clock_turn();
+    let tmp = tmpdir();
+    let dir = tmp.path();
+    let mut launcher = Command::new(EXE)
+        .args([
+            "run",
+            "--no-probe",
+            "--policy",
+            "periodic",
+            "--duration",
+            "20",
+            "--link",
+            "1mbit",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !dir.join("pids.json").exists() || !dir.join("plant.log").exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "graph never started");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    // The checks see the live link, so they can fail.
+    let link = read_json(&dir.join("link.json"));
+    let ns = link["netns"]["vehicle"].as_str().unwrap().to_string();
+    assert!(netns_exists(&ns), "live namespace {ns} not visible");
+    assert!(interface_exists(link["netns"]["veth_ground"].as_str().unwrap()));
+    // SAFETY: signalling the child we spawned.
+    unsafe { libc::kill(launcher.id() as i32, libc::SIGTERM) };
+    let until = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < until, "the launcher did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(!status.success(), "an interrupted run must not exit 0");
+    assert!(!dir.join("summary.json").exists());
+    assert_link_gone(dir);
+}
+
+#[test]
+fn link_refuses_sim_clock_and_bad_rates_in_one_line() {
+    for (args, needle) in [
+        (&["--clock", "sim", "--link", "1mbit"][..], "wall clock only"),
+        (&["--link", "fast"][..], "invalid link rate"),
+        (&["--link", "0kbit"][..], "must be between"),
+    ] {
+        let mut all = vec!["run", "--policy", "periodic", "--duration", "1", "--no-probe"];
+        all.extend_from_slice(args);
+        let out = selftrig(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
