@@ -202,3 +202,77 @@ fn link_refuses_sim_clock_and_bad_rates_in_one_line() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
+    require_link!();
+    let _turn = wall_clock_turn();
+    let tmp = tmpdir();
+    let d = tmp.path().to_str().unwrap();
+    let out = selftrig(&[
+        "run",
+        "--out",
+        d,
+        "--no-probe",
+        "--policy",
+        "self-triggered",
+        "--duration",
+        "3",
+        "--link",
+        "1mbit",
+        "--inject",
+        "link-down:300ms@1s",
+    ]);
+    ok(&out);
+    assert_link_gone(tmp.path());
+    let s = read_json(&tmp.path().join("summary.json"));
+    let f = &s["faults"][0];
+    assert_eq!(f["fault"], "link-down:300ms", "{f}");
+    // No command can cross for 300 ms, far past the longest hold plus the
+    // failsafe's grace: the vehicle must have flown on the failsafe.
+    assert!(s["failsafe"]["engagements"].as_u64().unwrap() >= 1, "{}", s["failsafe"]);
+    assert!(f["detected_at_s"].as_f64().is_some(), "{f}");
+    // Once the link was up again, commands crossed it again: the failsafe
+    // that the outage engaged was released before the end.
+    let spans = s["failsafe"]["spans"].as_array().unwrap();
+    assert!(
+        spans
+            .iter()
+            .any(|sp| sp["start_s"].as_f64().unwrap() >= 0.9 && sp["end_s"].as_f64().is_some_and(|e| e < 3.0)),
+        "{}",
+        s["failsafe"]
+    );
+}
+
+#[test]
+fn link_down_without_a_link_is_refused_in_one_line() {
+    let out = selftrig(&[
+        "run",
+        "--policy",
+        "periodic",
+        "--no-probe",
+        "--inject",
+        "link-down:200ms@1s",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("no link to take down"), "{err}");
+}
+
+#[test]
+fn link_down_parses_and_labels_back() {
+    use selftrig_runtime::launch::{Fault, FaultKind};
+    let f: Fault = "link-down:200ms@5s".parse().unwrap();
+    assert_eq!(f.kind, FaultKind::LinkDown { ms: 200 });
+    assert_eq!(f.at_s, 5.0);
+    let back: Fault = format!("{}@5s", f.kind.label()).parse().unwrap();
+    assert_eq!(back, f);
+    for bad in [
+        "link-down:-1ms@1s",
+        "link-down:nanms@1s",
+        "link-down:100000s@1s",
+        "link-down@1s",
+    ] {
+        assert!(bad.parse::<Fault>().is_err(), "{bad}");
+    }
+}

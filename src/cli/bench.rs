@@ -33,6 +33,9 @@ pub enum BenchCommand {
     /// The machine's wake-up floor alone: the probe `run --clock wall` runs first.
     #[command(long_about = MACHINE_ABOUT)]
     Machine(MachineArgs),
+    /// Each policy through the shaped two-site link at each rate (`--link`).
+    #[command(long_about = link::LINK_ABOUT)]
+    Link(Box<link::LinkBenchArgs>),
     /// One end of the raw ping-pong (started by `bench latency`).
     #[command(hide = true)]
     LatencyPeer(latency::LatencyPeerArgs),
@@ -121,11 +124,15 @@ pub fn run(c: BenchCommand) -> Result<ExitCode, CliError> {
         BenchCommand::Latency(a) => latency::run_latency(a),
         BenchCommand::Machine(a) => run_machine(a),
         BenchCommand::LatencyPeer(a) => latency::run_peer(a),
+        BenchCommand::Link(a) => link::run_link_bench(*a),
     }
 }
 
 /// `bench latency`: the process graph against raw iceoryx2.
 mod latency;
+
+/// `bench link`: policies against link rates.
+mod link;
 
 /// The horizons the scheduler benchmark compares.
 const M_MAX: [usize; 2] = [10, 50];

@@ -3,14 +3,21 @@
 
 use super::common::CliError;
 use selftrig_runtime::ipc::Clock;
+use selftrig_runtime::launch::{Fault, FaultKind};
 use selftrig_runtime::link::LinkRate;
 use std::path::Path;
 use std::process::ExitCode;
 
 /// Refuse, in one line, a `--link` this invocation cannot run.
-pub fn check(link: Option<LinkRate>, clock: Clock) -> Result<(), CliError> {
+pub fn check(link: Option<LinkRate>, clock: Clock, faults: &[Fault]) -> Result<(), CliError> {
     if link.is_none() {
-        return Ok(());
+        return match faults.iter().find(|f| matches!(f.kind, FaultKind::LinkDown { .. })) {
+            Some(f) => Err(CliError::Usage(format!(
+                "--inject {}: there is no link to take down without --link RATE",
+                f.kind.label()
+            ))),
+            None => Ok(()),
+        };
     }
     if clock == Clock::Sim {
         return Err(CliError::Usage(

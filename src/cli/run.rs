@@ -142,7 +142,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub probe: ProbeArgs,
     /// Inject a fault (repeatable): kill:controller@5s, kill:sampler@5s,
-    /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s (times since start).
+    /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s,
+    /// link-down:200ms@5s (with --link) (times since start).
     #[arg(long, value_name = "FAULT@TIME")]
     pub inject: Vec<Fault>,
     /// Run directory [default: runs/run-<unix time>].
@@ -324,7 +325,7 @@ pub fn run_one(
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let clock: Clock = a.clock.into();
-    super::link::check(a.link, clock)?;
+    super::link::check(a.link, clock, &a.inject)?;
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,

@@ -38,6 +38,11 @@ pub enum FaultKind {
     DropCommand,
     /// The sampler's next sample carries a NaN.
     NanSample,
+    /// Take the two-site link down for `ms`, then up (`--link` runs only).
+    LinkDown {
+        /// How long, ms.
+        ms: u64,
+    },
 }
 
 impl FaultKind {
@@ -48,6 +53,7 @@ impl FaultKind {
             FaultKind::StallController { ms } => format!("stall:controller:{ms}ms"),
             FaultKind::DropCommand => "drop:command".into(),
             FaultKind::NanSample => "nan:sample".into(),
+            FaultKind::LinkDown { ms } => format!("link-down:{ms}ms"),
         }
     }
 
@@ -64,6 +70,8 @@ impl FaultKind {
             ],
             FaultKind::DropCommand => &[EventKind::CommandGap, EventKind::FailsafeEngaged],
             FaultKind::NanSample => &[EventKind::NonFiniteSample],
+            // The vehicle runs out of commands; the sampler of schedules.
+            FaultKind::LinkDown { .. } => &[EventKind::FailsafeEngaged, EventKind::ScheduleTimeout],
         }
     }
 
@@ -72,13 +80,13 @@ impl FaultKind {
         match self {
             FaultKind::Kill { node } => Some(*node),
             FaultKind::StallController { .. } => Some(Role::Controller),
-            FaultKind::DropCommand | FaultKind::NanSample => None,
+            FaultKind::DropCommand | FaultKind::NanSample | FaultKind::LinkDown { .. } => None,
         }
     }
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
-#[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s)")]
+#[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s, link-down:200ms@5s)")]
 /// An `--inject` spec that does not parse.
 pub struct FaultParseError {
     spec: String,
@@ -136,6 +144,17 @@ impl FromStr for Fault {
             }
             ["drop", "command"] => FaultKind::DropCommand,
             ["nan", "sample"] => FaultKind::NanSample,
+            ["link-down", d] => {
+                let down = parse_seconds(
+                    d,
+                    "bad link-down duration (a finite number >= 0: 200ms, 1s)",
+                    "link-down duration beyond 86400 s (a day, the longest run)",
+                )
+                .map_err(err)?;
+                FaultKind::LinkDown {
+                    ms: (down.as_secs_f64() * 1e3).round() as u64,
+                }
+            }
             _ => return Err(err("unknown fault")),
         };
         Ok(Fault { kind, at_s })

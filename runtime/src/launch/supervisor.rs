@@ -480,6 +480,7 @@ impl<'a> Supervisor<'a> {
             }
             FaultKind::DropCommand => Self::send_line(self.proc_mut(Role::Controller), ToNode::DropCommand)?,
             FaultKind::NanSample => Self::send_line(self.proc_mut(Role::Sampler), ToNode::NanSample)?,
+            FaultKind::LinkDown { ms } => crate::link::take_link_down(&self.run_id, ms),
         }
         self.injected.push(InjectedFault {
             kind: f.kind,

@@ -27,7 +27,7 @@ mod bridge;
 #[cfg(feature = "link")]
 pub use bridge::{bridge_main, BridgeError};
 pub use rate::{LinkRate, LinkRateError};
-pub use run::{attach, LinkRun};
+pub use run::{attach, take_link_down, LinkRun};
 
 use crate::ipc::{Role, WaitMode};
 use serde::{Deserialize, Serialize};

@@ -315,3 +315,23 @@ pub fn attach(summary: &mut GraphSummary, link: LinkSummary) {
     }
     facts.link = Some(link);
 }
+
+/// Fault `link-down:<ms>ms`: set the vehicle's veth end down, and up again
+/// `ms` later, on a helper thread (the supervisor's loop goes on meanwhile).
+/// The address survives; TCP retransmits what was lost once it is up.
+pub fn take_link_down(run_id: &str, ms: u64) {
+    let names = netns::NetnsNames::of(run_id);
+    let set = move |state: &str| {
+        let status = std::process::Command::new("ip")
+            .args(["-n", &names.vehicle, "link", "set", &names.veth_vehicle, state])
+            .status();
+        if !matches!(status, Ok(s) if s.success()) {
+            eprintln!("warning: link-down fault: `ip link set {state}` failed ({status:?})");
+        }
+    };
+    set("down");
+    std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(ms));
+        set("up");
+    });
+}
