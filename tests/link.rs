@@ -193,6 +193,7 @@ fn link_refuses_sim_clock_and_bad_rates_in_one_line() {
         (&["--clock", "sim", "--link", "1mbit"][..], "wall clock only"),
         (&["--link", "fast"][..], "invalid link rate"),
         (&["--link", "0kbit"][..], "must be between"),
+        (&["--link", "1mbit", "--wait", "busy"][..], "--wait block only"),
     ] {
         let mut all = vec!["run", "--policy", "periodic", "--duration", "1", "--no-probe"];
         all.extend_from_slice(args);

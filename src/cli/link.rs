@@ -2,14 +2,14 @@
 //! the bridge node's entry point (`selftrig node bridge`).
 
 use super::common::CliError;
-use selftrig_runtime::ipc::Clock;
+use selftrig_runtime::ipc::{Clock, WaitMode};
 use selftrig_runtime::launch::{Fault, FaultKind};
 use selftrig_runtime::link::LinkRate;
 use std::path::Path;
 use std::process::ExitCode;
 
 /// Refuse, in one line, a `--link` this invocation cannot run.
-pub fn check(link: Option<LinkRate>, clock: Clock, faults: &[Fault]) -> Result<(), CliError> {
+pub fn check(link: Option<LinkRate>, clock: Clock, wait: WaitMode, faults: &[Fault]) -> Result<(), CliError> {
     if link.is_none() {
         return match faults.iter().find(|f| matches!(f.kind, FaultKind::LinkDown { .. })) {
             Some(f) => Err(CliError::Usage(format!(
@@ -22,6 +22,13 @@ pub fn check(link: Option<LinkRate>, clock: Clock, faults: &[Fault]) -> Result<(
     if clock == Clock::Sim {
         return Err(CliError::Usage(
             "--link runs in wall clock only: the bridges forward in real time (drop --clock sim)".into(),
+        ));
+    }
+    if wait == WaitMode::Busy {
+        // A bridge matches its site's wait mode: with busy sampler and
+        // controller, three more threads would spin on a 2-core machine.
+        return Err(CliError::Usage(
+            "--link runs with --wait block only: the bridges would busy-poll too".into(),
         ));
     }
     if !cfg!(feature = "link") {

@@ -325,12 +325,12 @@ pub fn run_one(
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let clock: Clock = a.clock.into();
-    super::link::check(a.link, clock, &a.inject)?;
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
     };
+    super::link::check(a.link, clock, wait, &a.inject)?;
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
     let probe_for = a.probe.duration()?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);

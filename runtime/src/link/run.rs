@@ -97,6 +97,11 @@ impl LinkRun {
         if spec.clock == crate::ipc::Clock::Sim {
             return Err(link_err("the link runs in wall clock only (drop --clock sim)"));
         }
+        if spec.wait == crate::ipc::WaitMode::Busy {
+            return Err(link_err(
+                "the link runs with --wait block only (the bridges would busy-poll too)",
+            ));
+        }
         netns::preflight().map_err(link_err)?;
         let guard = NetnsGuard::create(run_id, rate).map_err(link_err)?;
         let mut run = LinkRun {

@@ -175,7 +175,7 @@ fn table(rows: &[Row], duration_s: f64) -> String {
 }
 
 pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
-    super::super::link::check(Some(LinkRate::Unlimited), Clock::Wall, &[])?;
+    super::super::link::check(Some(LinkRate::Unlimited), Clock::Wall, WaitMode::Block, &[])?;
     if a.closed_loop.policy.policy.is_some() {
         return Err(CliError::Usage(
             "bench link takes --policies (a list), not --policy".into(),
