@@ -25,6 +25,7 @@ pub mod ipc;
 pub mod latency;
 pub mod launch;
 pub mod loops;
+pub mod link;
 pub mod messages;
 pub mod nodes;
 pub mod pingpong;

@@ -36,6 +36,9 @@ pub enum BenchCommand {
     /// How many loops one graph serves in real time, per policy, and the ratio to periodic.
     #[command(long_about = capacity::CAPACITY_ABOUT)]
     Capacity(capacity::CapacityArgs),
+    /// Each policy through the shaped two-site link at each rate (`--link`).
+    #[command(long_about = link::LINK_ABOUT)]
+    Link(Box<link::LinkBenchArgs>),
     /// One end of the raw ping-pong (started by `bench latency`).
     #[command(hide = true)]
     LatencyPeer(latency::LatencyPeerArgs),
@@ -125,6 +128,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode, CliError> {
         BenchCommand::Machine(a) => run_machine(a),
         BenchCommand::Capacity(a) => capacity::run_capacity(a),
         BenchCommand::LatencyPeer(a) => latency::run_peer(a),
+        BenchCommand::Link(a) => link::run_link_bench(*a),
     }
 }
 
@@ -133,6 +137,8 @@ mod latency;
 
 /// `bench capacity`: loops per graph, per policy.
 mod capacity;
+/// `bench link`: policies against link rates.
+mod link;
 
 /// The horizons the scheduler benchmark compares.
 const M_MAX: [usize; 2] = [10, 50];

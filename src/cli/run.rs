@@ -145,7 +145,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub probe: ProbeArgs,
     /// Inject a fault (repeatable): kill:controller@5s, kill:sampler@5s,
-    /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s (times since start).
+    /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s,
+    /// link-down:200ms@5s (with --link) (times since start).
     #[arg(long, value_name = "FAULT@TIME")]
     pub inject: Vec<Fault>,
     /// Run directory [default: runs/run-<unix time>].
@@ -154,6 +155,12 @@ pub struct RunArgs {
     /// Print the summaries as one JSON object keyed by label.
     #[arg(long)]
     pub json: bool,
+    /// Run vehicle (plant, sampler) and ground (controller) in two network
+    /// namespaces joined by a veth shaped to RATE in each direction, a Zenoh
+    /// bridge per site: 1mbit, 500kbit, unlimited (root, iproute2, wall clock,
+    /// `--features link`).
+    #[arg(long, value_name = "RATE")]
+    pub link: Option<selftrig_runtime::link::LinkRate>,
 }
 
 impl RunArgs {
@@ -284,6 +291,8 @@ pub struct GraphOptions<'a> {
     pub loops: LoopSpec,
     /// Keep every tick and activation (false: statistics only).
     pub record: bool,
+    /// The two-site link of wall-clock runs (`--link`).
+    pub link: Option<selftrig_runtime::link::LinkRate>,
 }
 
 /// Run one policy through the graph, with a progress bar.
@@ -307,6 +316,7 @@ pub fn run_one(
         record_trajectory: o.record,
         machine: if clock == Clock::Wall { o.machine } else { None },
         loops: o.loops,
+        link: if clock == Clock::Wall { o.link } else { None },
     };
     let bar = if quiet {
         ProgressBar::hidden()
@@ -329,6 +339,12 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
     };
+    super::link::check(a.link, clock, wait, &a.inject)?;
+    if a.link.is_some() && !loops.is_single() {
+        return Err(CliError::Usage(
+            "--link carries one loop: the bridges forward a single loop's services (drop --loops)".into(),
+        ));
+    }
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
     let probe_for = a.probe.duration()?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);
@@ -350,6 +366,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         machine,
         loops,
         record: true,
+        link: a.link,
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();
     if a.closed_loop.policy.policy.is_some() {

@@ -290,6 +290,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         record_trajectory: false,
         machine,
         loops: a.loops.spec()?,
+        link: None,
     };
     let bar = ProgressBar::new(a.duration as u64);
     bar.set_style(

@@ -253,6 +253,7 @@ fn merge_dir(
             schedule: sampler.integrity.get("schedule").copied(),
             sampler_resyncs: sampler.resyncs,
             control_refusals: controller.control_refusals,
+            link_decode_errors: None,
         },
         failsafe,
         events,
@@ -263,6 +264,7 @@ fn merge_dir(
         faults: injected.to_vec(),
         cleanup_failures: sup.cleanup_failures.clone(),
         loops: Vec::new(),
+        link: None,
     };
     Ok(GraphSummary { core, facts })
 }

@@ -115,6 +115,9 @@ pub struct IntegritySummary {
     pub sampler_resyncs: u64,
     /// Samples the controller refused to act on (near-singular B(x) and the like).
     pub control_refusals: u64,
+    /// Frames the link's bridges refused to decode (`--link` runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link_decode_errors: Option<u64>,
 }
 
 /// One stretch of failsafe forces.
@@ -223,6 +226,9 @@ pub struct GraphFacts {
     /// `loop<i>/`). Empty for a single loop.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub loops: Vec<LoopFigures>,
+    /// The link between the two sites (`--link` runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<super::LinkSummary>,
 }
 
 /// One loop of a graph of several, as its own summary says.

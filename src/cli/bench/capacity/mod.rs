@@ -301,6 +301,7 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
                     record_trajectory: false,
                     machine: None,
                     loops: LoopSpec::new(n as u64, Some(a.loops_seed)).map_err(|e| CliError::Usage(e.to_string()))?,
+                    link: None,
                 };
                 let outcome = launch(&spec, &mut |_| {});
                 let mut floors = Vec::new();

@@ -205,6 +205,7 @@ impl Bench<'_> {
             record_trajectory: true,
             machine: Some(machine),
             loops: Default::default(),
+            link: None,
         };
         let out = launch(&spec, &mut |_| {}).map_err(|e| CliError::Run(format!("graph ({}): {e}", c.label())))?;
         Ok(out.summary)
