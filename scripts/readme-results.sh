@@ -5,7 +5,7 @@
 # Paste the output as is: every figure is what the command printed in this
 # one invocation (no best-of-several).
 #
-#   scripts/readme-results.sh > results.md      # about 12-15 minutes
+#   scripts/readme-results.sh > results.md      # about 20 minutes (root: bench link)
 #
 # Environment: OUT=DIR keeps the run directories there (default: a fresh
 # temporary directory, kept and named at the end); SOAK_S=N soak length in
@@ -18,8 +18,8 @@ cd "$(dirname "$0")/.."
 trap 'rc=$?; echo "readme-results: FAILED (exit $rc): ${CURRENT:-$BASH_COMMAND}; outputs so far in ${OUT:-?}" >&2; exit $rc' ERR
 
 command -v python3 >/dev/null || { echo "readme-results: needs python3 (formats the tables)" >&2; exit 1; }
-echo "readme-results: building (release)" >&2
-cargo build --release --quiet >&2
+echo "readme-results: building (release, with the link feature for bench link)" >&2
+cargo build --release --features link --quiet >&2
 BIN="${CARGO_TARGET_DIR:-$PWD/target}/release/selftrig"
 OUT="${OUT:-$(mktemp -d /tmp/readme-results.XXXXXX)}"
 SOAK_S="${SOAK_S:-60}"
@@ -93,6 +93,10 @@ run eval "$OUT/eval.txt" eval --seeds test --out "$OUT/eval"
 run capacity "$OUT/capacity.txt" bench capacity --out "$OUT/capacity"
 mkdir -p docs/img
 cp "$OUT/capacity/capacity.png" docs/img/capacity.png
+
+# Two sites over a shaped link (root, iproute2): each policy at each rate.
+run link "$OUT/link.txt" bench link --out "$OUT/link"
+cp "$OUT/link/link-bench.png" docs/img/link-bench.png
 
 # A short soak under random faults (the README's is 600 s; SOAK_S=600).
 run soak "$OUT/soak.txt" soak --duration "$SOAK_S" --faults random --seed 11 --out "$OUT/soak"
@@ -317,6 +321,12 @@ print("### Loops per graph (capacity)\n")
 cmd("capacity")
 code(open(os.path.join(out, "capacity.txt")).read())
 print("![capacity: p99 latency, control CPU and CPU per loop against the number of loops](docs/img/capacity.png)\n")
+
+# Two sites.
+print("### Two sites over a shaped link\n")
+cmd("link")
+code(open(os.path.join(out, "link.txt")).read())
+print("![link bench: tracking error and wire load against the link rate, per policy](docs/img/link-bench.png)\n")
 
 # The soak.
 print("### Soak\n")

@@ -181,6 +181,11 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
             "bench link takes --policies (a list), not --policy".into(),
         ));
     }
+    if a.closed_loop.loops.loops.is_some_and(|n| n != 1) {
+        return Err(CliError::Usage(
+            "bench link carries one loop: the bridges forward a single loop's services (drop --loops)".into(),
+        ));
+    }
     if a.rates.is_empty() || a.policies.is_empty() {
         return Err(CliError::Usage(
             "bench link needs at least one rate and one policy".into(),
