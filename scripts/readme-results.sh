@@ -76,7 +76,9 @@ run bench_sim "$OUT/bench-sim.json" bench sim --json
 printf '%s\t%s\n' bench_nodes "cargo bench --bench nodes" >> "$CMDS"
 CURRENT="cargo bench --bench nodes"
 echo "readme-results: $CURRENT" >&2
-cargo bench --quiet --bench nodes > "$OUT/bench-nodes.txt"
+# (with the link feature: cargo bench writes target/release/selftrig too,
+# and bench link below needs that binary with the feature)
+cargo bench --quiet --features link --bench nodes > "$OUT/bench-nodes.txt"
 CURRENT=
 
 # Latency against raw iceoryx2 (also measures the machine floor).
@@ -324,9 +326,12 @@ print("![capacity: p99 latency, control CPU and CPU per loop against the number 
 
 # Two sites.
 print("### Two sites over a shaped link\n")
-cmd("link")
-code(open(os.path.join(out, "link.txt")).read())
-print("![link bench: tracking error and wire load against the link rate, per policy](docs/img/link-bench.png)\n")
+if "link" in cmds and os.path.exists(os.path.join(out, "link.txt")) and os.path.getsize(os.path.join(out, "link.txt")) > 0:
+    cmd("link")
+    code(open(os.path.join(out, "link.txt")).read())
+    print("![link bench: tracking error and wire load against the link rate, per policy](docs/img/link-bench.png)\n")
+else:
+    print("Not in this run (`selftrig bench link` did not complete).\n")
 
 # The soak.
 print("### Soak\n")
