@@ -479,7 +479,11 @@ proptest::proptest! {
             .replacen("onset_s = 6.0", "onset_s = 0.6", 1);
         for (f, v) in &edits {
             let (key, template) = FIELDS[*f];
-            let line = text.lines().find(|l| l.starts_with(key)).expect("field present").to_string();
+            // "mass = 6.0" names the nominal and the true mass: a third edit
+            // of it finds both already edited, and has nothing left to edit.
+            let Some(line) = text.lines().find(|l| l.starts_with(key)).map(str::to_string) else {
+                continue;
+            };
             text = text.replacen(&line, &template.replace("{}", VALUES[*v]), 1);
         }
         if let Ok(s) = Scenario::parse(&text, "edge.toml") {
