@@ -9,6 +9,8 @@ use std::path::Path;
 pub const TRAJECTORY_FILE: &str = "trajectory.csv";
 /// One row per controller activation ([`crate::record::SAMPLES_HEADER`]).
 pub const SAMPLES_FILE: &str = "samples.csv";
+/// The scenario a loop of a multi-loop run flew, as TOML.
+pub const SCENARIO_FILE: &str = "scenario.toml";
 /// The run's summary; written last, so its presence marks a complete run.
 pub const SUMMARY_FILE: &str = "summary.json";
 
@@ -20,6 +22,13 @@ pub fn write_trajectory(dir: &Path, rows: &[TrajectoryRow]) -> io::Result<()> {
 /// Write `dir/samples.csv` atomically.
 pub fn write_samples(dir: &Path, rows: &[SampleRow]) -> io::Result<()> {
     write_atomic(&dir.join(SAMPLES_FILE), samples_csv(rows).as_bytes())
+}
+
+/// Write `dir/scenario.toml` atomically: what a loop flew, so that `selftrig
+/// sim --scenario` can fly it again alone.
+pub fn write_scenario(dir: &Path, scenario: &crate::scenario::Scenario) -> io::Result<()> {
+    let text = toml::to_string(scenario).map_err(io::Error::other)?;
+    write_atomic(&dir.join(SCENARIO_FILE), text.as_bytes())
 }
 
 /// Write `value` as pretty JSON (with a final newline) to `path`, atomically.

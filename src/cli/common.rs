@@ -261,3 +261,11 @@ pub fn apply_run_overrides(
     }
     Ok(())
 }
+
+/// `runs/<kind>-<unix time>`: where a command writes when `--out` is not given.
+pub fn default_out_dir(kind: &str) -> std::path::PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    std::path::PathBuf::from("runs").join(format!("{kind}-{secs}"))
+}

@@ -240,12 +240,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
     let points = execute(&scenarios, &jobs, workers, a.quiet)?;
     let rows = rows_of(&scenarios, &jobs, &points, a.max_interval);
 
-    let dir = a.out.clone().unwrap_or_else(|| {
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        PathBuf::from(format!("runs/eval-{now}"))
-    });
+    let dir = a.out.clone().unwrap_or_else(|| super::common::default_out_dir("eval"));
     std::fs::create_dir_all(&dir).map_err(CliError::io(format!("creating {}", dir.display())))?;
     let csv = dir.join("eval.csv");
     std::fs::write(&csv, to_csv(&rows)).map_err(CliError::io(format!("writing {}", csv.display())))?;

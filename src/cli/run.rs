@@ -426,9 +426,5 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
 }
 
 fn default_run_dir() -> PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    PathBuf::from("runs").join(format!("run-{secs}"))
+    super::common::default_out_dir("run")
 }

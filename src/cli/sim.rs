@@ -5,7 +5,7 @@ use clap::Args;
 use selftrig_runtime::loops::LoopSpec;
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::scenario::Scenario;
-use selftrig_runtime::{inproc, record, rundir, summary::Summary};
+use selftrig_runtime::{inproc, rundir, summary::Summary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -56,9 +56,8 @@ fn run_loops(a: &SimArgs, scenario: &Scenario, policy: &PolicySpec, loops: &Loop
         let out = inproc::simulate(&s, policy).map_err(|e| CliError::Run(format!("loop {i}: {e}")))?;
         if let Some(dir) = &a.out {
             let dir = loops.dir(dir, i);
-            let text = toml::to_string(&s).map_err(|e| CliError::Run(e.to_string()))?;
             std::fs::create_dir_all(&dir)
-                .and_then(|_| record::write_atomic(&dir.join("scenario.toml"), text.as_bytes()))
+                .and_then(|_| rundir::write_scenario(&dir, &s))
                 .and_then(|_| rundir::write_run(&dir, &out.trajectory, &out.samples, &out.summary))
                 .map_err(CliError::io(format!("writing {}", dir.display())))?;
         }

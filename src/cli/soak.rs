@@ -262,13 +262,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         .filter(|f| matches!(f.kind, FaultKind::Kill { .. }))
         .count() as u32;
     scenario.graph.max_restarts = scenario.graph.max_restarts.saturating_add(kills);
-    let dir = a.out.clone().unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from("runs").join(format!("soak-{secs}"))
-    });
+    let dir = a.out.clone().unwrap_or_else(|| super::common::default_out_dir("soak"));
     let rt = rt_requests_for(&a.rt, &scenario.graph, clock, WaitMode::Block)?;
     let probe_for = a.probe.duration()?;
     // The floor of the machine, measured before the graph starts.

@@ -28,6 +28,9 @@ struct Lane {
     schedules: Outbox<Schedule>,
     controller: ControllerNode,
     scenario: Scenario,
+    /// The tick, ns, and the run's last tick: fixed for the run.
+    dt_ns: u64,
+    end_tick: u64,
     sched: Schedule,
     hop: LatencyHist,
     compute: LatencyHist,
@@ -105,12 +108,11 @@ impl Lane {
         self.activations += 1;
         // The controller's deadline: the command must be out before the
         // tick of its sample ends (from then on the plant holds old forces).
-        let dt_ns = (self.scenario.control.dt_s * 1e9).round() as u64;
-        if wall && done > t0 + (s.tick + 1) * dt_ns {
+        if wall && done > t0 + (s.tick + 1) * self.dt_ns {
             self.deadline_misses += 1;
             self.events.note(EventKind::ControllerDeadlineMiss);
         }
-        if sched.next_tick >= self.scenario.ticks() {
+        if sched.next_tick >= self.end_tick {
             self.finished = true;
         }
         Ok(())
@@ -175,6 +177,8 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 samples,
                 commands,
                 schedules,
+                dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
+                end_tick: scenario.ticks(),
                 scenario,
                 sched: Schedule::default(),
                 hop: LatencyHist::new("sampler_to_controller"),

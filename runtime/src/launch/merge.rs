@@ -61,8 +61,7 @@ pub(super) fn merge_reports(
     for i in 0..spec.loops.count() {
         let dir = spec.loops.dir(&spec.out_dir, i);
         let scenario = spec.loops.scenario_of(&spec.scenario, i);
-        let text = toml::to_string(&scenario).map_err(|e| LaunchError::Report(e.to_string()))?;
-        crate::record::write_atomic(&dir.join("scenario.toml"), text.as_bytes())?;
+        crate::rundir::write_scenario(&dir, &scenario)?;
         let one = Merge {
             dir: &dir,
             scenario: &scenario,

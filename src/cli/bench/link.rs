@@ -192,13 +192,10 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
         ));
     }
     let (scenario, _) = a.closed_loop.load(false)?;
-    let root = a.out.clone().unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from("runs").join(format!("link-bench-{secs}"))
-    });
+    let root = a
+        .out
+        .clone()
+        .unwrap_or_else(|| super::super::common::default_out_dir("link-bench"));
     std::fs::create_dir_all(&root).map_err(CliError::io("creating the output directory"))?;
     let mut rows = Vec::new();
     for &rate in &a.rates {

@@ -244,12 +244,10 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
     };
     kinds.extend(asked.into_iter().filter(|k| *k != PolicyKind::Periodic));
     let rt = rt_requests_for(&a.rt, &scenario.graph, Clock::Wall, WaitMode::Block)?;
-    let out = a.out.clone().unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        PathBuf::from("runs").join(format!("capacity-{secs}"))
-    });
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| super::super::common::default_out_dir("capacity"));
     std::fs::create_dir_all(&out).map_err(CliError::io(format!("creating {}", out.display())))?;
     let probe_for = Duration::from_secs_f64(a.probe_s);
     let machine = probe_machine(&rt, scenario.control.dt_s, probe_for)?;
