@@ -55,6 +55,11 @@ fn assert_link_gone(dir: &Path) {
         let pid = link["bridge_pids"][site].as_u64().expect("bridge pid") as u32;
         assert!(!pid_alive(pid), "the {site} bridge ({pid}) outlived the launcher");
     }
+    // Restarted bridges' earlier generations too.
+    for pid in link["all_bridge_pids"].as_array().expect("all_bridge_pids") {
+        let pid = pid.as_u64().unwrap() as u32;
+        assert!(!pid_alive(pid), "bridge {pid} outlived the launcher");
+    }
     for key in ["vehicle", "ground"] {
         let ns = link["netns"][key].as_str().expect("netns name");
         assert!(!netns_exists(ns), "network namespace {ns} left behind");
@@ -204,10 +209,9 @@ fn link_refuses_sim_clock_and_bad_rates_in_one_line() {
     }
 }
 
-#[test]
-fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
-    require_link!();
-    let _turn = wall_clock_turn();
+/// A 3 s self-triggered run at 1 Mbit/s with one injected fault: it must
+/// succeed and leave nothing behind; returns its summary.
+fn fault_run(fault: &str) -> Value {
     let tmp = tmpdir();
     let d = tmp.path().to_str().unwrap();
     let out = selftrig(&[
@@ -222,11 +226,18 @@ fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
         "--link",
         "1mbit",
         "--inject",
-        "link-down:300ms@1s",
+        fault,
     ]);
     ok(&out);
     assert_link_gone(tmp.path());
-    let s = read_json(&tmp.path().join("summary.json"));
+    read_json(&tmp.path().join("summary.json"))
+}
+
+#[test]
+fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
+    require_link!();
+    let _turn = wall_clock_turn();
+    let s = fault_run("link-down:300ms@1s");
     let f = &s["faults"][0];
     assert_eq!(f["fault"], "link-down:300ms", "{f}");
     // No command can cross for 300 ms, far past the longest hold plus the
@@ -245,6 +256,47 @@ fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
     );
 }
 
+/// A bridge SIGKILLed mid-run is restarted by the launcher; the vehicle
+/// flies the gap on its failsafe and the run completes.
+fn a_killed_bridge_is_restarted(site: &str) {
+    let _turn = wall_clock_turn();
+    let s = fault_run(&format!("kill:bridge:{site}@1s"));
+    let link = &s["link"];
+    let restarts = link["bridge_restarts"].as_array().unwrap();
+    assert_eq!(restarts.len(), 1, "{link}");
+    assert_eq!(restarts[0]["site"], site, "{link}");
+    assert!(restarts[0]["reason"].as_str().unwrap().contains("SIGKILL"), "{link}");
+    let back = restarts[0]["restarted_at_s"].as_f64().expect("the bridge came back");
+    assert_eq!(s["restarts"]["bridge"], 1, "{}", s["restarts"]);
+    let f = &s["faults"][0];
+    assert_eq!(f["fault"], format!("kill:bridge:{site}"), "{f}");
+    assert!(f["detected_at_s"].as_f64().is_some(), "{f}");
+    // Commands crossed again once the bridge was back: a failsafe span
+    // opened at the kill and closed before the end.
+    let spans = s["failsafe"]["spans"].as_array().unwrap();
+    assert!(
+        spans.iter().any(|sp| sp["start_s"].as_f64().unwrap() >= 0.9
+            && sp["end_s"].as_f64().is_some_and(|e| e >= back - 0.5 && e < 3.0)),
+        "restarted at {back} s; {}",
+        s["failsafe"]
+    );
+    // Whatever crossed after the restart was accounted for.
+    let cmd = &s["integrity"]["command"];
+    assert!(cmd["accepted"].as_u64().unwrap() > 0, "{cmd}");
+}
+
+#[test]
+fn a_killed_vehicle_bridge_is_restarted_and_the_run_completes() {
+    require_link!();
+    a_killed_bridge_is_restarted("vehicle");
+}
+
+#[test]
+fn a_killed_ground_bridge_is_restarted_and_the_run_completes() {
+    require_link!();
+    a_killed_bridge_is_restarted("ground");
+}
+
 #[test]
 fn link_down_without_a_link_is_refused_in_one_line() {
     let out = selftrig(&[
@@ -261,14 +313,26 @@ fn link_down_without_a_link_is_refused_in_one_line() {
 }
 
 #[test]
-fn link_down_parses_and_labels_back() {
+fn link_faults_parse_and_label_back() {
     use selftrig_runtime::launch::{Fault, FaultKind};
+    use selftrig_runtime::link::Site;
     let f: Fault = "link-down:200ms@5s".parse().unwrap();
     assert_eq!(f.kind, FaultKind::LinkDown { ms: 200 });
     assert_eq!(f.at_s, 5.0);
     let back: Fault = format!("{}@5s", f.kind.label()).parse().unwrap();
     assert_eq!(back, f);
+    for (spec, site) in [
+        ("kill:bridge@2s", Site::Vehicle),
+        ("kill:bridge:vehicle@2s", Site::Vehicle),
+        ("kill:bridge:ground@2s", Site::Ground),
+    ] {
+        let f: Fault = spec.parse().unwrap();
+        assert_eq!(f.kind, FaultKind::KillBridge { site }, "{spec}");
+        let back: Fault = format!("{}@2s", f.kind.label()).parse().unwrap();
+        assert_eq!(back, f);
+    }
     for bad in [
+        "kill:bridge:moon@1s",
         "link-down:-1ms@1s",
         "link-down:nanms@1s",
         "link-down:100000s@1s",

@@ -11,9 +11,12 @@ use std::process::ExitCode;
 /// Refuse, in one line, a `--link` this invocation cannot run.
 pub fn check(link: Option<LinkRate>, clock: Clock, wait: WaitMode, faults: &[Fault]) -> Result<(), CliError> {
     if link.is_none() {
-        return match faults.iter().find(|f| matches!(f.kind, FaultKind::LinkDown { .. })) {
+        return match faults
+            .iter()
+            .find(|f| matches!(f.kind, FaultKind::LinkDown { .. } | FaultKind::KillBridge { .. }))
+        {
             Some(f) => Err(CliError::Usage(format!(
-                "--inject {}: there is no link to take down without --link RATE",
+                "--inject {}: there is no link to take down (and no bridge) without --link RATE",
                 f.kind.label()
             ))),
             None => Ok(()),

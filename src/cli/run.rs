@@ -146,7 +146,9 @@ pub struct RunArgs {
     pub probe: ProbeArgs,
     /// Inject a fault (repeatable): kill:controller@5s, kill:sampler@5s,
     /// stall:controller:50ms@5s, drop:command@5s, nan:sample@5s,
-    /// link-down:200ms@5s (with --link) (times since start).
+    /// with --link: link-down:200ms@5s, kill:bridge@5s (the vehicle's bridge;
+    /// kill:bridge:ground@5s the ground's; restarted like a sampler) (times
+    /// since start).
     #[arg(long, value_name = "FAULT@TIME")]
     pub inject: Vec<Fault>,
     /// Run directory [default: runs/run-<unix time>].

@@ -5,13 +5,15 @@
 use super::Restart;
 use crate::control::EventKind;
 use crate::ipc::Role;
+use crate::link::Site;
 use crate::summary::ListedEvent;
 use serde::{Deserialize, Serialize};
 use std::str::FromStr;
 use std::time::Duration;
 
 /// A fault to inject: `kill:controller@5s`, `kill:sampler@T`,
-/// `stall:controller:50ms@T`, `drop:command@T`, `nan:sample@T`.
+/// `stall:controller:50ms@T`, `drop:command@T`, `nan:sample@T`, and with a
+/// link `link-down:200ms@T`, `kill:bridge[:vehicle|:ground]@T`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Fault {
     /// What to inject.
@@ -43,6 +45,12 @@ pub enum FaultKind {
         /// How long, ms.
         ms: u64,
     },
+    /// SIGKILL a site's bridge process (`--link` runs only); the launcher
+    /// restarts it like a sampler.
+    KillBridge {
+        /// Whose bridge.
+        site: Site,
+    },
 }
 
 impl FaultKind {
@@ -54,6 +62,7 @@ impl FaultKind {
             FaultKind::DropCommand => "drop:command".into(),
             FaultKind::NanSample => "nan:sample".into(),
             FaultKind::LinkDown { ms } => format!("link-down:{ms}ms"),
+            FaultKind::KillBridge { site } => format!("kill:bridge:{}", site.name()),
         }
     }
 
@@ -71,7 +80,9 @@ impl FaultKind {
             FaultKind::DropCommand => &[EventKind::CommandGap, EventKind::FailsafeEngaged],
             FaultKind::NanSample => &[EventKind::NonFiniteSample],
             // The vehicle runs out of commands; the sampler of schedules.
-            FaultKind::LinkDown { .. } => &[EventKind::FailsafeEngaged, EventKind::ScheduleTimeout],
+            FaultKind::LinkDown { .. } | FaultKind::KillBridge { .. } => {
+                &[EventKind::FailsafeEngaged, EventKind::ScheduleTimeout]
+            }
         }
     }
 
@@ -80,13 +91,18 @@ impl FaultKind {
         match self {
             FaultKind::Kill { node } => Some(*node),
             FaultKind::StallController { .. } => Some(Role::Controller),
-            FaultKind::DropCommand | FaultKind::NanSample | FaultKind::LinkDown { .. } => None,
+            // (a bridge is not a graph node: its restarts are the link's, in
+            // summary.json `link.bridge_restarts`)
+            FaultKind::DropCommand
+            | FaultKind::NanSample
+            | FaultKind::LinkDown { .. }
+            | FaultKind::KillBridge { .. } => None,
         }
     }
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
-#[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s, link-down:200ms@5s)")]
+#[error("invalid fault `{spec}`: {why} (forms: kill:controller@5s, kill:sampler@5s, stall:controller:50ms@5s, drop:command@5s, nan:sample@5s, link-down:200ms@5s, kill:bridge@5s, kill:bridge:ground@5s)")]
 /// An `--inject` spec that does not parse.
 pub struct FaultParseError {
     spec: String,
@@ -131,6 +147,9 @@ impl FromStr for Fault {
             ["kill", "controller"] => FaultKind::Kill { node: Role::Controller },
             ["kill", "sampler"] => FaultKind::Kill { node: Role::Sampler },
             ["kill", "plant"] => FaultKind::Kill { node: Role::Plant },
+            // The vehicle's bridge unless the ground's is named.
+            ["kill", "bridge"] | ["kill", "bridge", "vehicle"] => FaultKind::KillBridge { site: Site::Vehicle },
+            ["kill", "bridge", "ground"] => FaultKind::KillBridge { site: Site::Ground },
             ["stall", "controller", d] => {
                 let stall = parse_seconds(
                     d,

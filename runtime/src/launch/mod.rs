@@ -232,6 +232,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     rundir::write_json(&cfg_path, &cfg)?;
     let link = crate::link::LinkRun::start(spec, &cfg, &cfg_path, &run_id)?;
     let mut sup = Supervisor::new(spec, cfg_path, run_id.clone());
+    sup.link = link;
     let mut result = Ok(());
     for role in Role::ALL {
         match sup.spawn(role, 0) {
@@ -248,7 +249,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     }
     let ended_cleanly = result.is_ok();
     teardown(&mut sup.procs, ended_cleanly);
-    let link = link.map(crate::link::LinkRun::finish);
+    let link = sup.link.take().map(crate::link::LinkRun::finish);
     sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
     let pids: BTreeMap<String, u32> = sup
         .procs

@@ -114,6 +114,8 @@ pub(super) struct Supervisor<'a> {
     pub(super) ended: Vec<EndedGeneration>,
     /// What removing dead nodes' resources could not do (summary.json `cleanup_failures`).
     pub(super) cleanup_failures: Vec<String>,
+    /// The two-site link and its bridges, watched with the nodes (`--link`).
+    pub(super) link: Option<crate::link::LinkRun>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -132,6 +134,7 @@ impl<'a> Supervisor<'a> {
             injected: Vec::new(),
             ended: Vec::new(),
             cleanup_failures: Vec::new(),
+            link: None,
         }
     }
 
@@ -389,6 +392,13 @@ impl<'a> Supervisor<'a> {
             for (role, reason) in failed {
                 self.handle_failure(role, reason)?;
             }
+            let at = self.elapsed_s();
+            if let Some(link) = self.link.as_mut() {
+                let n = link.supervise(at, &spec.scenario.graph)?;
+                if n > 0 {
+                    *self.restarts.entry("bridge").or_insert(0) += n;
+                }
+            }
             // Faults due now.
             while next_fault < faults.len() && self.elapsed_s() >= faults[next_fault].at_s {
                 self.inject(&faults[next_fault])?;
@@ -482,6 +492,11 @@ impl<'a> Supervisor<'a> {
             FaultKind::DropCommand => Self::send_line(self.proc_mut(Role::Controller), ToNode::DropCommand)?,
             FaultKind::NanSample => Self::send_line(self.proc_mut(Role::Sampler), ToNode::NanSample)?,
             FaultKind::LinkDown { ms } => crate::link::take_link_down(&self.run_id, ms),
+            FaultKind::KillBridge { site } => {
+                if let Some(link) = self.link.as_mut() {
+                    link.kill_bridge(site);
+                }
+            }
         }
         self.injected.push(InjectedFault {
             kind: f.kind,

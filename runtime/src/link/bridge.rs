@@ -243,6 +243,17 @@ fn open_session(cfg: &BridgeConfig) -> Result<zenoh::Session, BridgeError> {
         ("scouting/gossip/enabled", "false".into()),
         ("listen/endpoints", json(&cfg.listen)),
         ("connect/endpoints", json(&cfg.connect)),
+        // A restarted vehicle bridge is found again within ~0.1-0.5 s
+        // (Zenoh's default retry starts at 1 s and grows to 4 s: a vehicle
+        // in failsafe for seconds).
+        (
+            "connect/retry",
+            "{ period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2 }".into(),
+        ),
+        (
+            "listen/retry",
+            "{ period_init_ms: 50, period_max_ms: 500, period_increase_factor: 2 }".into(),
+        ),
     ] {
         c.insert_json5(key, &value).map_err(zerr)?;
     }

@@ -12,7 +12,7 @@ use crate::control::FromNode;
 use crate::ipc::NodeConfig;
 use crate::launch::{LaunchError, LaunchSpec};
 use crate::rundir;
-use crate::summary::{BridgeReport, GraphSummary, LinkDirections, LinkSummary};
+use crate::summary::{BridgeReport, BridgeRestart, GraphSummary, LinkDirections, LinkSummary};
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -27,6 +27,8 @@ const STOP_GRACE: Duration = Duration::from_secs(5);
 
 struct BridgeProc {
     site: Site,
+    /// Its config file (a restart reads the same).
+    config: PathBuf,
     child: Child,
     stdin: Option<ChildStdin>,
     lines: Receiver<Option<String>>,
@@ -72,6 +74,11 @@ impl Drop for BridgeProc {
 /// bridges (killed) before the namespaces (deleted).
 pub struct LinkRun {
     bridges: Vec<BridgeProc>,
+    /// Every bridge pid this run started (leak checks).
+    all_pids: Vec<u32>,
+    /// Bridges that failed during the run and were started again.
+    restarts: Vec<BridgeRestart>,
+    exe: PathBuf,
     netns: NetnsGuard,
     rate: LinkRate,
     dir: PathBuf,
@@ -106,6 +113,9 @@ impl LinkRun {
         let guard = NetnsGuard::create(run_id, rate).map_err(link_err)?;
         let mut run = LinkRun {
             bridges: Vec::new(),
+            all_pids: Vec::new(),
+            restarts: Vec::new(),
+            exe: spec.exe.clone(),
             netns: guard,
             rate,
             dir: spec.out_dir.clone(),
@@ -137,7 +147,8 @@ impl LinkRun {
             };
             let path = spec.out_dir.join(format!("bridge-config-{}.json", site.name()));
             rundir::write_json(&path, &bridge)?;
-            run.spawn(site, &spec.exe, &path)?;
+            let bridge = run.spawn(site, &path)?;
+            run.bridges.push(bridge);
             // Written as soon as a pid exists, so even an interrupted run
             // names what it started.
             run.write_record()?;
@@ -150,11 +161,12 @@ impl LinkRun {
         self.dir.join(format!("bridge-{}.log", site.name()))
     }
 
-    fn spawn(&mut self, site: Site, exe: &Path, config: &Path) -> Result<(), LaunchError> {
+    fn spawn(&mut self, site: Site, config: &Path) -> Result<BridgeProc, LaunchError> {
         let log = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(self.log_path(site))?;
+        let exe = &self.exe;
         let mut child = super::in_netns(self.netns.names().netns(site), exe)
             .args(["node", "bridge", "--config"])
             .arg(config)
@@ -169,14 +181,84 @@ impl LinkRun {
             })?;
         let rx = crate::control::line_channel(child.stdout.take().expect("piped"));
         let stdin = child.stdin.take();
-        self.bridges.push(BridgeProc {
+        self.all_pids.push(child.id());
+        Ok(BridgeProc {
             site,
+            config: config.to_path_buf(),
             child,
             stdin,
             lines: rx,
             ready: false,
-        });
-        Ok(())
+        })
+    }
+
+    /// Fault `kill:bridge:<site>`: SIGKILL that site's bridge, by its pid
+    /// ([`LinkRun::supervise`] then restarts it).
+    pub fn kill_bridge(&mut self, site: Site) {
+        if let Some(b) = self.bridges.iter_mut().find(|b| b.site == site) {
+            if b.alive() {
+                // SAFETY: signalling a child we spawned and have not reaped.
+                unsafe { libc::kill(b.child.id() as i32, libc::SIGKILL) };
+            }
+        }
+    }
+
+    /// Watch the bridges while the graph runs, from the supervisor's loop:
+    /// a bridge that exited is started again with its config, after
+    /// `graph.restart_backoff_s` and a cleanup of its dead iceoryx2 nodes, at
+    /// most `graph.max_restarts` times per site (then the run fails). Its
+    /// Zenoh session finds the other site's again by itself: the ground's
+    /// session keeps retrying its connect endpoint. Returns how many
+    /// bridges were restarted now.
+    pub fn supervise(&mut self, at_s: f64, graph: &crate::scenario::GraphSection) -> Result<u32, LaunchError> {
+        let mut restarted = 0;
+        for i in 0..self.bridges.len() {
+            let site = self.bridges[i].site;
+            while let Ok(Some(line)) = self.bridges[i].lines.try_recv() {
+                if FromNode::parse(&line) == Ok(FromNode::Ready) && !self.bridges[i].ready {
+                    self.bridges[i].ready = true;
+                    if let Some(r) = self.restarts.iter_mut().rev().find(|r| r.site == site) {
+                        r.restarted_at_s.get_or_insert(at_s);
+                    }
+                }
+            }
+            let Ok(Some(status)) = self.bridges[i].child.try_wait() else {
+                continue;
+            };
+            let reason = format!("exited ({status}){}", rundir::last_log_line(&self.log_path(site)));
+            let before = self.restarts.iter().filter(|r| r.site == site).count() as u32;
+            if before >= graph.max_restarts {
+                return Err(LaunchError::NodeFailed {
+                    role: "bridge",
+                    detail: format!(
+                        "the {} bridge {reason}; gave up after {before} restarts (graph.max_restarts)",
+                        site.name()
+                    ),
+                });
+            }
+            if graph.restart == crate::scenario::RestartPolicy::Never {
+                return Err(LaunchError::NodeFailed {
+                    role: "bridge",
+                    detail: format!("the {} bridge {reason} (restart policy: never)", site.name()),
+                });
+            }
+            self.restarts.push(BridgeRestart {
+                site,
+                failed_at_s: at_s,
+                reason,
+                restarted_at_s: None,
+            });
+            std::thread::sleep(Duration::from_secs_f64(graph.restart_backoff_s));
+            // The dead bridge's iceoryx2 nodes hold a publisher slot on
+            // the plant's and sampler's services until they are removed.
+            super::super::launch::warn_cleanup(crate::ipc::cleanup_dead_nodes());
+            let config = self.bridges[i].config.clone();
+            let fresh = self.spawn(site, &config)?;
+            self.bridges[i] = fresh;
+            self.write_record()?;
+            restarted += 1;
+        }
+        Ok(restarted)
     }
 
     /// `DIR/link.json`: the namespaces and bridge pids of this run (leak checks).
@@ -184,7 +266,7 @@ impl LinkRun {
         let pids: BTreeMap<&str, u32> = self.bridges.iter().map(|b| (b.site.name(), b.child.id())).collect();
         rundir::write_json(
             &self.dir.join("link.json"),
-            &json!({ "run_id": self.run_id, "netns": self.netns.names(), "bridge_pids": pids, "rate": self.rate.to_string() }),
+            &json!({ "run_id": self.run_id, "netns": self.netns.names(), "bridge_pids": pids, "all_bridge_pids": self.all_pids, "rate": self.rate.to_string() }),
         )?;
         Ok(())
     }
@@ -303,6 +385,7 @@ impl LinkRun {
                 .map(|b| (b.site.name().to_string(), b.child.id()))
                 .collect(),
             bridge_failures: failures,
+            bridge_restarts: std::mem::take(&mut self.restarts),
         }
         // `self` drops here: the bridges are reaped, the namespaces deleted.
     }

@@ -52,6 +52,19 @@ pub struct BridgeReport {
     pub cpu_s: f64,
 }
 
+/// A bridge that failed during a run and was started again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BridgeRestart {
+    /// Whose bridge.
+    pub site: crate::link::Site,
+    /// Run time of the failure, s.
+    pub failed_at_s: f64,
+    /// Its exit status and last log line.
+    pub reason: String,
+    /// When the new bridge had found the other site again, s.
+    pub restarted_at_s: Option<f64>,
+}
+
 /// summary.json `link`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinkSummary {
@@ -81,6 +94,10 @@ pub struct LinkSummary {
     pub bridge_pids: BTreeMap<String, u32>,
     /// Bridges that exited before they were asked to stop, with how.
     pub bridge_failures: Vec<String>,
+    /// Bridges that failed during the run and were started again (a
+    /// restarted bridge's report covers its last generation only).
+    #[serde(default)]
+    pub bridge_restarts: Vec<BridgeRestart>,
 }
 
 impl LinkSummary {
