@@ -44,6 +44,9 @@ pub enum ToNode {
     NanSample,
     /// Stop now (as a closed stdin does).
     Stop,
+    /// To a two-machine ground bridge: the site's controller is ready, so
+    /// ask the vehicle for samples now.
+    GraphReady,
 }
 
 /// Node to launcher.
@@ -65,6 +68,14 @@ pub enum FromNode {
     Heartbeat(Heartbeat),
     /// End-to-end latency of the last interval (plant's command receiver).
     Latency(IntervalLatency),
+    /// From a two-machine ground bridge: the vehicle starts at `t0_ns`,
+    /// already in this machine's clock.
+    PeerStarted {
+        /// CLOCK_MONOTONIC of this machine, ns.
+        t0_ns: u64,
+    },
+    /// From a two-machine ground bridge: the vehicle's run is over.
+    PeerEnded,
 }
 
 /// A node's periodic sign of life, with its running totals so that a
@@ -152,6 +163,7 @@ impl fmt::Display for ToNode {
             ToNode::DropCommand => write!(f, "DROP command"),
             ToNode::NanSample => write!(f, "NAN sample"),
             ToNode::Stop => write!(f, "STOP"),
+            ToNode::GraphReady => write!(f, "GRAPH-READY"),
         }
     }
 }
@@ -191,6 +203,8 @@ impl fmt::Display for FromNode {
                 Ok(())
             }
             FromNode::Latency(l) => write!(f, "LAT {} {} {} {}", l.count, l.p50_ns, l.p99_ns, l.max_ns),
+            FromNode::PeerStarted { t0_ns } => write!(f, "PEER-START {t0_ns}"),
+            FromNode::PeerEnded => write!(f, "PEER-END"),
         }
     }
 }
@@ -247,6 +261,7 @@ impl ToNode {
             Some("DROP") if w.next::<String>("DROP names a stream")? == "command" => ToNode::DropCommand,
             Some("NAN") if w.next::<String>("NAN names a stream")? == "sample" => ToNode::NanSample,
             Some("STOP") => ToNode::Stop,
+            Some("GRAPH-READY") => ToNode::GraphReady,
             _ => return Err(w.err("unknown message")),
         };
         w.end()?;
@@ -297,6 +312,10 @@ impl FromNode {
                 p99_ns: w.next("LAT needs p99")?,
                 max_ns: w.next("LAT needs max")?,
             }),
+            Some("PEER-START") => FromNode::PeerStarted {
+                t0_ns: w.next("PEER-START needs t0_ns")?,
+            },
+            Some("PEER-END") => FromNode::PeerEnded,
             _ => return Err(w.err("unknown message")),
         };
         w.end()?;
@@ -392,6 +411,7 @@ mod tests {
             ToNode::DropCommand,
             ToNode::NanSample,
             ToNode::Stop,
+            ToNode::GraphReady,
         ] {
             assert_eq!(ToNode::parse(&m.to_string()), Ok(m), "{m}");
         }
@@ -425,6 +445,8 @@ mod tests {
                 p99_ns: 3,
                 max_ns: 4,
             }),
+            FromNode::PeerStarted { t0_ns: 7 },
+            FromNode::PeerEnded,
         ] {
             assert_eq!(FromNode::parse(&m.to_string()), Ok(m), "{m}");
         }

@@ -6,6 +6,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
 use selftrig_runtime::launch::{launch, Fault, LaunchSpec};
+use selftrig_runtime::link::{LinkSpec, Site};
 use selftrig_runtime::loops::LoopSpec;
 use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::{self, MachineFloor, ProbeSpec};
@@ -161,8 +162,10 @@ pub struct RunArgs {
     /// namespaces joined by a veth shaped to RATE in each direction, a Zenoh
     /// bridge per site: 1mbit, 500kbit, unlimited (root, iproute2, wall clock,
     /// `--features link`).
-    #[arg(long, value_name = "RATE")]
+    #[arg(long, value_name = "RATE", conflicts_with = "site")]
     pub link: Option<selftrig_runtime::link::LinkRate>,
+    #[command(flatten)]
+    pub site: super::link::SiteArgs,
 }
 
 impl RunArgs {
@@ -293,8 +296,8 @@ pub struct GraphOptions<'a> {
     pub loops: LoopSpec,
     /// Keep every tick and activation (false: statistics only).
     pub record: bool,
-    /// The two-site link of wall-clock runs (`--link`).
-    pub link: Option<selftrig_runtime::link::LinkRate>,
+    /// The two-site link of wall-clock runs (`--link`, `--site`).
+    pub link: Option<selftrig_runtime::link::LinkSpec>,
 }
 
 /// Run one policy through the graph, with a progress bar.
@@ -318,7 +321,7 @@ pub fn run_one(
         record_trajectory: o.record,
         machine: if clock == Clock::Wall { o.machine } else { None },
         loops: o.loops,
-        link: if clock == Clock::Wall { o.link } else { None },
+        link: if clock == Clock::Wall { o.link.clone() } else { None },
     };
     let bar = if quiet {
         ProgressBar::hidden()
@@ -335,16 +338,23 @@ pub fn run_one(
 
 pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let clock: Clock = a.clock.into();
-    let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
-    let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
     let wait = match a.wait {
         WaitArg::Block => WaitMode::Block,
         WaitArg::Busy => WaitMode::Busy,
     };
-    super::link::check(a.link, clock, wait, &a.inject)?;
-    if a.link.is_some() && !loops.is_single() {
+    let link = super::link::link_spec(a.link, &a.site)?;
+    super::link::check(link.as_ref(), clock, wait, &a.inject)?;
+    if let Some(remote) = link.as_ref().and_then(|l| match l {
+        LinkSpec::Remote(r) if r.site == Site::Ground => Some(r),
+        _ => None,
+    }) {
+        return super::link::run_ground(&a, remote.clone());
+    }
+    let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
+    let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
+    if link.is_some() && !loops.is_single() {
         return Err(CliError::Usage(
-            "--link carries one loop: the bridges forward a single loop's services (drop --loops)".into(),
+            "--link and --site carry one loop: the bridges forward a single loop's services (drop --loops)".into(),
         ));
     }
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
@@ -368,10 +378,11 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         machine,
         loops,
         record: true,
-        link: a.link,
+        link: link.clone(),
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();
-    if a.closed_loop.policy.policy.is_some() {
+    // Two machines run one policy: the ground follows one run.
+    if a.closed_loop.policy.policy.is_some() || link.as_ref().is_some_and(|l| l.rate().is_none()) {
         let s = run_one(&scenario, policy, &opts, root.clone())?;
         results.push((policy.label(), s));
     } else {

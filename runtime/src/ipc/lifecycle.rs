@@ -109,6 +109,8 @@ pub(super) fn spawn_control_reader() {
                 Ok(ToNode::DropCommand) => DROP_NEXT_COMMAND.store(true, Ordering::Release),
                 Ok(ToNode::NanSample) => NAN_NEXT_SAMPLE.store(true, Ordering::Release),
                 Ok(ToNode::Stop) => break,
+                // For two-machine bridges only.
+                Ok(ToNode::GraphReady) => {}
                 Err(e) => eprintln!("warning: {e}"),
             }
         }

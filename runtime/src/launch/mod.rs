@@ -78,9 +78,10 @@ pub struct LaunchSpec {
     pub machine: Option<crate::probe::MachineFloor>,
     /// How many loops the graph hosts (`--loops`) and what each flies.
     pub loops: crate::loops::LoopSpec,
-    /// Split the graph across two network namespaces joined by a link of
-    /// this rate, with a bridge per site (`--link`; see [`crate::link`]).
-    pub link: Option<crate::link::LinkRate>,
+    /// Split the graph across two sites with a bridge each: two network
+    /// namespaces here joined by a shaped link (`--link`), or this machine
+    /// as one site of two (`--site`); see [`crate::link`].
+    pub link: Option<crate::link::LinkSpec>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -204,6 +205,44 @@ pub fn launch(spec: &LaunchSpec, progress: &mut dyn FnMut(f64)) -> Result<Launch
     launch_observed(spec, &mut ProgressOnly(progress))
 }
 
+/// Spawn `roles`, supervise them to the end of the run, tear them down,
+/// then stop the link; the supervisor keeps what happened.
+fn supervised<'a>(
+    spec: &'a LaunchSpec,
+    cfg_path: PathBuf,
+    run_id: &str,
+    link: Option<crate::link::LinkRun>,
+    roles: &[Role],
+    observer: &mut dyn Observer,
+) -> (
+    Supervisor<'a>,
+    Result<(), LaunchError>,
+    Option<crate::summary::LinkSummary>,
+) {
+    let mut sup = Supervisor::new(spec, cfg_path, run_id.to_string());
+    sup.link = link;
+    let mut result = Ok(());
+    for &role in roles {
+        match sup.spawn(role, 0) {
+            Ok(p) => sup.procs.push(p),
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        }
+    }
+    if let (Ok(()), Err(e)) = (&result, sup.write_pids()) {
+        result = Err(e);
+    }
+    if result.is_ok() {
+        result = sup.supervise(observer);
+    }
+    teardown(&mut sup.procs, result.is_ok());
+    let link = sup.link.take().map(crate::link::LinkRun::finish);
+    sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
+    (sup, result, link)
+}
+
 /// Run the graph once, reporting to `observer`.
 pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result<LaunchOutcome, LaunchError> {
     crate::ipc::install_stop_handlers();
@@ -231,26 +270,8 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
     let cfg_path = dir.join("node-config.json");
     rundir::write_json(&cfg_path, &cfg)?;
     let link = crate::link::LinkRun::start(spec, &cfg, &cfg_path, &run_id)?;
-    let mut sup = Supervisor::new(spec, cfg_path, run_id.clone());
-    sup.link = link;
-    let mut result = Ok(());
-    for role in Role::ALL {
-        match sup.spawn(role, 0) {
-            Ok(p) => sup.procs.push(p),
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
-        }
-    }
-    sup.write_pids()?;
-    if result.is_ok() {
-        result = sup.supervise(observer);
-    }
-    let ended_cleanly = result.is_ok();
-    teardown(&mut sup.procs, ended_cleanly);
-    let link = sup.link.take().map(crate::link::LinkRun::finish);
-    sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
+    let roles = spec.link.as_ref().map_or(&Role::ALL[..], |l| l.local_roles());
+    let (mut sup, result, link) = supervised(spec, cfg_path, &run_id, link, roles, observer);
     let pids: BTreeMap<String, u32> = sup
         .procs
         .iter()
@@ -263,18 +284,127 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
             rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &summary)?;
             Ok(LaunchOutcome { summary, pids, run_id })
         }
-        Err(e) => {
-            let extras = json!({
-                "restarts": sup.restarts,
-                "restart_log": sup.restart_log,
-                "faults": sup.injected,
-                "ended_generations": sup.ended,
-            });
-            let _ = rundir::write_json(
-                &dir.join("INCOMPLETE.json"),
-                &json!({ "error": e.to_string(), "run_id": run_id, "supervisor": extras }),
-            );
-            Err(e)
-        }
+        Err(e) => Err(incomplete(dir, &run_id, &sup, e)),
     }
+}
+
+/// Mark a failed run's directory incomplete (`INCOMPLETE.json`: the error
+/// and what the supervisor did); returns the error.
+fn incomplete(dir: &std::path::Path, run_id: &str, sup: &Supervisor, e: LaunchError) -> LaunchError {
+    let extras = json!({
+        "restarts": sup.restarts,
+        "restart_log": sup.restart_log,
+        "faults": sup.injected,
+        "ended_generations": sup.ended,
+    });
+    let _ = rundir::write_json(
+        &dir.join("INCOMPLETE.json"),
+        &json!({ "error": e.to_string(), "run_id": run_id, "supervisor": extras }),
+    );
+    e
+}
+
+/// The ground of a two-machine run (`selftrig run --site ground`).
+#[derive(Debug, Clone)]
+pub struct GroundSpec {
+    /// Where the vehicle is and how long to wait for it.
+    pub remote: crate::link::RemoteSite,
+    /// The run directory.
+    pub out_dir: PathBuf,
+    /// The `selftrig` binary.
+    pub exe: PathBuf,
+    /// Faults to inject here (the controller's, this site's bridge's).
+    pub faults: Vec<Fault>,
+}
+
+/// Real-time placement of the nodes for a scenario and wait mode (the
+/// ground learns both from the vehicle's offer), or why not.
+pub type PlaceNodes<'a> = dyn Fn(&Scenario, WaitMode) -> Result<BTreeMap<String, RtRequest>, String> + 'a;
+
+/// What the ground of a two-machine run did.
+#[derive(Debug, Clone)]
+pub struct GroundOutcome {
+    /// The run it joined.
+    pub run_id: String,
+    /// What the vehicle asked for.
+    pub scenario: Scenario,
+    /// Its policy.
+    pub policy: PolicySpec,
+    /// The controller's report (also sent to the vehicle).
+    pub controller: crate::ipc::NodeReport,
+    /// Its bridge's view of the link.
+    pub link: crate::summary::LinkSummary,
+    /// Restarts of the controller and this site's bridge.
+    pub restarts: BTreeMap<&'static str, u32>,
+}
+
+/// Join the run a vehicle offers and serve it as its ground: the bridge
+/// finds the offer, the controller is configured from it, started when the
+/// vehicle starts and stopped when it ends; its report goes back to the
+/// vehicle, whose summary.json holds the merged run. This directory keeps
+/// the ground's own records. `rt` places the controller on this machine,
+/// for the scenario and wait mode the vehicle offers.
+pub fn launch_ground(
+    g: &GroundSpec,
+    rt: &PlaceNodes<'_>,
+    observer: &mut dyn Observer,
+) -> Result<GroundOutcome, LaunchError> {
+    crate::ipc::install_stop_handlers();
+    std::fs::create_dir_all(&g.out_dir)?;
+    let _ = std::fs::remove_file(g.out_dir.join("INCOMPLETE.json"));
+    let (link, offer) = crate::link::LinkRun::join(&g.remote, &g.exe, &g.out_dir)?;
+    let scenario = Scenario::parse(&offer.config.scenario_toml, "the vehicle's offer")
+        .map_err(|e| LaunchError::Link(format!("the vehicle's scenario: {e}")))?;
+    let wait = offer.config.wait;
+    let rt = rt(&scenario, wait).map_err(LaunchError::Link)?;
+    let spec = LaunchSpec {
+        scenario: scenario.clone(),
+        policy: offer.config.policy,
+        clock: Clock::Wall,
+        wait,
+        rt: rt.clone(),
+        out_dir: g.out_dir.clone(),
+        exe: g.exe.clone(),
+        faults: g.faults.clone(),
+        record_trajectory: offer.config.record_trajectory,
+        machine: None,
+        loops: offer.config.loops,
+        link: Some(crate::link::LinkSpec::Remote(g.remote.clone())),
+    };
+    let run_id = offer.run_id.clone();
+    let cfg = NodeConfig {
+        run_id: crate::link::Site::Ground.local_run_id(&run_id),
+        out_dir: g.out_dir.clone(),
+        rt,
+        ..offer.config
+    };
+    let cfg_path = g.out_dir.join("node-config.json");
+    rundir::write_json(
+        &crate::link::site_config_path(&cfg_path, crate::link::Site::Ground),
+        &cfg,
+    )?;
+    let (sup, result, link) = supervised(
+        &spec,
+        cfg_path,
+        &run_id,
+        Some(link),
+        crate::link::Site::Ground.roles(),
+        observer,
+    );
+    if let Err(e) = result {
+        return Err(incomplete(&g.out_dir, &run_id, &sup, e));
+    }
+    let path = g.out_dir.join("controller.json");
+    let controller = std::fs::read_to_string(&path)
+        .map_err(|e| e.to_string())
+        .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        .map_err(|e| LaunchError::Report(format!("{}: {e}", path.display())))?;
+    Ok(GroundOutcome {
+        run_id,
+        scenario,
+        policy: spec.policy,
+        controller,
+        link: link.expect("a ground run has a link"),
+        restarts: sup.restarts.clone(),
+    })
 }

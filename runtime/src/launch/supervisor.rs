@@ -192,16 +192,22 @@ impl<'a> Supervisor<'a> {
             .create(true)
             .append(true)
             .open(dir.join(format!("{}.log", role.name())))?;
-        let mut child = crate::link::node_command(self.spec.link, &self.spec.exe, &self.run_id, role, &self.cfg_path)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::from(log))
-            .spawn()
-            .map_err(|source| LaunchError::Spawn {
-                role: role.name(),
-                exe: self.spec.exe.display().to_string(),
-                source,
-            })?;
+        let mut child = crate::link::node_command(
+            self.spec.link.as_ref(),
+            &self.spec.exe,
+            &self.run_id,
+            role,
+            &self.cfg_path,
+        )
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .map_err(|source| LaunchError::Spawn {
+            role: role.name(),
+            exe: self.spec.exe.display().to_string(),
+            source,
+        })?;
         let stdout = child.stdout.take().expect("piped");
         let tx = self.tx.clone();
         std::thread::spawn(move || {
@@ -284,13 +290,23 @@ impl<'a> Supervisor<'a> {
                 Err(RecvTimeoutError::Disconnected) => unreachable!("the supervisor holds a sender"),
             }
         }
-        // Real time starts a little ahead so every node is waiting when it does.
-        self.t0 = now_ns() + 20_000_000;
+        // Real time starts a little ahead so every node is waiting when it
+        // does; a two-machine ground starts when its vehicle does.
+        let lead = self.link.as_ref().map_or(20_000_000, |l| l.start_lead_ns());
+        let peer_t0 = match self.link.as_mut() {
+            Some(l) => l.peer_start()?,
+            None => None,
+        };
+        self.t0 = peer_t0.unwrap_or_else(|| now_ns() + lead);
         let t0 = self.t0;
         for p in self.procs.iter_mut() {
             Self::send_line(p, ToNode::Start { t0_ns: t0, epoch: 0 })?;
             p.last_heartbeat_ns = t0;
         }
+        if let Some(l) = self.link.as_mut() {
+            l.started(t0)?;
+        }
+        let mut peer_ended = false;
         let budget_s = match spec.clock {
             Clock::Wall => spec.scenario.duration_s * 2.0 + 30.0,
             Clock::Sim => spec.scenario.duration_s * 5.0 + 60.0,
@@ -337,7 +353,8 @@ impl<'a> Supervisor<'a> {
                         }
                     }
                     // Any line is a sign of life (counted above).
-                    Ok(FromNode::Ready | FromNode::Writing) => {}
+                    // (PEER-* come from bridges, never from graph nodes.)
+                    Ok(FromNode::Ready | FromNode::Writing | FromNode::PeerStarted { .. } | FromNode::PeerEnded) => {}
                     Ok(FromNode::Progress { tick }) => observer.progress((tick as f64 / ticks).min(1.0)),
                     Ok(msg @ FromNode::Heartbeat(hb)) => {
                         p.last_totals = hb.totals;
@@ -353,10 +370,12 @@ impl<'a> Supervisor<'a> {
             }
             // The plant is the run: once it is done, so are the others (a
             // controller waiting for a sample that will never come stops now).
-            if self
-                .procs
-                .iter()
-                .any(|p| p.role == Role::Plant && p.state == NodeState::Done)
+            // (A two-machine ground has no plant: its vehicle says when.)
+            if peer_ended
+                || self
+                    .procs
+                    .iter()
+                    .any(|p| p.role == Role::Plant && p.state == NodeState::Done)
             {
                 for p in self.procs.iter_mut().filter(|p| p.state != NodeState::Done) {
                     if p.stdin.is_some() {
@@ -394,10 +413,11 @@ impl<'a> Supervisor<'a> {
             }
             let at = self.elapsed_s();
             if let Some(link) = self.link.as_mut() {
-                let n = link.supervise(at, &spec.scenario.graph)?;
-                if n > 0 {
-                    *self.restarts.entry("bridge").or_insert(0) += n;
+                let poll = link.supervise(at, &spec.scenario.graph)?;
+                if poll.restarted > 0 {
+                    *self.restarts.entry("bridge").or_insert(0) += poll.restarted;
                 }
+                peer_ended |= poll.peer_ended;
             }
             // Faults due now.
             while next_fault < faults.len() && self.elapsed_s() >= faults[next_fault].at_s {

@@ -25,6 +25,8 @@
 //! open), heartbeats every 250 ms, the report `DIR/bridge-<site>.json`,
 //! then `DONE`; a `STOP` line or a closed stdin stops it.
 
+use super::handshake::{GroundEnd, VehicleEnd};
+use super::remote::{ClockOffset, Control};
 use super::wire::{self, Frame, WireError, MAX_FRAME};
 use super::{BridgeConfig, Site};
 use crate::clock::now_ns;
@@ -35,7 +37,6 @@ use crate::latency::LatencyHist;
 use crate::messages::{Command, Sample, Schedule};
 use crate::summary::{BridgeReport, BridgeStream};
 use iceoryx2::prelude::ZeroCopySend;
-use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::io::{BufRead, Write};
 use std::path::Path;
@@ -72,7 +73,7 @@ pub enum BridgeError {
     Report(#[from] std::io::Error),
 }
 
-fn zerr(e: impl std::fmt::Display) -> BridgeError {
+pub(super) fn zerr(e: impl std::fmt::Display) -> BridgeError {
     BridgeError::Zenoh(e.to_string())
 }
 
@@ -92,6 +93,9 @@ trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
     const HOP: &'static str;
     fn encode(&self, bridge_sent_ns: u64, buf: &mut [u8; MAX_FRAME]) -> usize;
     fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError>;
+    /// Its timestamps, each moved by `by` ns (from the other machine's
+    /// clock to this one's, or back).
+    fn shift_clock(&mut self, by: impl Fn(u64) -> u64);
     /// Copy into a loaned message.
     fn copy_to(&self, out: &mut Self) {
         *out = *self;
@@ -108,6 +112,11 @@ impl Forwarded for Sample {
         *into = frame.sample()?;
         Ok(())
     }
+    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
+        self.scheduled_ns = by(self.scheduled_ns);
+        self.read_ns = by(self.read_ns);
+        self.sent_ns = by(self.sent_ns);
+    }
 }
 
 impl Forwarded for Command {
@@ -118,6 +127,10 @@ impl Forwarded for Command {
     }
     fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
         frame.command_into(into)
+    }
+    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
+        self.sample_read_ns = by(self.sample_read_ns);
+        self.sent_ns = by(self.sent_ns);
     }
     fn copy_to(&self, out: &mut Self) {
         out.copy_valid_from(self);
@@ -133,6 +146,10 @@ impl Forwarded for Schedule {
     fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
         *into = frame.schedule()?;
         Ok(())
+    }
+    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
+        self.sample_read_ns = by(self.sample_read_ns);
+        self.sent_ns = by(self.sent_ns);
     }
 }
 
@@ -154,11 +171,12 @@ fn local_node(
     Ok(create_node(&format!("selftrig-bridge-{stream}-{local_run_id}")).map_err(crate::ipc::IpcError::from)?)
 }
 
-/// iceoryx2 -> Zenoh.
+/// iceoryx2 -> Zenoh. Timestamps leave in the other machine's clock.
 fn uplink<T: Forwarded>(
     publisher: Publisher<'static>,
     cfg: &BridgeConfig,
     opened: &Opened,
+    clock: ClockOffset,
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
     let names = ServiceNames::new(&cfg.local_run_id);
@@ -170,7 +188,13 @@ fn uplink<T: Forwarded>(
         let Some(m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
             continue;
         };
-        let n = m.encode(now_ns(), &mut buf);
+        let n = if clock == ClockOffset::SAME_CLOCK {
+            m.encode(now_ns(), &mut buf)
+        } else {
+            let mut there = m;
+            there.shift_clock(|t| clock.to_remote(t));
+            there.encode(clock.to_remote(now_ns()), &mut buf)
+        };
         match publisher.put(&buf[..n]).wait() {
             Ok(()) => {
                 counts.frames += 1;
@@ -186,11 +210,12 @@ fn uplink<T: Forwarded>(
     })
 }
 
-/// Zenoh -> iceoryx2.
+/// Zenoh -> iceoryx2. Timestamps arrive in this machine's clock.
 fn downlink<T: Forwarded>(
     subscriber: Subscriber<RingChannelHandler<zenoh::sample::Sample>>,
     cfg: &BridgeConfig,
     opened: &Opened,
+    clock: ClockOffset,
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
     let names = ServiceNames::new(&cfg.local_run_id);
@@ -216,7 +241,10 @@ fn downlink<T: Forwarded>(
         };
         counts.frames += 1;
         counts.frame_bytes += bytes.len() as u64;
-        network.record_between(frame.bridge_sent_ns, at);
+        if clock != ClockOffset::SAME_CLOCK {
+            scratch.shift_clock(|t| clock.to_local(t));
+        }
+        network.record_between(clock.to_local(frame.bridge_sent_ns), at);
         // Counted, not filtered: the receiving node checks sequence and
         // content itself, as it would without the link.
         let fresh = matches!(integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
@@ -283,22 +311,70 @@ fn subscriber(
         .map_err(zerr)
 }
 
-fn spawn_stop_reader() {
-    std::thread::spawn(|| {
+/// Launcher lines other than a stop, for the main thread; a `STOP` or a
+/// closed stdin stops the bridge.
+fn spawn_stop_reader() -> std::sync::mpsc::Receiver<ToNode> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
         for line in std::io::stdin().lock().lines() {
             match line.map(|l| ToNode::parse(&l)) {
                 Ok(Ok(ToNode::Stop)) | Err(_) => break,
-                // START and fault lines do not concern a bridge.
-                Ok(_) => {}
+                Ok(Ok(msg)) => {
+                    let _ = tx.send(msg);
+                }
+                // Not a control line: ignored, as every node does.
+                Ok(Err(_)) => {}
             }
         }
         request_stop();
     });
+    rx
 }
 
-fn say(msg: FromNode) {
+pub(super) fn say(msg: FromNode) {
     let mut out = std::io::stdout().lock();
     let _ = writeln!(out, "{msg}").and_then(|_| out.flush());
+}
+
+/// This bridge's part in a two-machine handshake.
+enum Peer {
+    /// Both sites on one machine, one launcher: nothing to agree on.
+    Local,
+    Vehicle(VehicleEnd),
+    Ground(GroundEnd),
+}
+
+/// Spawn the forwarding thread of one stream.
+fn forward(
+    stream: &'static str,
+    up: Option<Publisher<'static>>,
+    down: Option<Subscriber<RingChannelHandler<zenoh::sample::Sample>>>,
+    cfg: &BridgeConfig,
+    opened: &Opened,
+    clock: ClockOffset,
+) -> std::thread::JoinHandle<Result<StreamResult, BridgeError>> {
+    let (cfg, opened) = (cfg.clone(), opened.clone());
+    std::thread::spawn(move || match (up, down, stream) {
+        (Some(p), _, "command") => uplink::<Command>(p, &cfg, &opened, clock),
+        (Some(p), _, "schedule") => uplink::<Schedule>(p, &cfg, &opened, clock),
+        (Some(p), _, _) => uplink::<Sample>(p, &cfg, &opened, clock),
+        (None, Some(sub), "command") => downlink::<Command>(sub, &cfg, &opened, clock),
+        (None, Some(sub), "schedule") => downlink::<Schedule>(sub, &cfg, &opened, clock),
+        (None, Some(sub), _) => downlink::<Sample>(sub, &cfg, &opened, clock),
+        (None, None, _) => unreachable!("a stream is forwarded one way"),
+    })
+}
+
+/// Wait until `n` local ports are open, a thread ended, or a stop.
+fn await_opened(
+    opened: &Opened,
+    n: usize,
+    threads: &[std::thread::JoinHandle<Result<StreamResult, BridgeError>>],
+) -> bool {
+    while opened.load(Ordering::Acquire) < n && !stop_requested() && !threads.iter().any(|t| t.is_finished()) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    opened.load(Ordering::Acquire) == n
 }
 
 /// Entry point of `selftrig node bridge --config FILE`.
@@ -311,76 +387,112 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
         why,
     };
     let text = std::fs::read_to_string(config_path).map_err(|e| cfg_err(e.to_string()))?;
-    let cfg: BridgeConfig = serde_json::from_str(&text).map_err(|e| cfg_err(e.to_string()))?;
-    spawn_stop_reader();
+    let mut cfg: BridgeConfig = serde_json::from_str(&text).map_err(|e| cfg_err(e.to_string()))?;
+    let lines = spawn_stop_reader();
     let session = open_session(&cfg)?;
+    let wait_s = cfg.remote.as_ref().map_or(HANDSHAKE_S as f64, |r| r.wait_s);
+    let peer = match (&cfg.remote, cfg.site) {
+        (None, _) => Peer::Local,
+        (Some(r), Site::Vehicle) => {
+            let offer = r
+                .offer
+                .as_ref()
+                .ok_or_else(|| cfg_err("a vehicle bridge needs its offer".into()))?;
+            Peer::Vehicle(VehicleEnd::serve(&session, &cfg, offer)?)
+        }
+        (Some(_), Site::Ground) => {
+            let (offer, end) = GroundEnd::join(&session, wait_s)?;
+            cfg.run_id = offer.run_id.clone();
+            cfg.local_run_id = Site::Ground.local_run_id(&offer.run_id);
+            cfg.wait = offer.config.wait;
+            crate::rundir::write_json(&cfg.out_dir.join(super::OFFER_FILE), &offer)?;
+            Peer::Ground(end)
+        }
+    };
+    let clock = match &peer {
+        Peer::Ground(g) => g.clock,
+        _ => ClockOffset::SAME_CLOCK,
+    };
     let key = |stream: &str| format!("{SERVICE_ROOT}/{}/{stream}", cfg.run_id);
     // Subscribers first, so the other site's publishers can match them
-    // while this one waits for its own to match.
-    let (ups, downs): (&[&str], &[&str]) = match cfg.site {
-        Site::Vehicle => (&["sample"], &["command", "schedule"]),
-        Site::Ground => (&["command", "schedule"], &["sample"]),
+    // while this one waits for its own to match. A two-machine ground asks
+    // for samples only once its controller is ready (GRAPH-READY): the
+    // vehicle's bridge is ready, and its run starts, when that subscriber
+    // appears.
+    let (ups, downs, later): (&[&'static str], &[&'static str], &[&'static str]) = match (cfg.site, &peer) {
+        (Site::Vehicle, _) => (&["sample"], &["command", "schedule"], &[]),
+        (Site::Ground, Peer::Ground(_)) => (&["command", "schedule"], &[], &["sample"]),
+        (Site::Ground, _) => (&["command", "schedule"], &["sample"], &[]),
     };
-    let mut subs = BTreeMap::new();
+    let mut subs = Vec::new();
     for s in downs {
-        subs.insert(*s, subscriber(&session, key(s))?);
+        subs.push((*s, subscriber(&session, key(s))?));
     }
-    let mut pubs = BTreeMap::new();
+    let mut pubs = Vec::new();
     for s in ups {
-        pubs.insert(*s, publisher(&session, key(s))?);
+        pubs.push((*s, publisher(&session, key(s))?));
     }
-    let until = now_ns() + HANDSHAKE_S * 1_000_000_000;
-    for p in pubs.values() {
+    let until = now_ns() + (wait_s * 1e9) as u64;
+    for (_, p) in &pubs {
         while !p.matching_status().wait().map_err(zerr)?.matching() {
             if stop_requested() {
                 return Ok(());
             }
             if now_ns() > until {
-                return Err(BridgeError::Handshake("subscriber", HANDSHAKE_S));
+                return Err(BridgeError::Handshake("subscriber", wait_s as u64));
             }
             std::thread::sleep(Duration::from_millis(5));
         }
     }
     let opened: Opened = Arc::new(AtomicUsize::new(0));
-    let threads: Vec<_> = pubs
+    let mut threads: Vec<_> = pubs
         .into_iter()
-        .map(|(s, p)| {
-            let (cfg, opened) = (cfg.clone(), opened.clone());
-            std::thread::spawn(move || match s {
-                "command" => uplink::<Command>(p, &cfg, &opened),
-                "schedule" => uplink::<Schedule>(p, &cfg, &opened),
-                _ => uplink::<Sample>(p, &cfg, &opened),
-            })
-        })
-        .chain(subs.into_iter().map(|(s, sub)| {
-            let (cfg, opened) = (cfg.clone(), opened.clone());
-            std::thread::spawn(move || match s {
-                "command" => downlink::<Command>(sub, &cfg, &opened),
-                "schedule" => downlink::<Schedule>(sub, &cfg, &opened),
-                _ => downlink::<Sample>(sub, &cfg, &opened),
-            })
-        }))
+        .map(|(s, p)| forward(s, Some(p), None, &cfg, &opened, clock))
+        .chain(
+            subs.into_iter()
+                .map(|(s, sub)| forward(s, None, Some(sub), &cfg, &opened, clock)),
+        )
         .collect();
-    let n = threads.len();
-    while opened.load(Ordering::Acquire) < n && !stop_requested() && !threads.iter().any(|t| t.is_finished()) {
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    if opened.load(Ordering::Acquire) == n {
+    let mut n = threads.len();
+    if await_opened(&opened, n, &threads) {
         say(FromNode::Ready);
     }
+    let mut waiting_for_graph = !later.is_empty();
     let mut beat = 0;
+    let mut next_beat = now_ns();
     while !stop_requested() && !threads.iter().any(|t| t.is_finished()) {
-        beat += 1;
-        say(FromNode::Heartbeat(Heartbeat {
-            progress: beat,
-            ..Heartbeat::default()
-        }));
-        std::thread::sleep(Duration::from_millis(250));
+        if now_ns() >= next_beat {
+            beat += 1;
+            say(FromNode::Heartbeat(Heartbeat {
+                progress: beat,
+                ..Heartbeat::default()
+            }));
+            next_beat += 250_000_000;
+        }
+        match lines.recv_timeout(Duration::from_millis(20)) {
+            Ok(ToNode::GraphReady) if waiting_for_graph => {
+                waiting_for_graph = false;
+                for s in later {
+                    let sub = subscriber(&session, key(s))?;
+                    threads.push(forward(s, None, Some(sub), &cfg, &opened, clock));
+                    n += 1;
+                }
+                await_opened(&opened, n, &threads);
+            }
+            Ok(ToNode::Start { t0_ns, .. }) => {
+                if let Peer::Vehicle(v) = &peer {
+                    v.put(Control::Start { t0_ns })?;
+                }
+            }
+            // Faults and START of other nodes do not concern a bridge.
+            Ok(_) | Err(_) => {}
+        }
     }
     // One thread failing stops the others.
     request_stop();
     let mut report = BridgeReport {
         site: cfg.site.name().to_string(),
+        clock_offset: (clock != ClockOffset::SAME_CLOCK).then_some(clock),
         ..BridgeReport::default()
     };
     let mut first_error = None;
@@ -397,8 +509,27 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             }
         }
     }
+    let report_path = cfg.out_dir.join(format!("bridge-{}.json", cfg.site.name()));
+    match &peer {
+        Peer::Local => {}
+        Peer::Vehicle(v) => {
+            v.put(Control::End)?;
+            if !v.await_report(Duration::from_secs_f64(wait_s)) {
+                report.peer_failures.push(format!(
+                    "the ground's controller report did not arrive within {wait_s} s"
+                ));
+            }
+        }
+        Peer::Ground(g) => {
+            // Its own report crosses with the controller's (and is
+            // written again below with what could not be sent).
+            report.cpu_s = crate::clock::process_usage().cpu_s;
+            crate::rundir::write_json(&report_path, &report)?;
+            report.peer_failures = g.send_files(&cfg.out_dir);
+        }
+    }
     report.cpu_s = crate::clock::process_usage().cpu_s;
-    crate::rundir::write_json(&cfg.out_dir.join(format!("bridge-{}.json", cfg.site.name())), &report)?;
+    crate::rundir::write_json(&report_path, &report)?;
     drop(session);
     match first_error {
         Some(e) => Err(e),

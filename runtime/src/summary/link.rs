@@ -44,12 +44,23 @@ pub struct BridgeReport {
     pub streams: BTreeMap<String, BridgeStream>,
     /// Bridge-to-bridge latency of each stream this bridge received, ns:
     /// the receiving bridge's CLOCK_MONOTONIC at receipt minus the sending
-    /// bridge's at its put. Meaningful because in `--link` mode both bridges
-    /// run on one machine and read the same clock; across two machines the
-    /// clocks differ and this difference is not a latency.
+    /// bridge's at its put. In `--link` mode both bridges read one clock;
+    /// across two machines the sender's stamp is moved into the receiver's
+    /// clock by the estimated offset ([`BridgeReport::clock_offset`]), so
+    /// the hop is exact up to half the probe's round trip.
     pub network_ns: BTreeMap<String, Percentiles>,
     /// User + system CPU time of the bridge process, s.
     pub cpu_s: f64,
+    /// Two machines: the ground bridge's estimate of the clock offset
+    /// (ground = vehicle + offset, within half its round trip), applied to
+    /// every timestamp that crosses, so each site's latencies are in its
+    /// own clock and the network hops are one-way estimates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_offset: Option<crate::link::remote::ClockOffset>,
+    /// Two machines: what the end-of-run exchange could not do (files the
+    /// ground could not send; a report the vehicle did not receive).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub peer_failures: Vec<String>,
 }
 
 /// A bridge that failed during a run and was started again.

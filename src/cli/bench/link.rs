@@ -175,7 +175,12 @@ fn table(rows: &[Row], duration_s: f64) -> String {
 }
 
 pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
-    super::super::link::check(Some(LinkRate::Unlimited), Clock::Wall, WaitMode::Block, &[])?;
+    super::super::link::check(
+        Some(&selftrig_runtime::link::LinkSpec::Shaped(LinkRate::Unlimited)),
+        Clock::Wall,
+        WaitMode::Block,
+        &[],
+    )?;
     if a.closed_loop.policy.policy.is_some() {
         return Err(CliError::Usage(
             "bench link takes --policies (a list), not --policy".into(),
@@ -211,7 +216,7 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
                 faults: &[],
                 quiet: a.json,
                 machine: None,
-                link: Some(rate),
+                link: Some(selftrig_runtime::link::LinkSpec::Shaped(rate)),
                 // The bridges forward one loop's services.
                 loops: Default::default(),
                 record: true,

@@ -1,0 +1,189 @@
+//! The two-machine handshake's contract (`selftrig run --site`): the Zenoh
+//! keys the two bridges meet on, the control messages they exchange, the
+//! clock-offset estimate that keeps every crossing timestamp in the
+//! receiving machine's clock, and the files the ground sends back.
+//!
+//! | step | who | key | what |
+//! |---|---|---|---|
+//! | 1 | ground asks, vehicle answers | [`OFFER_KEY`] | the [`Offer`](super::Offer): run id, scenario, policy |
+//! | 2 | ground asks, vehicle answers, [`CLOCK_PROBES`] times | `selftrig/<run>/clock` | the vehicle's CLOCK_MONOTONIC |
+//! | 3 | both | `selftrig/<run>/{sample,command,schedule}` | the graph's streams, once the ground's controller is ready |
+//! | 4 | vehicle puts | `selftrig/<run>/control` | [`Control::Start`] with the vehicle's t0, later [`Control::End`] |
+//! | 5 | ground asks with a payload, vehicle stores and answers | `selftrig/<run>/file/<name>` | each of [`GROUND_FILES`] |
+//!
+//! Pure: the Zenoh side is in the bridge.
+//!
+//! ```
+//! use selftrig_runtime::link::remote::ClockOffset;
+//!
+//! // The ground asked at 1_000 and got the answer at 1_400 (its clock);
+//! // the vehicle read 50_200 on its own clock in between.
+//! let c = ClockOffset::estimate([(1_000, 50_200, 1_400)]).unwrap();
+//! assert_eq!(c.offset_ns, 1_200 - 50_200);
+//! assert_eq!(c.to_local(50_200), 1_200);
+//! assert_eq!(c.to_remote(c.to_local(77_000)), 77_000);
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// Version of this handshake; a bridge refuses an offer of another.
+pub const PROTOCOL: u32 = 1;
+
+/// Where the vehicle's bridge offers its run (one vehicle per Zenoh network).
+pub const OFFER_KEY: &str = "selftrig/offer";
+
+/// Clock probes the ground's bridge takes; the one with the shortest round
+/// trip gives the offset.
+pub const CLOCK_PROBES: u32 = 32;
+
+/// The files of the ground's run directory its bridge sends to the
+/// vehicle's at the end (the controller's records and the ground bridge's
+/// own report), the controller's report last: the vehicle's bridge waits
+/// for it, then ends.
+pub const GROUND_FILES: [&str; 5] = [
+    "samples.csv",
+    "controller.hlog",
+    "controller.log",
+    "bridge-ground.json",
+    "controller.json",
+];
+
+/// The Zenoh key of one of a run's control-plane channels.
+pub fn key(run_id: &str, what: &str) -> String {
+    format!("{}/{run_id}/{what}", crate::ipc::SERVICE_ROOT)
+}
+
+/// What the vehicle's bridge tells the ground's during the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Control {
+    /// The vehicle's nodes start at `t0_ns` (the vehicle's clock).
+    Start {
+        /// CLOCK_MONOTONIC of the vehicle, ns.
+        t0_ns: u64,
+    },
+    /// The vehicle's run is over: stop the controller and send its files.
+    End,
+}
+
+/// The offset between the two machines' CLOCK_MONOTONIC, from probes:
+/// `local = remote + offset_ns`, within `rtt_ns / 2` (the probe's round
+/// trip: the answer was read somewhere inside it). Clocks also drift apart
+/// by their frequency error (a few ppm: tens of us over a minute).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ClockOffset {
+    /// local minus remote, ns.
+    pub offset_ns: i64,
+    /// Round trip of the probe it came from, ns (the error bound is half).
+    pub rtt_ns: u64,
+    /// Probes taken.
+    pub probes: u32,
+}
+
+impl ClockOffset {
+    /// Both ends read one clock (both sites on one machine).
+    pub const SAME_CLOCK: ClockOffset = ClockOffset {
+        offset_ns: 0,
+        rtt_ns: 0,
+        probes: 0,
+    };
+
+    /// From probes `(asked, remote_read, answered)`, local clock for the
+    /// first and last: the shortest round trip wins (the least queueing,
+    /// so the tightest bound). `None` without a valid probe.
+    pub fn estimate(probes: impl IntoIterator<Item = (u64, u64, u64)>) -> Option<ClockOffset> {
+        let mut best: Option<ClockOffset> = None;
+        let mut n = 0;
+        for (asked, remote, answered) in probes {
+            n += 1;
+            let Some(rtt) = answered.checked_sub(asked) else {
+                continue;
+            };
+            let mid = i128::from(asked) + i128::from(rtt / 2);
+            let Ok(offset_ns) = i64::try_from(mid - i128::from(remote)) else {
+                continue;
+            };
+            if best.is_none_or(|b| rtt < b.rtt_ns) {
+                best = Some(ClockOffset {
+                    offset_ns,
+                    rtt_ns: rtt,
+                    probes: 0,
+                });
+            }
+        }
+        best.map(|b| ClockOffset { probes: n, ..b })
+    }
+
+    /// A remote timestamp in the local clock; 0 (not stamped) stays 0.
+    pub fn to_local(&self, remote_ns: u64) -> u64 {
+        shift(remote_ns, self.offset_ns)
+    }
+
+    /// A local timestamp in the remote clock; 0 stays 0.
+    pub fn to_remote(&self, local_ns: u64) -> u64 {
+        shift(local_ns, self.offset_ns.wrapping_neg())
+    }
+}
+
+fn shift(t: u64, by: i64) -> u64 {
+    if t == 0 {
+        0
+    } else {
+        t.wrapping_add_signed(by)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shortest_round_trip_gives_the_offset() {
+        // Remote clock = local - 5_000_000. Probe 1 queues 300 us on the
+        // way out (its midpoint is off by 150 us); probe 2 is symmetric.
+        let off = 5_000_000u64;
+        let probes = [
+            (10_000_000, 10_000_000 + 300_000 + 50_000 - off, 10_000_000 + 400_000),
+            (20_000_000, 20_000_000 + 40_000 - off, 20_000_000 + 80_000),
+        ];
+        let c = ClockOffset::estimate(probes).unwrap();
+        assert_eq!(c.rtt_ns, 80_000);
+        assert_eq!(c.offset_ns, off as i64);
+        assert_eq!(c.probes, 2);
+        // The asymmetric probe alone is off by at most half its round trip.
+        let c1 = ClockOffset::estimate([probes[0]]).unwrap();
+        assert!((c1.offset_ns - off as i64).unsigned_abs() <= c1.rtt_ns / 2, "{c1:?}");
+        assert_ne!(c1.offset_ns, off as i64);
+    }
+
+    #[test]
+    fn translation_round_trips_and_keeps_unstamped_zero() {
+        for offset_ns in [-7_000_000_123, 0, 42, 9_000_000_000_000] {
+            let c = ClockOffset {
+                offset_ns,
+                rtt_ns: 1,
+                probes: 1,
+            };
+            for t in [1u64, 123_456_789, u64::MAX / 2] {
+                assert_eq!(c.to_remote(c.to_local(t)), t);
+            }
+            assert_eq!(c.to_local(0), 0);
+            assert_eq!(c.to_remote(0), 0);
+        }
+    }
+
+    #[test]
+    fn no_valid_probe_no_estimate() {
+        assert_eq!(ClockOffset::estimate([]), None);
+        // An answer before the question (a clock that went back) is no probe.
+        assert_eq!(ClockOffset::estimate([(10, 5, 9)]), None);
+    }
+
+    #[test]
+    fn control_messages_round_trip() {
+        for c in [Control::Start { t0_ns: 123 }, Control::End] {
+            let j = serde_json::to_string(&c).unwrap();
+            assert_eq!(serde_json::from_str::<Control>(&j).unwrap(), c);
+        }
+    }
+}

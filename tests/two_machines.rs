@@ -1,0 +1,234 @@
+//! One graph across two machines (`selftrig run --site vehicle|ground`):
+//! two launchers, each running its own site's nodes and bridge, meeting over
+//! Zenoh TCP. Here both run on this machine over loopback: the same code
+//! and handshake as across two hosts (no namespaces, no root), with the
+//! sites kept apart by their iceoryx2 prefixes, so the bridges are the only
+//! path between them.
+#![cfg(feature = "link")]
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+    l.local_addr().unwrap().port()
+}
+
+/// No process this site started and no iceoryx2 resource of it is left.
+fn assert_site_gone(dir: &Path, site: &str) {
+    let pids = read_json(&dir.join("pids.json"));
+    for pid in pids["all"].as_array().expect("all pids") {
+        let pid = pid.as_u64().unwrap() as u32;
+        assert!(!pid_alive(pid), "{site}: node {pid} outlived its launcher");
+    }
+    let link = read_json(&dir.join("link.json"));
+    for pid in link["all_bridge_pids"].as_array().expect("bridge pids") {
+        let pid = pid.as_u64().unwrap() as u32;
+        assert!(!pid_alive(pid), "{site}: bridge {pid} outlived its launcher");
+    }
+    let id = format!("{}-{site}", link["run_id"].as_str().expect("run_id"));
+    let left = selftrig_runtime::ipc::run_resources(&id).expect("listing iceoryx2 resources");
+    assert!(left.is_empty(), "{site}: iceoryx2 resources left: {left:?}");
+}
+
+/// Vehicle and ground launchers of one run; both must succeed.
+fn two_sites(vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (Value, Value) {
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let mut args = vec![
+        "run",
+        "--site",
+        "vehicle",
+        "--zenoh-listen",
+        &listen,
+        "--zenoh-wait-s",
+        "60",
+        "--no-probe",
+        "--duration",
+        "3",
+        "--out",
+        vehicle_dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(vehicle_extra);
+    let vehicle = Command::new(EXE)
+        .args(&args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The ground may start before or after the vehicle listens: it keeps
+    // asking for the offer.
+    let ground = selftrig(&[
+        "run",
+        "--site",
+        "ground",
+        "--zenoh-connect",
+        &listen,
+        "--zenoh-wait-s",
+        "60",
+        "--json",
+        "--out",
+        ground_dir.to_str().unwrap(),
+    ]);
+    let vehicle = vehicle.wait_with_output().unwrap();
+    ok(&vehicle);
+    let ground_out: Value = serde_json::from_str(&ok(&ground)).expect("ground --json");
+    assert_site_gone(vehicle_dir, "vehicle");
+    assert_site_gone(ground_dir, "ground");
+    (read_json(&vehicle_dir.join("summary.json")), ground_out)
+}
+
+#[test]
+fn one_graph_runs_across_two_launchers_and_the_vehicle_merges_it() {
+    let _turn = wall_clock_turn();
+    let (v, g) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (s, ground) = two_sites(v.path(), g.path(), &["--policy", "self-triggered"]);
+    // One run: the ground joined the vehicle's run id and policy.
+    assert_eq!(ground["run_id"], s["run_id"], "{ground}");
+    assert_eq!(ground["policy"], s["label"], "{ground}");
+    // The vehicle's summary holds the ground's controller: the report that
+    // crossed is the ground's own, byte for byte.
+    let here = std::fs::read(v.path().join("controller.json")).unwrap();
+    let there = std::fs::read(g.path().join("controller.json")).unwrap();
+    assert_eq!(here, there, "the controller report changed on the way");
+    let activations = s["activations"].as_u64().unwrap();
+    assert!(activations > 0, "{s}");
+    assert_eq!(ground["controller"]["activations"].as_u64(), Some(activations));
+    assert!(s["cpu_s"]["controller"].as_f64().unwrap() > 0.0, "{}", s["cpu_s"]);
+    // Every message crossed: the controller answered samples from the
+    // vehicle and the plant acted on commands from the ground.
+    assert!(s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(s["integrity"]["link_decode_errors"], 0);
+    assert_eq!(s["samples"], s["messages"]["sample"], "{s}");
+    // Both bridges' reports are in the vehicle's summary; the ground's
+    // carries the clock offset, which on one machine is zero: the estimate
+    // must lie within its own bound (half the probe's round trip).
+    let link = &s["link"];
+    let clock = &link["bridges"]["ground"]["clock_offset"];
+    let (offset, rtt) = (clock["offset_ns"].as_i64().unwrap(), clock["rtt_ns"].as_u64().unwrap());
+    assert!(offset.unsigned_abs() <= rtt / 2, "{clock}");
+    assert!(link["bridges"]["vehicle"]["peer_failures"].is_null(), "{link}");
+    // Timestamps crossed in the receiver's clock: the one-way hops are
+    // positive and shorter than the round trip they are part of.
+    let lat = &s["latency_ns"];
+    let e2e = lat["e2e"]["p50"].as_u64().unwrap();
+    for hop in ["network_sample", "network_command", "sampler_to_controller"] {
+        let p50 = lat[hop]["p50"].as_u64().unwrap();
+        assert!(p50 > 0 && p50 < e2e, "{hop} p50 {p50} ns vs e2e {e2e} ns: {lat}");
+    }
+    // Bytes per direction from the bridges' frames.
+    assert!(link["bytes"]["to_ground"].as_u64().unwrap() > 0, "{link}");
+    assert!(link["bytes"]["to_vehicle"].as_u64().unwrap() > 0, "{link}");
+    // Each site keeps its own run directory.
+    assert!(g.path().join("offer.json").exists());
+    assert!(g.path().join("node-config-ground.json").exists());
+    assert!(!g.path().join("plant.json").exists());
+}
+
+#[test]
+fn a_ground_with_no_vehicle_gives_up_in_one_line_and_leaves_nothing() {
+    let g = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let out = selftrig(&[
+        "run",
+        "--site",
+        "ground",
+        "--zenoh-connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--zenoh-wait-s",
+        "2",
+        "--out",
+        g.path().to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("offer from the vehicle") || err.contains("timed out"),
+        "{err}"
+    );
+    let link = read_json(&g.path().join("link.json"));
+    for pid in link["all_bridge_pids"].as_array().unwrap() {
+        assert!(!pid_alive(pid.as_u64().unwrap() as u32), "{link}");
+    }
+}
+
+#[test]
+fn site_flags_are_refused_in_one_line() {
+    for (args, needle) in [
+        (&["--site", "vehicle"][..], "needs where to meet"),
+        (
+            &["--site", "vehicle", "--zenoh-listen", "udp/0.0.0.0:7447"][..],
+            "expected tcp/HOST:PORT",
+        ),
+        (
+            &["--site", "vehicle", "--zenoh-listen", "tcp/0.0.0.0:0"][..],
+            "expected tcp/HOST:PORT",
+        ),
+        (
+            &[
+                "--site",
+                "ground",
+                "--zenoh-connect",
+                "tcp/h:7447",
+                "--policy",
+                "periodic",
+            ][..],
+            "drop --policy",
+        ),
+        (
+            &[
+                "--site",
+                "vehicle",
+                "--zenoh-listen",
+                "tcp/h:7447",
+                "--inject",
+                "kill:controller@1s",
+            ][..],
+            "not on this site",
+        ),
+        (
+            &[
+                "--site",
+                "vehicle",
+                "--zenoh-listen",
+                "tcp/h:7447",
+                "--inject",
+                "link-down:100ms@1s",
+            ][..],
+            "no veth of ours",
+        ),
+        (
+            &[
+                "--site",
+                "vehicle",
+                "--zenoh-listen",
+                "tcp/h:7447",
+                "--zenoh-wait-s",
+                "1e300",
+            ][..],
+            "between 1 and 86400",
+        ),
+        (
+            &["--site", "vehicle", "--zenoh-listen", "tcp/h:7447", "--clock", "sim"][..],
+            "wall clock only",
+        ),
+        (&["--site", "vehicle", "--link", "1mbit"][..], "cannot be used with"),
+        (&["--zenoh-listen", "tcp/h:7447"][..], "--site"),
+    ] {
+        let mut all = vec!["run", "--no-probe"];
+        all.extend_from_slice(args);
+        let out = selftrig(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert_eq!(
+            err.trim().lines().filter(|l| l.starts_with("error")).count(),
+            1,
+            "{args:?}: {err}"
+        );
+    }
+}
