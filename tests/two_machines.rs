@@ -35,10 +35,34 @@ fn assert_site_gone(dir: &Path, site: &str) {
     assert!(left.is_empty(), "{site}: iceoryx2 resources left: {left:?}");
 }
 
+/// Where the two launchers run and meet.
+struct Hosts<'a> {
+    /// Each launcher's network namespace (vehicle, ground), or both here.
+    netns: Option<(&'a str, &'a str)>,
+    /// The vehicle's address as the ground reaches it.
+    vehicle_addr: &'a str,
+}
+
+const LOOPBACK: Hosts = Hosts {
+    netns: None,
+    vehicle_addr: "127.0.0.1",
+};
+
+fn launcher(ns: Option<&str>) -> Command {
+    match ns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns, EXE]);
+            c
+        }
+        None => Command::new(EXE),
+    }
+}
+
 /// Vehicle and ground launchers of one run; both must succeed.
-fn two_sites(vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (Value, Value) {
-    let port = free_port();
-    let listen = format!("tcp/127.0.0.1:{port}");
+fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (Value, Value) {
+    let port = if hosts.netns.is_some() { 7447 } else { free_port() };
+    let listen = format!("tcp/{}:{port}", hosts.vehicle_addr);
     let mut args = vec![
         "run",
         "--site",
@@ -54,7 +78,7 @@ fn two_sites(vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (
         vehicle_dir.to_str().unwrap(),
     ];
     args.extend_from_slice(vehicle_extra);
-    let vehicle = Command::new(EXE)
+    let vehicle = launcher(hosts.netns.map(|n| n.0))
         .args(&args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -62,18 +86,21 @@ fn two_sites(vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (
         .unwrap();
     // The ground may start before or after the vehicle listens: it keeps
     // asking for the offer.
-    let ground = selftrig(&[
-        "run",
-        "--site",
-        "ground",
-        "--zenoh-connect",
-        &listen,
-        "--zenoh-wait-s",
-        "60",
-        "--json",
-        "--out",
-        ground_dir.to_str().unwrap(),
-    ]);
+    let ground = launcher(hosts.netns.map(|n| n.1))
+        .args([
+            "run",
+            "--site",
+            "ground",
+            "--zenoh-connect",
+            &listen,
+            "--zenoh-wait-s",
+            "60",
+            "--json",
+            "--out",
+            ground_dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     let vehicle = vehicle.wait_with_output().unwrap();
     ok(&vehicle);
     let ground_out: Value = serde_json::from_str(&ok(&ground)).expect("ground --json");
@@ -82,11 +109,48 @@ fn two_sites(vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (
     (read_json(&vehicle_dir.join("summary.json")), ground_out)
 }
 
+/// Two network stacks joined by a shaped veth, as two hosts on a 1 Mbit/s
+/// link: each launcher in its own namespace (root and iproute2 needed; the
+/// test says why it skips without them).
+#[test]
+fn two_launchers_in_two_network_namespaces_meet_over_a_shaped_link() {
+    use selftrig_runtime::link::netns::{preflight, NetnsGuard, VEHICLE_ADDR};
+    use selftrig_runtime::link::{LinkRate, Site};
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 || preflight().is_err() {
+        eprintln!("skipping: needs root and iproute2 for network namespaces");
+        return;
+    }
+    let _turn = wall_clock_turn();
+    let guard = NetnsGuard::create(
+        &format!("hosts-{}", std::process::id()),
+        "1mbit".parse::<LinkRate>().unwrap(),
+    )
+    .expect("namespaces");
+    let names = guard.names();
+    let hosts = Hosts {
+        netns: Some((names.netns(Site::Vehicle), names.netns(Site::Ground))),
+        vehicle_addr: VEHICLE_ADDR,
+    };
+    let (v, g) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (s, ground) = two_sites(&hosts, v.path(), g.path(), &["--policy", "self-triggered"]);
+    assert_eq!(ground["run_id"], s["run_id"]);
+    assert!(s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0, "{s}");
+    // The traffic went through the veth, not a shortcut: the vehicle's end
+    // sent at least the sample frames the vehicle's bridge put on Zenoh.
+    let sent = guard.counters(Site::Vehicle).expect("veth counters").tx_bytes;
+    let frames = s["link"]["bytes"]["to_ground"].as_u64().unwrap();
+    assert!(
+        frames > 0 && sent >= frames,
+        "veth sent {sent} B, bridge frames {frames} B"
+    );
+}
+
 #[test]
 fn one_graph_runs_across_two_launchers_and_the_vehicle_merges_it() {
     let _turn = wall_clock_turn();
     let (v, g) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let (s, ground) = two_sites(v.path(), g.path(), &["--policy", "self-triggered"]);
+    let (s, ground) = two_sites(&LOOPBACK, v.path(), g.path(), &["--policy", "self-triggered"]);
     // One run: the ground joined the vehicle's run id and policy.
     assert_eq!(ground["run_id"], s["run_id"], "{ground}");
     assert_eq!(ground["policy"], s["label"], "{ground}");
