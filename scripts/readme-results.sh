@@ -100,6 +100,18 @@ cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 run link "$OUT/link.txt" bench link --out "$OUT/link"
 cp "$OUT/link/link-bench.png" docs/img/link-bench.png
 
+# Two launchers, one per site, meeting over Zenoh TCP on loopback: the
+# handshake and clock-offset estimate of two machines (the true offset here
+# is 0, which checks the estimate against its bound).
+PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+printf '%s\t%s\n' two_ground "selftrig run --site ground --zenoh-connect tcp/127.0.0.1:$PORT --json --out DIR" >> "$CMDS"
+"$BIN" run --site ground --zenoh-connect "tcp/127.0.0.1:$PORT" --json --out "$OUT/two-ground" > "$OUT/two-ground.json" &
+GROUND=$!
+run two_vehicle "$OUT/two-vehicle.txt" run --site vehicle --zenoh-listen "tcp/127.0.0.1:$PORT" --no-probe --policy self-triggered --out "$OUT/two-vehicle"
+CURRENT="selftrig run --site ground"
+wait "$GROUND"
+CURRENT=
+
 # A short soak under random faults (the README's is 600 s; SOAK_S=600).
 run soak "$OUT/soak.txt" soak --duration "$SOAK_S" --faults random --seed 11 --out "$OUT/soak"
 
@@ -332,6 +344,23 @@ if "link" in cmds and os.path.exists(os.path.join(out, "link.txt")) and os.path.
     print("![link bench: tracking error and wire load against the link rate, per policy](docs/img/link-bench.png)\n")
 else:
     print("Not in this run (`selftrig bench link` did not complete).\n")
+
+# Two launchers.
+print("### Two launchers, one per site (loopback)\n")
+print("`" + cmds["two_vehicle"] + "` with, started beside it, `" + cmds["two_ground"] + "`\n")
+two = load("two-vehicle/summary.json")
+ground = load("two-ground.json")
+clock = get(two, "link", "bridges", "ground", "clock_offset", default={})
+lat = two["latency_ns"]
+us = lambda hop, p: "%.1f" % (get(lat, hop, p, default=0) / 1e3)
+print("| run id (both sites) | samples | e2e p50/p99 us | network sample p50 us | network command p50 us | clock offset estimate us | its bound us | bytes to ground / to vehicle |")
+print("|---|---:|---:|---:|---:|---:|---:|---:|")
+print("| %s = %s | %d | %s / %s | %s | %s | %+.1f | %.1f | %d / %d |" % (
+    two["run_id"], ground["run_id"], two["samples"], us("e2e", "p50"), us("e2e", "p99"),
+    us("network_sample", "p50"), us("network_command", "p50"),
+    clock.get("offset_ns", 0) / 1e3, clock.get("rtt_ns", 0) / 2e3,
+    get(two, "link", "bytes", "to_ground", default=0), get(two, "link", "bytes", "to_vehicle", default=0)))
+print()
 
 # The soak.
 print("### Soak\n")
