@@ -15,7 +15,7 @@ use std::collections::HashMap;
 #[test]
 fn seeds_split_into_training_and_test() {
     assert_eq!(TRAIN_SEEDS, 0..100);
-    assert_eq!(TEST_SEEDS, 1000..1020);
+    assert_eq!(TEST_SEEDS, 2000..2020);
 }
 
 /// Through the CLI: the same bytes for the same seed, a file that passes
@@ -32,15 +32,15 @@ fn generate_writes_a_valid_scenario_deterministically() {
             "--family",
             f.name(),
             "--seed",
-            "1003",
+            "2003",
             "--out",
             p,
         ]));
         let text = std::fs::read_to_string(&path).unwrap();
-        let again = selftrig(&["scenario", "generate", "--family", f.name(), "--seed", "1003"]);
+        let again = selftrig(&["scenario", "generate", "--family", f.name(), "--seed", "2003"]);
         ok(&again);
         assert_eq!(String::from_utf8_lossy(&again.stdout), text, "{f}");
-        assert_eq!(text, generate_toml(f, 1003).unwrap());
+        assert_eq!(text, generate_toml(f, 2003).unwrap());
         ok(&selftrig(&["scenario", "check", p]));
         let sim = selftrig(&["sim", "-s", p, "--duration", "6", "--json"]);
         ok(&sim);
@@ -57,7 +57,7 @@ fn generate_writes_a_valid_scenario_deterministically() {
 #[test]
 fn every_generated_scenario_runs_under_every_policy() {
     for f in Family::ALL {
-        for seed in [0, 1, 57, 99, 1000, 1019] {
+        for seed in [0, 1, 57, 99, 2000, 2019] {
             let mut s: Scenario = generate(f, seed).unwrap();
             s.duration_s = 4.0;
             s.perturbation.onset_s = s.perturbation.onset_s.min(3.0);
@@ -84,7 +84,7 @@ fn every_generated_scenario_runs_under_every_policy() {
     }
 }
 
-/// A short `selftrig eval` of adaptive on test seeds 1000 and 1001, 10 s
+/// A short `selftrig eval` of adaptive on test seeds 2000 and 2001, 10 s
 /// runs, one tolerance: the temporary output directory and eval.csv's rows,
 /// each a map from column name to value.
 fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
@@ -96,7 +96,7 @@ fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMa
     let out = dir.path().to_str().unwrap().to_string();
     args.extend([
         "--seeds",
-        "1000..1002",
+        "2000..2002",
         "--policy",
         "adaptive",
         "--tol-grid",

@@ -11,7 +11,7 @@
 //! | `gusty-hover` | gusty-hover | yes | body |
 //! | `gusty-slow-helix` | gusty-slow-helix | yes | body |
 //! | `gusty-paper-helix` | paper-helix (its perturbation at 6 s kept) | yes, from the onset | drag only |
-//! | `mismatch-helix` | gusty-slow-helix | none | body, wider inertia, offset torque |
+//! | `mismatch-helix` | gusty-slow-helix, window from a drawn onset | none | body, wider inertia, offset torque; a slung payload from the onset |
 //!
 //! The ranges (all uniform) are the constants of [`RANGES`]; `docs/scenarios.md`
 //! lists them as [`ranges_markdown`] renders them (a test keeps the two equal).
@@ -22,7 +22,7 @@
 //! generator is a fixed SplitMix64 stream, not a library RNG whose output
 //! may change between versions.
 
-use crate::scenario::{GustSection, PolicyKind, Scenario, ScenarioError};
+use crate::scenario::{GustSection, MassSection, PerturbationSection, PolicyKind, Scenario, ScenarioError};
 use selftrig_scheduler::adaptive;
 use std::fmt;
 use std::ops::Range;
@@ -30,8 +30,10 @@ use std::str::FromStr;
 
 /// Seeds for choosing parameters and defaults.
 pub const TRAIN_SEEDS: Range<u64> = 0..100;
-/// Seeds for reporting results (1000 and up); the first 20 by default.
-pub const TEST_SEEDS: Range<u64> = 1000..1020;
+/// Seeds for reporting results (2000 and up); the first 20 by default.
+/// Seeds 1000-1019 were the test seeds of earlier rounds; they were looked
+/// at while the family and the policy changed, so they are retired.
+pub const TEST_SEEDS: Range<u64> = 2000..2020;
 
 /// The ranges the generator draws from (each `(lo, hi)` uniform).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,6 +63,14 @@ pub struct Ranges {
     pub drag_torque_max: f64,
     /// Offset torque per axis of `mismatch-helix`, N m: `+-offset_torque_max`.
     pub offset_torque_max: f64,
+    /// Onset of `mismatch-helix`, s: the scored window [onset, end] opens
+    /// after the start transient, when the slung payload starts to swing.
+    pub mismatch_onset_s: (f64, f64),
+    /// Amplitude of the mass the rotors carry swinging about the true mass
+    /// from the onset on (a slung or sloshing payload), kg.
+    pub payload_swing_kg: (f64, f64),
+    /// Angular frequency of that swing, rad/s.
+    pub payload_swing_rad_s: (f64, f64),
 }
 
 /// The ranges of every family (see the module doc for which family uses which).
@@ -77,6 +87,9 @@ pub const RANGES: Ranges = Ranges {
     drag_force_max: 0.3,
     drag_torque_max: 0.1,
     offset_torque_max: 0.05,
+    mismatch_onset_s: (5.0, 8.0),
+    payload_swing_kg: (0.1, 0.4),
+    payload_swing_rad_s: (0.5, 2.0),
 };
 
 /// The table of [`RANGES`] as `docs/scenarios.md` shows it.
@@ -158,6 +171,19 @@ pub fn ranges_markdown() -> String {
             "offset torque, per axis",
             format!("+-{}", r.offset_torque_max),
             "N m",
+            "mismatch-helix",
+        ),
+        ("onset (window start)", span(r.mismatch_onset_s), "s", "mismatch-helix"),
+        (
+            "payload swing: carried mass amplitude",
+            span(r.payload_swing_kg),
+            "kg, from the onset, continuous at it",
+            "mismatch-helix",
+        ),
+        (
+            "payload swing: angular frequency",
+            span(r.payload_swing_rad_s),
+            "rad/s",
             "mismatch-helix",
         ),
     ];
@@ -313,6 +339,30 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
         let o = RANGES.offset_torque_max;
         p.offset_torque = [(); 3].map(|_| rng.uniform(-o, o));
         notes.push(format!("offset torque {:?} N m", p.offset_torque));
+        // The window opens after the start transient (its tail is below
+        // 0.05 mm after 5 s): from the onset on the carried mass swings,
+        // m(t) = m + A (sin(w t) - sin(w t0)), continuous at the onset t0
+        // so that no step decides the score by where it falls between two
+        // samples (the schema's mass is offset + amplitude sin(w t)).
+        let (lo, hi) = RANGES.mismatch_onset_s;
+        let onset = rng.uniform(lo, hi);
+        let (lo, hi) = RANGES.payload_swing_kg;
+        let amplitude = rng.uniform(lo, hi);
+        let (lo, hi) = RANGES.payload_swing_rad_s;
+        let frequency = rng.uniform(lo, hi);
+        s.perturbation = PerturbationSection {
+            onset_s: onset,
+            mass: Some(MassSection {
+                offset: round4(p.mass - amplitude * (frequency * onset).sin()),
+                amplitude,
+                frequency,
+            }),
+            inertia_diag: None,
+            disturbance: None,
+        };
+        notes.push(format!(
+            "from {onset} s the carried mass swings by {amplitude} kg at {frequency} rad/s"
+        ));
     }
     s.gusts.clear();
     if family.has_gusts() {
@@ -349,7 +399,7 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
     Ok(format!(
         "# Generated by `selftrig scenario generate --family {family} --seed {seed}` from the\n\
          # embedded `{base}` (ranges: runtime/src/family.rs). Seeds 0-99 are for\n\
-         # tuning, 1000 and up for reporting.\n{body}",
+         # tuning, 2000 and up for reporting (1000-1019 are retired).\n{body}",
         base = family.base()
     ))
 }
@@ -373,7 +423,7 @@ mod tests {
     #[test]
     fn draws_stay_in_the_documented_ranges() {
         for f in Family::ALL {
-            for seed in (0..40).chain(1000..1040) {
+            for seed in (0..40).chain(2000..2040) {
                 let s = generate(f, seed).unwrap();
                 let p = &s.plant;
                 if f == Family::GustyPaperHelix {
@@ -399,6 +449,52 @@ mod tests {
                     assert!(s.gusts.len() >= 2, "{f} {seed}: {} gusts", s.gusts.len());
                 }
             }
+        }
+    }
+
+    /// `mismatch-helix` scores the flight after the start transient: its
+    /// onset is drawn inside the documented range and the run, and from it
+    /// the carried mass swings within the drawn amplitude, starting from the
+    /// true mass (no step at the onset); the gust families keep the base's
+    /// onset.
+    #[test]
+    fn the_mismatch_window_opens_inside_the_flight_on_a_swinging_payload() {
+        let r = RANGES;
+        let mut onsets = Vec::new();
+        for seed in (0..40).chain(2000..2040) {
+            let s = generate(Family::MismatchHelix, seed).unwrap();
+            let pe = &s.perturbation;
+            assert!(
+                (r.mismatch_onset_s.0..=r.mismatch_onset_s.1).contains(&pe.onset_s) && pe.onset_s < s.duration_s,
+                "seed {seed}: onset {}",
+                pe.onset_s
+            );
+            let m = pe.mass.as_ref().expect("a payload swing");
+            assert!((r.payload_swing_kg.0..=r.payload_swing_kg.1).contains(&m.amplitude));
+            assert!((r.payload_swing_rad_s.0..=r.payload_swing_rad_s.1).contains(&m.frequency));
+            let at_onset = m.offset + m.amplitude * (m.frequency * pe.onset_s).sin();
+            assert!(
+                (at_onset - s.plant.mass).abs() < 1e-3,
+                "seed {seed}: {at_onset} vs {}",
+                s.plant.mass
+            );
+            assert!(pe.inertia_diag.is_none() && pe.disturbance.is_none());
+            assert_eq!(
+                generate_toml(Family::MismatchHelix, seed).unwrap(),
+                generate_toml(Family::MismatchHelix, seed).unwrap()
+            );
+            onsets.push(pe.onset_s);
+        }
+        onsets.sort_by(f64::total_cmp);
+        onsets.dedup();
+        assert!(
+            onsets.len() > 70,
+            "the onset is drawn per seed: {} distinct",
+            onsets.len()
+        );
+        for f in [Family::GustyHover, Family::GustySlowHelix] {
+            let base = Scenario::load(f.base()).unwrap().perturbation.onset_s;
+            assert_eq!(generate(f, 5).unwrap().perturbation.onset_s, base, "{f}");
         }
     }
 
