@@ -156,6 +156,41 @@ fn adaptive_is_not_beaten_by_periodic_on_the_paper_helix_at_a_loose_budget() {
     }
 }
 
+/// `mismatch-helix` scores the payload's swing, not the start transient's
+/// tail: over its window the periodic curve grows with the interval (when
+/// the window was the transient's tail, periodic every 50 ticks had 1.1x the
+/// error of every tick, and no policy could beat it), and adaptive needs no
+/// more samples than periodic for its error. Where the drift rule does not
+/// bind, adaptive holds its 10-tick watchdog and ties with periodic every 10
+/// ticks at another phase, one sample more or fewer over the window: hence
+/// 0.99, not 1.
+#[test]
+fn mismatch_helix_scores_the_payload_and_adaptive_is_not_beaten_there() {
+    let (dir, rows) = short_eval(&["mismatch-helix"], "1");
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        let ratio: f64 = r["ratio_rms"].parse().unwrap();
+        assert!(ratio >= 0.99, "{r:?}: ratio {ratio} at equal position RMS");
+    }
+    let periodic = std::fs::read_to_string(dir.path().join("periodic.csv")).unwrap();
+    for seed in ["2000", "2001"] {
+        let rms = |k: &str| -> f64 {
+            periodic
+                .lines()
+                .map(|l| l.split(',').collect::<Vec<_>>())
+                .find(|c| c[1] == seed && c[2] == k)
+                .unwrap_or_else(|| panic!("seed {seed} interval {k}"))[4]
+                .parse()
+                .unwrap()
+        };
+        let (every, sparse) = (rms("1"), rms("50"));
+        assert!(
+            sparse > 5.0 * every,
+            "seed {seed}: RMS {every} at 1 tick, {sparse} at 50"
+        );
+    }
+}
+
 #[test]
 fn eval_refuses_bad_input() {
     for args in [

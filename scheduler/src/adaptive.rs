@@ -43,7 +43,7 @@
 //! ratio on the gust families. Second round, seeds 0-19 (`selftrig eval
 //! --seeds 0..20`), median / minimum of the ratio at equal position RMS:
 //!
-//! | variant | gusty-hover 0.5 mm | gusty-paper-helix 4 mm | mismatch-helix, all |
+//! | variant | gusty-hover 0.5 mm | gusty-paper-helix 4 mm | mismatch-helix (then a calm window), all |
 //! |---|---|---|---|
 //! | first round (no cap, no long memory) | 4.09 / 2.17 | 0.52 / 0.50 | 0.42 / 0.22 |
 //! | watchdog cap 20 ms | 4.09 / 2.17 | 0.78 / 0.76 | 0.33 / 0.22 |
@@ -68,14 +68,49 @@
 //! falls between two watchdog samples, hence the jumps between neighbouring
 //! caps. The default budget 0.5 mm / 0.75 mrad is the grid tolerance with
 //! the best median ratio on the gust families. Results are reported on test
-//! seeds (1000 and up) only.
+//! seeds only (2000 and up; 1000-1019, the test seeds of earlier
+//! rounds, are retired).
 //!
-//! What no constant reconciles: on `mismatch-helix` the periodic curve is
-//! flat (its window error is the start transient's tail), so a policy
-//! beats periodic there only by holding more than 50 ticks on average.
-//! A watchdog that long leaves a gust's onset unseen for up to 128 ms,
-//! which costs the gust families a factor of ten (last row). Before the
-//! first gust the two cases look the same to any policy.
+//! Third round (`mismatch-helix` now scores a swinging payload from a drawn
+//! onset instead of the start transient's tail; training seeds 0-9,
+//! `selftrig eval --seeds 0..10 --policy adaptive`, each variant one
+//! build): median ratio at equal position RMS at 1 / 2 / 4 mm, and the
+//! minimum over seeds and the grid. None was better than the frozen
+//! constants on every goal, so they stay:
+//!
+//! | variant | gusty-hover | gusty-slow-helix | min hover / slow | min paper | min mismatch |
+//! |---|---|---|---|---|---|
+//! | **frozen constants** | 2.90 / 1.69 / 1.20 | 2.48 / 1.73 / 1.20 | 1.09 / 1.08 | 1.00 | 0.998 |
+//! | long watchdog `(6 tol / 30)^(1/3)` after 0.5 s calm | 0.98 / 1.42 / 0.70 | 1.28 / 0.96 / 0.89 | 0.43 / 0.45 | 0.12 | 0.73 |
+//! | the same after 2 s, drift below 1/4 of the budget | 1.41 / 0.90 / 0.86 | 1.77 / 1.15 / 0.92 | 0.35 / 0.38 | 1.00 | 1.00 |
+//! | the same after 3 s | 2.22 / 1.64 / 1.20 | 2.10 / 1.48 / 1.09 | 0.88 / 0.35 | 1.00 | 0.999 |
+//! | long watchdog after 4 s calm | 2.90 / 1.69 / 1.20 | 2.48 / 1.73 / 1.20 | 1.09 / 1.08 | 1.00 | 0.57 |
+//! | MAX_WATCH_S 30 ms | 2.50 / 1.96 / 1.41 | 2.42 / 1.99 / 1.44 | 1.22 / 1.18 | 0.50 | 0.999 |
+//! | MAX_WATCH_S 45 ms (the budget law uncapped on this grid) | 2.50 / 2.09 / 1.56 | 2.42 / 1.90 / 1.64 | 1.34 / 1.43 | 0.50 | 0.999 |
+//! | MEMORY_S 0.03 s | 2.96 / 1.71 / 1.21 | 2.54 / 1.74 / 1.20 | 1.10 / 1.08 | 0.50 | 0.998 |
+//! | MEMORY_S 0.08 s | 2.82 / 1.71 / 1.21 | 2.79 / 1.70 / 1.21 | 1.09 / 1.08 | 1.00 | 0.998 |
+//! | TREND 0.5 | 2.21 / 1.71 / 1.21 | 2.50 / 1.73 / 1.21 | 1.09 / 1.09 | 1.00 | 0.998 |
+//! | TREND 0.5, MEMORY_S 0.03 s | 2.74 / 1.68 / 1.20 | 2.33 / 1.65 / 1.21 | 1.09 / 1.09 | 1.00 | 0.998 |
+//!
+//! Why the gust families stay below 3 at loose budgets: a gust's onset is
+//! seen only at the next sample, and its error while unseen grows as the
+//! cube of the hold, so the quiet-time watchdog `W` cannot grow much
+//! (every long-watchdog row). With `W` = 10 ticks, gusts a fraction
+//! `d` ~ 0.2 of the time (mean length 0.575 s, mean gap 2.25 s) and holds
+//! of `g` ticks in gusts, the ratio is about `1 / ((1 - d) g / W + d)`: 3.6,
+//! 2.8, 1.7 and 1.2 for g = 1, 2, 5 and 8, the periodic intervals that
+//! match adaptive at 0.5, 1, 2 and 4 mm (measured 4.3, 2.9, 1.7, 1.2).
+//! Ratio 3 needs `g <= 1.7` ticks at `W` = 10, i.e. a budget of about
+//! 0.8 mm or less; reaching it at 4 mm would mean ignoring the budget.
+//! A longer cap helps at 2 and 4 mm but loses the paper helix's onset step
+//! (at 6 s in every seed) for one more tick: 0.50 there.
+//!
+//! On `mismatch-helix` the payload's drift is smooth and never stops, so
+//! periodic sampling is close to the best; where the drift rule does not
+//! bind, adaptive holds its watchdog and is periodic every 10 ticks at
+//! another phase: the minimum 0.998 is one sample more over the window
+//! (696 against 695). A long watchdog there mixes long and short holds,
+//! which costs more error than uniform holds at the same mean (4 s row).
 //!
 //! ```
 //! use selftrig_scheduler::{Adaptive, DecisionInput, LinearDesign, TriggerPolicy};
