@@ -15,7 +15,7 @@ use std::collections::HashMap;
 #[test]
 fn seeds_split_into_training_and_test() {
     assert_eq!(TRAIN_SEEDS, 0..100);
-    assert_eq!(TEST_SEEDS, 1000..1020);
+    assert_eq!(TEST_SEEDS, 2000..2020);
 }
 
 /// Through the CLI: the same bytes for the same seed, a file that passes
@@ -32,15 +32,15 @@ fn generate_writes_a_valid_scenario_deterministically() {
             "--family",
             f.name(),
             "--seed",
-            "1003",
+            "2003",
             "--out",
             p,
         ]));
         let text = std::fs::read_to_string(&path).unwrap();
-        let again = selftrig(&["scenario", "generate", "--family", f.name(), "--seed", "1003"]);
+        let again = selftrig(&["scenario", "generate", "--family", f.name(), "--seed", "2003"]);
         ok(&again);
         assert_eq!(String::from_utf8_lossy(&again.stdout), text, "{f}");
-        assert_eq!(text, generate_toml(f, 1003).unwrap());
+        assert_eq!(text, generate_toml(f, 2003).unwrap());
         ok(&selftrig(&["scenario", "check", p]));
         let sim = selftrig(&["sim", "-s", p, "--duration", "6", "--json"]);
         ok(&sim);
@@ -57,7 +57,7 @@ fn generate_writes_a_valid_scenario_deterministically() {
 #[test]
 fn every_generated_scenario_runs_under_every_policy() {
     for f in Family::ALL {
-        for seed in [0, 1, 57, 99, 1000, 1019] {
+        for seed in [0, 1, 57, 99, 2000, 2019] {
             let mut s: Scenario = generate(f, seed).unwrap();
             s.duration_s = 4.0;
             s.perturbation.onset_s = s.perturbation.onset_s.min(3.0);
@@ -84,7 +84,7 @@ fn every_generated_scenario_runs_under_every_policy() {
     }
 }
 
-/// A short `selftrig eval` of adaptive on test seeds 1000 and 1001, 10 s
+/// A short `selftrig eval` of adaptive on test seeds 2000 and 2001, 10 s
 /// runs, one tolerance: the temporary output directory and eval.csv's rows,
 /// each a map from column name to value.
 fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
@@ -96,7 +96,7 @@ fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMa
     let out = dir.path().to_str().unwrap().to_string();
     args.extend([
         "--seeds",
-        "1000..1002",
+        "2000..2002",
         "--policy",
         "adaptive",
         "--tol-grid",
@@ -153,6 +153,41 @@ fn adaptive_is_not_beaten_by_periodic_on_the_paper_helix_at_a_loose_budget() {
             let ratio: f64 = r[c].parse().unwrap();
             assert!(ratio >= 1.0, "{r:?}: {c} {ratio}");
         }
+    }
+}
+
+/// `mismatch-helix` scores the payload's swing, not the start transient's
+/// tail: over its window the periodic curve grows with the interval (when
+/// the window was the transient's tail, periodic every 50 ticks had 1.1x the
+/// error of every tick, and no policy could beat it), and adaptive needs no
+/// more samples than periodic for its error. Where the drift rule does not
+/// bind, adaptive holds its 10-tick watchdog and ties with periodic every 10
+/// ticks at another phase, one sample more or fewer over the window: hence
+/// 0.99, not 1.
+#[test]
+fn mismatch_helix_scores_the_payload_and_adaptive_is_not_beaten_there() {
+    let (dir, rows) = short_eval(&["mismatch-helix"], "1");
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        let ratio: f64 = r["ratio_rms"].parse().unwrap();
+        assert!(ratio >= 0.99, "{r:?}: ratio {ratio} at equal position RMS");
+    }
+    let periodic = std::fs::read_to_string(dir.path().join("periodic.csv")).unwrap();
+    for seed in ["2000", "2001"] {
+        let rms = |k: &str| -> f64 {
+            periodic
+                .lines()
+                .map(|l| l.split(',').collect::<Vec<_>>())
+                .find(|c| c[1] == seed && c[2] == k)
+                .unwrap_or_else(|| panic!("seed {seed} interval {k}"))[4]
+                .parse()
+                .unwrap()
+        };
+        let (every, sparse) = (rms("1"), rms("50"));
+        assert!(
+            sparse > 5.0 * every,
+            "seed {seed}: RMS {every} at 1 tick, {sparse} at 50"
+        );
     }
 }
 
