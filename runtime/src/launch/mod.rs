@@ -4,7 +4,10 @@
 //! restarts a failed sampler or controller, injects [`Fault`]s and tears the
 //! graph down (no process and no iceoryx2 resource of the run is left
 //! behind); `merge.rs` then gathers each node's report into the run's typed
-//! summary.json ([`GraphSummary`]).
+//! summary.json ([`GraphSummary`]). With a two-site link the supervisor
+//! also watches the bridges ([`crate::link::LinkRun`]); a machine that is
+//! one site of two spawns only its site's nodes, and the ground of such a
+//! run enters through [`launch_ground`].
 //!
 //! ```no_run
 //! use selftrig_runtime::ipc::{Clock, WaitMode};

@@ -1,9 +1,11 @@
-//! The launcher's side of a `--link` run: the namespaces, each site's
-//! node config, the two bridge processes (started and made ready before the
-//! graph's nodes, stopped after them) and the link's figures for
-//! summary.json. Everything it creates it removes again, on every path:
-//! [`LinkRun`]'s drop kills the bridges it started (by pid) and its
-//! [`NetnsGuard`] deletes the namespaces.
+//! The launcher's side of a two-site run: with `--link`, the namespaces,
+//! each site's node config and both bridge processes; with `--site`, this
+//! machine's config and bridge and the start and end handshake with the
+//! other machine. Bridges are started and made ready before the graph's
+//! nodes, watched (and restarted) with them, stopped after them; then the
+//! link's figures go into summary.json. Everything it creates it removes
+//! again, on every path: [`LinkRun`]'s drop kills the bridges it started
+//! (by pid) and its [`NetnsGuard`] deletes the namespaces.
 
 use super::netns::{self, EndCounters, NetnsGuard};
 use super::{BridgeConfig, LinkSpec, Offer, RemoteBridge, RemoteSite, Site};
