@@ -56,10 +56,7 @@ fn assert_link_gone(dir: &Path) {
         assert!(!pid_alive(pid), "the {site} bridge ({pid}) outlived the launcher");
     }
     // Restarted bridges' earlier generations too.
-    for pid in link["all_bridge_pids"].as_array().expect("all_bridge_pids") {
-        let pid = pid.as_u64().unwrap() as u32;
-        assert!(!pid_alive(pid), "bridge {pid} outlived the launcher");
-    }
+    assert_bridges_gone(&link);
     for key in ["vehicle", "ground"] {
         let ns = link["netns"][key].as_str().expect("netns name");
         assert!(!netns_exists(ns), "network namespace {ns} left behind");

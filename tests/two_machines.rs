@@ -26,10 +26,7 @@ fn assert_site_gone(dir: &Path, site: &str) {
         assert!(!pid_alive(pid), "{site}: node {pid} outlived its launcher");
     }
     let link = read_json(&dir.join("link.json"));
-    for pid in link["all_bridge_pids"].as_array().expect("bridge pids") {
-        let pid = pid.as_u64().unwrap() as u32;
-        assert!(!pid_alive(pid), "{site}: bridge {pid} outlived its launcher");
-    }
+    assert_bridges_gone(&link);
     let id = format!("{}-{site}", link["run_id"].as_str().expect("run_id"));
     let left = selftrig_runtime::ipc::run_resources(&id).expect("listing iceoryx2 resources");
     assert!(left.is_empty(), "{site}: iceoryx2 resources left: {left:?}");
@@ -214,10 +211,7 @@ fn a_ground_with_no_vehicle_gives_up_in_one_line_and_leaves_nothing() {
         err.contains("offer from the vehicle") || err.contains("timed out"),
         "{err}"
     );
-    let link = read_json(&g.path().join("link.json"));
-    for pid in link["all_bridge_pids"].as_array().unwrap() {
-        assert!(!pid_alive(pid.as_u64().unwrap() as u32), "{link}");
-    }
+    assert_bridges_gone(&read_json(&g.path().join("link.json")));
 }
 
 #[test]

@@ -323,6 +323,13 @@ impl FromNode {
     }
 }
 
+/// Write one control line to a child's stdin, flushed at once (the
+/// launcher's side of [`say`]).
+pub fn write_line(stdin: &mut impl std::io::Write, line: &impl fmt::Display) -> std::io::Result<()> {
+    writeln!(stdin, "{line}")?;
+    stdin.flush()
+}
+
 /// Print one control line to stdout, flushed at once (the launcher reads it
 /// live). A closed stdout (launcher gone) is not an error here: the stop
 /// flag ends the node.

@@ -66,6 +66,15 @@ pub fn assert_no_leftovers(dir: &Path) {
     );
 }
 
+/// No bridge process of a two-site run (any generation, as `DIR/link.json`
+/// lists them in `all_bridge_pids`) is alive.
+pub fn assert_bridges_gone(link: &Value) {
+    for pid in link["all_bridge_pids"].as_array().expect("all_bridge_pids") {
+        let pid = pid.as_u64().unwrap() as u32;
+        assert!(!pid_alive(pid), "bridge {pid} outlived its launcher: {link}");
+    }
+}
+
 /// `selftrig run --out DIR EXTRA...`, which must succeed and leave nothing behind.
 pub fn run_graph(dir: &Path, extra: &[&str]) -> Value {
     let d = dir.to_str().unwrap();

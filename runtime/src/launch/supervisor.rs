@@ -10,7 +10,7 @@ use crate::scenario::RestartPolicy;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Stdio};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
@@ -235,12 +235,10 @@ impl<'a> Supervisor<'a> {
 
     fn send_line(p: &mut NodeProc, line: ToNode) -> Result<(), LaunchError> {
         let Some(stdin) = p.stdin.as_mut() else { return Ok(()) };
-        writeln!(stdin, "{line}")
-            .and_then(|_| stdin.flush())
-            .map_err(|e| LaunchError::NodeFailed {
-                role: p.role.name(),
-                detail: format!("cannot send `{line}`: {e}"),
-            })
+        crate::control::write_line(stdin, &line).map_err(|e| LaunchError::NodeFailed {
+            role: p.role.name(),
+            detail: format!("cannot send `{line}`: {e}"),
+        })
     }
 
     fn proc_mut(&mut self, role: Role) -> &mut NodeProc {

@@ -30,7 +30,7 @@ use super::remote::{ClockOffset, Control};
 use super::wire::{self, Frame, WireError, MAX_FRAME};
 use super::{BridgeConfig, Site};
 use crate::clock::now_ns;
-use crate::control::{FromNode, Heartbeat, ToNode};
+use crate::control::{say, FromNode, Heartbeat, ToNode};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::ipc::{create_node, request_stop, stop_requested, Inbox, Outbox, ServiceNames, SERVICE_ROOT};
 use crate::latency::LatencyHist;
@@ -38,7 +38,7 @@ use crate::messages::{Command, Sample, Schedule};
 use crate::summary::{BridgeReport, BridgeStream};
 use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Debug;
-use std::io::{BufRead, Write};
+use std::io::BufRead;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -185,15 +185,15 @@ fn uplink<T: Forwarded>(
     let mut buf = [0u8; MAX_FRAME];
     let mut counts = BridgeStream::default();
     while !stop_requested() {
-        let Some(m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
+        let Some(mut m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
             continue;
         };
         let n = if clock == ClockOffset::SAME_CLOCK {
             m.encode(now_ns(), &mut buf)
         } else {
-            let mut there = m;
-            there.shift_clock(|t| clock.to_remote(t));
-            there.encode(clock.to_remote(now_ns()), &mut buf)
+            // `m` is our own copy: move its stamps into the other clock.
+            m.shift_clock(|t| clock.to_remote(t));
+            m.encode(clock.to_remote(now_ns()), &mut buf)
         };
         match publisher.put(&buf[..n]).wait() {
             Ok(()) => {
@@ -331,11 +331,6 @@ fn spawn_stop_reader() -> std::sync::mpsc::Receiver<ToNode> {
     rx
 }
 
-pub(super) fn say(msg: FromNode) {
-    let mut out = std::io::stdout().lock();
-    let _ = writeln!(out, "{msg}").and_then(|_| out.flush());
-}
-
 /// This bridge's part in a two-machine handshake.
 enum Peer {
     /// Both sites on one machine, one launcher: nothing to agree on.
@@ -455,7 +450,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
         .collect();
     let mut n = threads.len();
     if await_opened(&opened, n, &threads) {
-        say(FromNode::Ready);
+        say(&FromNode::Ready);
     }
     let mut waiting_for_graph = !later.is_empty();
     let mut beat = 0;
@@ -463,7 +458,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     while !stop_requested() && !threads.iter().any(|t| t.is_finished()) {
         if now_ns() >= next_beat {
             beat += 1;
-            say(FromNode::Heartbeat(Heartbeat {
+            say(&FromNode::Heartbeat(Heartbeat {
                 progress: beat,
                 ..Heartbeat::default()
             }));
@@ -509,7 +504,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             }
         }
     }
-    let report_path = cfg.out_dir.join(format!("bridge-{}.json", cfg.site.name()));
+    let report_path = super::bridge_report_path(&cfg.out_dir, cfg.site);
     match &peer {
         Peer::Local => {}
         Peer::Vehicle(v) => {
@@ -534,7 +529,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     match first_error {
         Some(e) => Err(e),
         None => {
-            say(FromNode::Done);
+            say(&FromNode::Done);
             Ok(())
         }
     }

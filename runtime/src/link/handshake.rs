@@ -5,11 +5,11 @@
 //! the controller's files back. Control plane only: nothing here runs per
 //! message of the graph's streams.
 
-use super::bridge::{say, zerr, BridgeError};
+use super::bridge::{zerr, BridgeError};
 use super::remote::{self, ClockOffset, Control, CLOCK_PROBES, GROUND_FILES, OFFER_KEY, PROTOCOL};
 use super::{BridgeConfig, Offer};
 use crate::clock::now_ns;
-use crate::control::FromNode;
+use crate::control::{say, FromNode};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -148,10 +148,10 @@ impl GroundEnd {
             .declare_subscriber(remote::key(&offer.run_id, "control"))
             .callback(
                 move |s| match serde_json::from_slice::<Control>(&s.payload().to_bytes()) {
-                    Ok(Control::Start { t0_ns }) => say(FromNode::PeerStarted {
+                    Ok(Control::Start { t0_ns }) => say(&FromNode::PeerStarted {
                         t0_ns: clock.to_local(t0_ns),
                     }),
-                    Ok(Control::End) => say(FromNode::PeerEnded),
+                    Ok(Control::End) => say(&FromNode::PeerEnded),
                     Err(e) => eprintln!("warning: an undecodable control message from the vehicle: {e}"),
                 },
             )

@@ -191,6 +191,11 @@ pub struct RemoteBridge {
 /// Where a two-machine ground's bridge writes the offer it joined.
 pub const OFFER_FILE: &str = "offer.json";
 
+/// Where a site's bridge writes its report (`summary::BridgeReport`).
+pub fn bridge_report_path(dir: &Path, site: Site) -> PathBuf {
+    dir.join(format!("bridge-{}.json", site.name()))
+}
+
 /// The node-config.json of `site`, next to the run's own.
 pub fn site_config_path(cfg_path: &Path, site: Site) -> PathBuf {
     cfg_path.with_file_name(format!("node-config-{}.json", site.name()))

@@ -39,16 +39,13 @@ struct BridgeProc {
 
 impl BridgeProc {
     fn send(&mut self, line: ToNode) -> Result<(), LaunchError> {
-        use std::io::Write;
         let Some(stdin) = self.stdin.as_mut() else {
             return Ok(());
         };
-        writeln!(stdin, "{line}")
-            .and_then(|_| stdin.flush())
-            .map_err(|e| LaunchError::NodeFailed {
-                role: "bridge",
-                detail: format!("cannot send `{line}` to the {} bridge: {e}", self.site.name()),
-            })
+        crate::control::write_line(stdin, &line).map_err(|e| LaunchError::NodeFailed {
+            role: "bridge",
+            detail: format!("cannot send `{line}` to the {} bridge: {e}", self.site.name()),
+        })
     }
 
     fn alive(&mut self) -> bool {
@@ -101,6 +98,11 @@ pub struct LinkRun {
     run_id: String,
 }
 
+/// A site's bridge's stderr.
+fn bridge_log_path(dir: &Path, site: Site) -> PathBuf {
+    dir.join(format!("bridge-{}.log", site.name()))
+}
+
 fn link_err(e: impl std::fmt::Display) -> LaunchError {
     LaunchError::Link(e.to_string())
 }
@@ -115,6 +117,20 @@ fn stop_grace(spec: &LinkSpec) -> Duration {
 }
 
 impl LinkRun {
+    /// A link with no bridge started yet.
+    fn new(spec: LinkSpec, netns: Option<NetnsGuard>, exe: &Path, dir: &Path, run_id: &str) -> Self {
+        LinkRun {
+            bridges: Vec::new(),
+            all_pids: Vec::new(),
+            restarts: Vec::new(),
+            exe: exe.to_path_buf(),
+            netns,
+            spec,
+            dir: dir.to_path_buf(),
+            run_id: run_id.to_string(),
+        }
+    }
+
     /// Set up the link of `spec` (nothing when it has none). Both sites
     /// here: namespaces and shaping, each site's node config next to
     /// `cfg_path` (the run's id suffixed by the site) and both bridges. A
@@ -144,16 +160,7 @@ impl LinkRun {
             LinkSpec::Remote(r) if r.site == Site::Vehicle => None,
             LinkSpec::Remote(_) => return Err(link_err("a ground site joins a run (LinkRun::join), it starts none")),
         };
-        let mut run = LinkRun {
-            bridges: Vec::new(),
-            all_pids: Vec::new(),
-            restarts: Vec::new(),
-            exe: spec.exe.clone(),
-            netns,
-            spec: link.clone(),
-            dir: spec.out_dir.clone(),
-            run_id: run_id.to_string(),
-        };
+        let mut run = LinkRun::new(link.clone(), netns, &spec.exe, &spec.out_dir, run_id);
         let bridges: Vec<BridgeConfig> = match link {
             LinkSpec::Shaped(_) => {
                 let endpoint = format!("tcp/{}:{}", netns::VEHICLE_ADDR, netns::ZENOH_PORT);
@@ -212,16 +219,8 @@ impl LinkRun {
     /// The ground of a two-machine run: start its bridge, which finds the
     /// vehicle's offer; returned once it holds it, with the offer.
     pub fn join(remote: &RemoteSite, exe: &Path, dir: &Path) -> Result<(LinkRun, Offer), LaunchError> {
-        let mut run = LinkRun {
-            bridges: Vec::new(),
-            all_pids: Vec::new(),
-            restarts: Vec::new(),
-            exe: exe.to_path_buf(),
-            netns: None,
-            spec: LinkSpec::Remote(remote.clone()),
-            dir: dir.to_path_buf(),
-            run_id: String::new(),
-        };
+        // (The run id is the vehicle's, learnt from its offer below.)
+        let mut run = LinkRun::new(LinkSpec::Remote(remote.clone()), None, exe, dir, "");
         let _ = std::fs::remove_file(dir.join(super::OFFER_FILE));
         run.spawn_configured(&BridgeConfig {
             site: Site::Ground,
@@ -297,7 +296,7 @@ impl LinkRun {
                         role: "bridge",
                         detail: format!(
                             "the ground bridge exited before the vehicle started{}",
-                            rundir::last_log_line(&self.dir.join("bridge-ground.log"))
+                            rundir::last_log_line(&self.log_path(Site::Ground))
                         ),
                     })
                 }
@@ -322,7 +321,7 @@ impl LinkRun {
     }
 
     fn log_path(&self, site: Site) -> PathBuf {
-        self.dir.join(format!("bridge-{}.log", site.name()))
+        bridge_log_path(&self.dir, site)
     }
 
     fn spawn(&mut self, site: Site, config: &Path) -> Result<BridgeProc, LaunchError> {
@@ -503,7 +502,7 @@ impl LinkRun {
                 failures.push(format!(
                     "the {} bridge exited ({status}) during the run{}",
                     b.site.name(),
-                    rundir::last_log_line(&self.dir.join(format!("bridge-{}.log", b.site.name())))
+                    rundir::last_log_line(&bridge_log_path(&self.dir, b.site))
                 ));
             }
             b.stop(grace);
@@ -513,7 +512,7 @@ impl LinkRun {
         let bridges: BTreeMap<String, BridgeReport> = Site::ALL
             .into_iter()
             .filter_map(|s| {
-                let path = self.dir.join(format!("bridge-{}.json", s.name()));
+                let path = super::bridge_report_path(&self.dir, s);
                 let text = std::fs::read_to_string(path).ok()?;
                 let report: BridgeReport = serde_json::from_str(&text).ok()?;
                 Some((s.name().to_string(), report))

@@ -4,7 +4,6 @@
 use super::report::{report_of, Hist};
 use super::{PingPongError, PingPongOutcome, PingPongSpec, Side};
 use crate::ipc::{install_stop_handlers, stop_requested};
-use std::io::Write;
 use std::path::Path;
 use std::process::{Child, Command as Process, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -76,12 +75,10 @@ impl Peer {
 
     fn send_line(&mut self, line: &str) -> Result<(), PingPongError> {
         let stdin = self.child.stdin.as_mut().expect("piped until finish");
-        writeln!(stdin, "{line}")
-            .and_then(|_| stdin.flush())
-            .map_err(|e| PingPongError::Peer {
-                side: self.side.name(),
-                detail: format!("cannot write to its stdin: {e}"),
-            })
+        crate::control::write_line(stdin, &line).map_err(|e| PingPongError::Peer {
+            side: self.side.name(),
+            detail: format!("cannot write to its stdin: {e}"),
+        })
     }
 
     /// Close stdin (the peer stops), wait a little, then kill.
