@@ -2,13 +2,13 @@
 
 use clap::Args;
 use selftrig_runtime::loops::LoopSpec;
-// The enum-valued options (--policy, --reference, --rule, --actuation) parse
+// The enum-valued options (--policy, --reference, --rule, --actuation, --design) parse
 // straight into the scenario's enums: they derive `clap::ValueEnum` under
 // the runtime's `clap` feature, so there is no CLI copy of them.
 use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{
-    ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO, MAX_DURATION_S,
-    MAX_RECORDED_TICKS,
+    ActuationKind, DesignKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO,
+    MAX_DURATION_S, MAX_RECORDED_TICKS,
 };
 
 /// Every failure the CLI reports: one line, and an exit code (2 for bad input).
@@ -121,9 +121,8 @@ pub struct LoopOpts {
     pub scenario: ScenarioArg,
     #[command(flatten)]
     pub policy: PolicyOpts,
-    /// Actuation mode [default: the scenario's, horizon].
-    #[arg(long, value_enum)]
-    pub actuation: Option<ActuationKind>,
+    #[command(flatten)]
+    pub control: ControlArgs,
     /// Run length in seconds [default: the scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,
@@ -131,6 +130,19 @@ pub struct LoopOpts {
     pub latency: LatencyModelArg,
     #[command(flatten)]
     pub loops: LoopsArg,
+}
+
+/// `--actuation` and `--design`: the run's overrides of `[control]`.
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct ControlArgs {
+    /// Actuation mode [default: the scenario's, horizon].
+    #[arg(long, value_enum)]
+    pub actuation: Option<ActuationKind>,
+    /// The instant of each tick the force is designed for: `paper` (the
+    /// tick's start, the paper's zero-order hold) or `mid-tick` [default:
+    /// the scenario's, mid-tick].
+    #[arg(long, value_enum)]
+    pub design: Option<DesignKind>,
 }
 
 /// `--loops N [--loops-seed S]`: several independent vehicles in one graph.
@@ -174,13 +186,14 @@ impl LoopsArg {
 }
 
 impl LoopOpts {
-    /// Load the scenario, apply `--actuation`, `--duration` and
+    /// Load the scenario, apply `--actuation`, `--design`, `--duration` and
     /// `--command-latency-us` (`lockstep`: a sim-clock run, the only kind
     /// that models latency), resolve the policy, and warn when its design
     /// is degenerate.
     pub fn load(&self, lockstep: bool) -> Result<(Scenario, PolicySpec), CliError> {
         let mut scenario = Scenario::load(&self.scenario.scenario)?;
-        apply_run_overrides(&mut scenario, self.actuation, self.duration)?;
+        apply_design(&mut scenario, self.control.design);
+        apply_run_overrides(&mut scenario, self.control.actuation, self.duration)?;
         self.latency.apply(&mut scenario, lockstep)?;
         let policy = self.policy.resolve(&scenario)?;
         super::design::warn_if_degenerate(&scenario, &policy)?;
@@ -227,6 +240,13 @@ pub fn check_seconds(name: &str, v: f64, max: f64) -> Result<f64, CliError> {
         Err(CliError::Usage(format!(
             "invalid {name} {v}: must be a positive number of seconds, at most {max}"
         )))
+    }
+}
+
+/// Apply `--design` to a loaded scenario (`sim`, `run`, `sweep`, `eval`).
+pub fn apply_design(scenario: &mut Scenario, design: Option<DesignKind>) {
+    if let Some(d) = design {
+        scenario.control.design = d;
     }
 }
 

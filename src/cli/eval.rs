@@ -59,6 +59,9 @@ pub struct EvalArgs {
     /// Run length in seconds [default: the scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,
+    /// `--design paper|mid-tick` for every run [default: mid-tick].
+    #[arg(long, value_enum)]
+    pub design: Option<selftrig_runtime::scenario::DesignKind>,
     /// Output directory for eval.csv, periodic.csv and the plots [default: runs/eval-<unix time>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -228,6 +231,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
     for &f in &families {
         for &seed in &seeds {
             let mut s = family::generate(f, seed)?;
+            super::common::apply_design(&mut s, a.design);
             super::common::apply_run_overrides(&mut s, None, a.duration)?;
             scenarios.push((f, seed, s));
         }

@@ -151,7 +151,8 @@ fn ground_override(a: &super::run::RunArgs) -> Option<&'static str> {
         (p.rule.is_some(), "--rule"),
         (p.tol_pos.is_some() || p.tol_att.is_some(), "--tol-pos/--tol-att"),
         (c.duration.is_some(), "--duration"),
-        (c.actuation.is_some(), "--actuation"),
+        (c.control.actuation.is_some(), "--actuation"),
+        (c.control.design.is_some(), "--design"),
         (c.loops.loops.is_some(), "--loops"),
         (
             c.scenario.scenario != selftrig_runtime::scenario::DEFAULT_SCENARIO,

@@ -1,7 +1,7 @@
 //! From the TOML sections to the configs the plant, the controller and the
 //! trigger are built from.
 
-use super::{ActuationKind, AxisSection, RuleKind, Scenario};
+use super::{ActuationKind, AxisSection, DesignKind, RuleKind, Scenario};
 use nalgebra::{Matrix3, Vector3};
 use selftrig_controller::{Actuation, AttitudeMotion, AxisMotion, IndiConfig, Trajectory};
 use selftrig_plant::{
@@ -126,7 +126,7 @@ impl Scenario {
             nominal: self.nominal_body(),
             actuation: self.control.actuation.into(),
             min_abs_q0: self.control.min_abs_q0,
-            mid_tick: true,
+            mid_tick: self.control.design == DesignKind::MidTick,
         }
     }
 }

@@ -103,6 +103,21 @@ pub enum ActuationKind {
     Horizon,
 }
 
+/// Which instant of each tick the controller designs the tick's force for.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum DesignKind {
+    /// The paper's zero-order hold: the force is designed for the tick's
+    /// start (the half-tick lag of a body-frame force held while the body
+    /// turns stays as an error floor).
+    Paper,
+    /// Each tick's force is designed for the tick's middle (default; see
+    /// the controller's `IndiConfig::mid_tick`).
+    #[default]
+    MidTick,
+}
+
 /// `[control]`: the INDI controller.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -113,6 +128,9 @@ pub struct ControlSection {
     pub gains: [f64; 2],
     /// Force over the open-loop interval.
     pub actuation: ActuationKind,
+    /// The instant of each tick the force is designed for [default: mid-tick].
+    #[serde(default)]
+    pub design: DesignKind,
     /// Refuse to invert B(x) when |q0| is below this (det B is proportional to q0).
     #[serde(default = "default_min_abs_q0")]
     pub min_abs_q0: f64,
@@ -335,6 +353,13 @@ pub struct TrajectorySection {
     /// Attitude reference.
     pub attitude: AttitudeSection,
 }
+
+/// Shortest `graph.hang_timeout_s`: four heartbeat periods. Every node
+/// prints a line at least every 250 ms while its loop turns
+/// (`ipc::lifecycle::HEARTBEAT_NS`), and the launcher stamps each line on
+/// arrival; a node is judged hung only after it missed three heartbeats in
+/// a row and most of a fourth, so one heartbeat delayed by load is not a hang.
+pub const MIN_HANG_TIMEOUT_S: f64 = 1.0;
 
 /// What the supervisor does when a sampler or controller process fails.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

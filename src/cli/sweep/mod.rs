@@ -34,12 +34,12 @@ mod pareto;
 mod plan;
 mod verdict;
 
-use super::common::{apply_run_overrides, CliError};
+use super::common::{apply_design, apply_run_overrides, CliError, ControlArgs};
 use crate::report::plots::save;
 use clap::Args;
 use curve::Comparison;
 use selftrig_runtime::policy::PolicySpec;
-use selftrig_runtime::scenario::{ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario};
+use selftrig_runtime::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
 use selftrig_runtime::summary::WindowStats;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -87,9 +87,9 @@ pub struct SweepArgs {
     /// Longest interval of the periodic curve, ticks [default: the largest --m-max].
     #[arg(long, value_name = "TICKS")]
     pub max_interval: Option<usize>,
-    /// Actuation mode for every run [default: each scenario's, horizon].
-    #[arg(long, value_enum)]
-    pub actuation: Option<ActuationKind>,
+    /// `--actuation` and `--design` for every run [default: each scenario's].
+    #[command(flatten)]
+    pub control: ControlArgs,
     /// Run length in seconds [default: each scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,
@@ -159,7 +159,8 @@ pub fn run(a: SweepArgs) -> Result<ExitCode, CliError> {
     let mut scenarios = Vec::new();
     for n in &names {
         let mut s = Scenario::load(n)?;
-        apply_run_overrides(&mut s, a.actuation, a.duration)?;
+        apply_design(&mut s, a.control.design);
+        apply_run_overrides(&mut s, a.control.actuation, a.duration)?;
         scenarios.push(s);
     }
     let jobs = plan::plan(&a, &scenarios)?;
