@@ -59,6 +59,9 @@ pub(super) struct NodeProc {
     stdin: Option<ChildStdin>,
     state: NodeState,
     last_heartbeat_ns: u64,
+    /// Its CPU time (clock ticks) when its last line arrived: a silent node
+    /// whose CPU time grows is spinning, one whose does not is waiting.
+    cpu_at_beat: u64,
     /// Its stdout reached EOF: every line it printed (DONE included) has been read.
     output_closed: bool,
     /// Running totals from its last heartbeat.
@@ -92,7 +95,69 @@ impl NodeProc {
     }
 }
 
-type Line = (Role, u32, Option<String>);
+/// A node's line (`None`: its stdout closed), with the generation that
+/// printed it and when it arrived (CLOCK_MONOTONIC, ns).
+type Line = (Role, u32, Option<String>, u64);
+
+/// SCHED_FIFO priority of the supervising thread and of the threads that
+/// read the nodes' lines: above every node (their priorities are 1..=98),
+/// because a watchdog below what it watches cannot see it hang: a node
+/// spinning at SCHED_FIFO takes its CPU from every thread of lower
+/// priority there (the launcher included, and a SCHED_OTHER one on any
+/// loaded machine). These threads wake for a line (a few per second per
+/// node) or every 20 ms, and do little each time, so the nodes lose
+/// microseconds to them. Children started from them are reset to
+/// SCHED_OTHER (`SCHED_RESET_ON_FORK`): a node sets its own priority.
+/// Refused without the privilege; then they stay SCHED_OTHER.
+const WATCHDOG_FIFO_PRIORITY: i32 = 99;
+
+/// Put the calling thread at [`WATCHDOG_FIFO_PRIORITY`] (see there);
+/// whether it was granted.
+fn watchdog_priority() -> bool {
+    let param = libc::sched_param {
+        sched_priority: WATCHDOG_FIFO_PRIORITY,
+    };
+    // SAFETY: sched_setscheduler with pid 0 changes the calling thread's
+    // policy only; `param` outlives the call.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param) == 0 }
+}
+
+/// While alive, the supervising thread runs at the watchdog's priority;
+/// back to SCHED_OTHER when dropped (the run's end: merging and writing
+/// the summary are no watchdog's work).
+struct WatchdogPriority(bool);
+
+impl WatchdogPriority {
+    fn raise() -> Self {
+        Self(watchdog_priority())
+    }
+}
+
+impl Drop for WatchdogPriority {
+    fn drop(&mut self) {
+        if self.0 {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `watchdog_priority`.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+        }
+    }
+}
+
+/// CPU time (user + system, clock ticks) process `pid` has used; 0 when
+/// it cannot be read.
+fn cpu_ticks(pid: u32) -> u64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0;
+    };
+    // Fields 14 and 15 (utime, stime), counted after the command name's `)`
+    // (which may hold spaces): the 12th and 13th from there.
+    let Some(rest) = stat.rfind(')').map(|i| &stat[i + 1..]) else {
+        return 0;
+    };
+    let mut fields = rest.split_whitespace().skip(11);
+    let mut next = || fields.next().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    next() + next()
+}
 
 /// How the supervisor names a node it killed for missing heartbeats.
 const HUNG: &str = "hung";
@@ -211,13 +276,14 @@ impl<'a> Supervisor<'a> {
         let stdout = child.stdout.take().expect("piped");
         let tx = self.tx.clone();
         std::thread::spawn(move || {
+            watchdog_priority();
             for line in BufReader::new(stdout).lines() {
                 let Ok(line) = line else { break };
-                if tx.send((role, generation, Some(line))).is_err() {
+                if tx.send((role, generation, Some(line), now_ns())).is_err() {
                     return;
                 }
             }
-            let _ = tx.send((role, generation, None));
+            let _ = tx.send((role, generation, None, now_ns()));
         });
         let stdin = child.stdin.take();
         Ok(NodeProc {
@@ -227,6 +293,7 @@ impl<'a> Supervisor<'a> {
             stdin,
             state: NodeState::Starting,
             last_heartbeat_ns: now_ns(),
+            cpu_at_beat: 0,
             output_closed: false,
             last_totals: Totals::default(),
             reaped: None,
@@ -249,6 +316,7 @@ impl<'a> Supervisor<'a> {
     }
 
     pub(super) fn supervise(&mut self, observer: &mut dyn Observer) -> Result<(), LaunchError> {
+        let _watchdog = WatchdogPriority::raise();
         let spec = self.spec;
         let dir = spec.out_dir.clone();
         // Handshake: every node connected before the first message.
@@ -278,7 +346,7 @@ impl<'a> Supervisor<'a> {
                 }
             }
             match self.rx.recv_timeout(Duration::from_millis(50)) {
-                Ok((role, gen, Some(line))) if FromNode::parse(&line) == Ok(FromNode::Ready) => {
+                Ok((role, gen, Some(line), _)) if FromNode::parse(&line) == Ok(FromNode::Ready) => {
                     let p = self.proc_mut(role);
                     if p.generation == gen {
                         p.state = NodeState::Running;
@@ -324,44 +392,13 @@ impl<'a> Supervisor<'a> {
                     what: "the run to finish".into(),
                 });
             }
-            // Lines from the nodes.
+            // Lines from the nodes, for up to 20 ms.
             let deadline = now_ns() + 20_000_000;
-            while let Ok((role, gen, line)) = self
+            while let Ok(line) = self
                 .rx
                 .recv_timeout(Duration::from_nanos(deadline.saturating_sub(now_ns())))
             {
-                let p = self.proc_mut(role);
-                if p.generation != gen {
-                    continue;
-                }
-                let Some(line) = line else {
-                    p.output_closed = true;
-                    continue;
-                };
-                p.last_heartbeat_ns = now_ns();
-                match FromNode::parse(&line) {
-                    Ok(FromNode::Done) => p.state = NodeState::Done,
-                    Ok(FromNode::Ready) if p.state == NodeState::Starting => {
-                        p.state = NodeState::Running;
-                        let epoch = p.generation;
-                        Self::send_line(p, ToNode::Start { t0_ns: t0, epoch })?;
-                        let at = self.elapsed_s();
-                        if let Some(r) = self.restart_log.iter_mut().rev().find(|r| r.node == role) {
-                            r.restarted_at_s = Some(at);
-                        }
-                    }
-                    // Any line is a sign of life (counted above).
-                    // (PEER-* come from bridges, never from graph nodes.)
-                    Ok(FromNode::Ready | FromNode::Writing | FromNode::PeerStarted { .. } | FromNode::PeerEnded) => {}
-                    Ok(FromNode::Progress { tick }) => observer.progress((tick as f64 / ticks).min(1.0)),
-                    Ok(msg @ FromNode::Heartbeat(hb)) => {
-                        p.last_totals = hb.totals;
-                        observer.line(role, &msg);
-                    }
-                    Ok(msg @ FromNode::Latency(_)) => observer.line(role, &msg),
-                    // Not a control line (a stray print): the control plane ignores it.
-                    Err(_) => {}
-                }
+                self.take_line(line, observer, ticks)?;
                 if now_ns() >= deadline {
                     break;
                 }
@@ -382,10 +419,18 @@ impl<'a> Supervisor<'a> {
                     }
                 }
             }
-            // Failures: exits without DONE, and hangs.
+            // Failures: exits without DONE, and hangs. A hang is judged on
+            // every line that arrived before `now` (each stamped by its
+            // reader on arrival): a launcher that a busy machine kept from
+            // running reads the queued heartbeats first, and a node is hung
+            // only if it really printed nothing for the timeout.
             let now = now_ns();
+            while let Ok(line) = self.rx.try_recv() {
+                self.take_line(line, observer, ticks)?;
+            }
             let mut failed = Vec::new();
-            for p in self.procs.iter_mut() {
+            let mut silent = Vec::new();
+            for (i, p) in self.procs.iter_mut().enumerate() {
                 if p.state == NodeState::Done {
                     continue;
                 }
@@ -397,14 +442,32 @@ impl<'a> Supervisor<'a> {
                     }
                     Some(_) => {}
                     None if p.state == NodeState::Running && now.saturating_sub(p.last_heartbeat_ns) > hang_ns => {
-                        p.kill();
-                        failed.push((
-                            p.role,
-                            format!("{HUNG}: no heartbeat for {:.1} s", hang_ns as f64 * 1e-9),
-                        ));
+                        silent.push(i)
                     }
                     None => {}
                 }
+            }
+            // Of several silent nodes, one hung and starved the others: a
+            // node spinning at SCHED_FIFO keeps every node of its priority
+            // or below on its CPU from running (a stalled controller, the
+            // sampler beside it). The hung one is the one whose CPU time
+            // grew while it was silent, else the one silent longest. Only
+            // it is killed; the others get a fresh timeout from now.
+            let culprit = silent.iter().copied().max_by_key(|&i| {
+                let p = &self.procs[i];
+                let spun = cpu_ticks(p.child.id()).saturating_sub(p.cpu_at_beat);
+                (spun, std::cmp::Reverse(p.last_heartbeat_ns))
+            });
+            if let Some(c) = culprit {
+                for &i in &silent {
+                    self.procs[i].last_heartbeat_ns = now;
+                }
+                let p = &mut self.procs[c];
+                p.kill();
+                failed.push((
+                    p.role,
+                    format!("{HUNG}: no heartbeat for {:.1} s", hang_ns as f64 * 1e-9),
+                ));
             }
             for (role, reason) in failed {
                 self.handle_failure(role, reason)?;
@@ -432,6 +495,50 @@ impl<'a> Supervisor<'a> {
             observer.poll(&status).map_err(LaunchError::Aborted)?;
         }
         observer.progress(1.0);
+        Ok(())
+    }
+
+    /// One line from a node: a sign of life, and what it says.
+    fn take_line(
+        &mut self,
+        (role, gen, line, arrived_ns): Line,
+        observer: &mut dyn Observer,
+        ticks: f64,
+    ) -> Result<(), LaunchError> {
+        let t0 = self.t0;
+        let p = self.proc_mut(role);
+        if p.generation != gen {
+            return Ok(());
+        }
+        let Some(line) = line else {
+            p.output_closed = true;
+            return Ok(());
+        };
+        p.last_heartbeat_ns = p.last_heartbeat_ns.max(arrived_ns);
+        p.cpu_at_beat = cpu_ticks(p.child.id());
+        match FromNode::parse(&line) {
+            Ok(FromNode::Done) => p.state = NodeState::Done,
+            Ok(FromNode::Ready) if p.state == NodeState::Starting => {
+                p.state = NodeState::Running;
+                let epoch = p.generation;
+                Self::send_line(p, ToNode::Start { t0_ns: t0, epoch })?;
+                let at = self.elapsed_s();
+                if let Some(r) = self.restart_log.iter_mut().rev().find(|r| r.node == role) {
+                    r.restarted_at_s = Some(at);
+                }
+            }
+            // Any line is a sign of life (counted above).
+            // (PEER-* come from bridges, never from graph nodes.)
+            Ok(FromNode::Ready | FromNode::Writing | FromNode::PeerStarted { .. } | FromNode::PeerEnded) => {}
+            Ok(FromNode::Progress { tick }) => observer.progress((tick as f64 / ticks).min(1.0)),
+            Ok(msg @ FromNode::Heartbeat(hb)) => {
+                p.last_totals = hb.totals;
+                observer.line(role, &msg);
+            }
+            Ok(msg @ FromNode::Latency(_)) => observer.line(role, &msg),
+            // Not a control line (a stray print): the control plane ignores it.
+            Err(_) => {}
+        }
         Ok(())
     }
 

@@ -1,7 +1,7 @@
 //! Range checks serde cannot express, with errors that name the key and its
 //! line, and the limits they enforce.
 
-use super::{ReferenceKind, Scenario, ScenarioError};
+use super::{ReferenceKind, Scenario, ScenarioError, MIN_HANG_TIMEOUT_S};
 use crate::messages::MAX_HORIZON;
 use nalgebra::Vector3;
 
@@ -223,6 +223,15 @@ impl Scenario {
         ] {
             pos(key, v)?;
             at_most(key, v, MAX_GRAPH_TIME_S, "s")?;
+        }
+        if g.hang_timeout_s < MIN_HANG_TIMEOUT_S {
+            return Err(self.invalid(
+                "graph.hang_timeout_s",
+                format!(
+                    "must be at least {MIN_HANG_TIMEOUT_S} s (four of the nodes' 250 ms heartbeats), got {}",
+                    g.hang_timeout_s
+                ),
+            ));
         }
         finite("graph.failsafe_rate_damping", &[g.failsafe_rate_damping])?;
         if !(0.0..=MAX_COMMAND_LATENCY_US).contains(&g.command_latency_us) {
