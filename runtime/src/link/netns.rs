@@ -166,14 +166,22 @@ impl NetnsGuard {
     /// both directions are shaped. What was created before a failure is
     /// removed again.
     pub fn create(run_id: &str, rate: LinkRate) -> Result<Self, NetnsError> {
+        if let Some(line) = remove_leftovers()? {
+            eprintln!("{line}");
+        }
         let names = NetnsNames::of(run_id);
         let mut guard = NetnsGuard {
             names: names.clone(),
             created: Vec::new(),
         };
         for ns in [&names.vehicle, &names.ground] {
-            run(&["ip", "netns", "add", ns])?;
+            // The owner first: a namespace without a live owner is a leftover.
+            write_owner(ns).map_err(|e| NetnsError::Command {
+                cmd: format!("writing {}", owner_path(ns).display()),
+                stderr: e.to_string(),
+            })?;
             guard.created.push(ns.clone());
+            run(&["ip", "netns", "add", ns])?;
         }
         run(&[
             "ip",
@@ -255,11 +263,133 @@ impl Drop for NetnsGuard {
         // peer. The guard's owner has stopped every process it started in
         // them before (a namespace with a live process would outlive its name).
         for ns in self.created.drain(..).rev() {
-            if let Err(e) = run(&["ip", "netns", "del", &ns]) {
-                eprintln!("warning: removing network namespace {ns}: {e}");
+            if netns_exists(&ns) {
+                if let Err(e) = run(&["ip", "netns", "del", &ns]) {
+                    eprintln!("warning: removing network namespace {ns}: {e}");
+                    continue;
+                }
+            }
+            let _ = std::fs::remove_file(owner_path(&ns));
+        }
+    }
+}
+
+/// Where each of our namespaces' owner is written before the namespace is
+/// created: the creating process's pid and start time (a pid alone may be
+/// reused by the time a leftover is looked for).
+const OWNERS_DIR: &str = "/run/selftrig-netns";
+
+/// Every namespace this build creates is named `st-...` ([`NetnsNames::of`]).
+const NETNS_PREFIX: &str = "st-";
+
+/// An unowned, empty namespace younger than this may be a run's being set up.
+const UNOWNED_GRACE_S: f64 = 60.0;
+
+/// Seconds since namespace `ns` was created (its `/run/netns` entry).
+fn age_s(ns: &str) -> Option<f64> {
+    let created = std::path::Path::new("/run/netns")
+        .join(ns)
+        .metadata()
+        .ok()?
+        .modified()
+        .ok()?;
+    Some(created.elapsed().ok()?.as_secs_f64())
+}
+
+fn owner_path(ns: &str) -> std::path::PathBuf {
+    std::path::Path::new(OWNERS_DIR).join(ns)
+}
+
+/// Field 22 of `/proc/PID/stat`: when the process started, in clock ticks
+/// since boot; `None` when there is no such process (or it is a zombie).
+fn process_start(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) may hold spaces: count from its `)`.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut fields = rest.split_whitespace();
+    if fields.next()? == "Z" {
+        return None;
+    }
+    fields.nth(18)?.parse().ok()
+}
+
+fn write_owner(ns: &str) -> std::io::Result<()> {
+    let pid = std::process::id();
+    let start = process_start(pid).unwrap_or(0);
+    std::fs::create_dir_all(OWNERS_DIR)?;
+    std::fs::write(owner_path(ns), format!("{pid} {start}\n"))
+}
+
+/// Whether namespace `ns` belongs to a live process: `Some(true)` when its
+/// owner file names a running process, `Some(false)` when that process is
+/// gone, `None` without an owner file.
+fn owner_alive(ns: &str) -> Option<bool> {
+    let text = std::fs::read_to_string(owner_path(ns)).ok()?;
+    let mut it = text.split_whitespace().map(str::parse::<u64>);
+    let (Some(Ok(pid)), Some(Ok(start))) = (it.next(), it.next()) else {
+        return Some(false);
+    };
+    Some(u32::try_from(pid).ok().and_then(process_start) == Some(start))
+}
+
+/// Find what an earlier run that was killed (SIGKILL gives its guard no
+/// chance to drop) left: `st-*` namespaces whose owner is gone, or that have
+/// no owner file, no process in them and are over a minute old. Stop what still runs inside them
+/// (that run's nodes and bridges), delete them (their veth ends go with
+/// them), and say what was removed in one line; `None` when nothing was left.
+/// A namespace with a live owner is another run's and is left alone.
+pub fn remove_leftovers() -> Result<Option<String>, NetnsError> {
+    let listed = run(&["ip", "netns", "list"])?;
+    let mut removed = Vec::new();
+    let mut stopped = 0;
+    for ns in listed.lines().filter_map(|l| l.split_whitespace().next()) {
+        if !ns.starts_with(NETNS_PREFIX) {
+            continue;
+        }
+        let pids: Vec<i32> = run(&["ip", "netns", "pids", ns])
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|p| p.trim().parse().ok())
+            .collect();
+        let stale = match owner_alive(ns) {
+            Some(alive) => !alive,
+            // No owner file (a build before them): empty, and older than
+            // any set-up takes (a run's bridges are in it within seconds).
+            None => pids.is_empty() && age_s(ns).is_some_and(|a| a > UNOWNED_GRACE_S),
+        };
+        if !stale {
+            continue;
+        }
+        for &pid in &pids {
+            // SAFETY: kill has no memory-safety preconditions; these are the
+            // processes of a run whose launcher is gone, in its own namespace.
+            if unsafe { libc::kill(pid, libc::SIGKILL) } == 0 {
+                stopped += 1;
+            }
+        }
+        run(&["ip", "netns", "del", ns])?;
+        let _ = std::fs::remove_file(owner_path(ns));
+        removed.push(ns.to_string());
+    }
+    // Owner files whose namespace is gone.
+    if let Ok(dir) = std::fs::read_dir(OWNERS_DIR) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if !netns_exists(&name) && owner_alive(&name) == Some(false) {
+                let _ = std::fs::remove_file(e.path());
             }
         }
     }
+    Ok((!removed.is_empty()).then(|| {
+        format!(
+            "removed what an earlier, killed run left: network namespace{} {} with {} veth end{}, {stopped} process{} stopped",
+            if removed.len() == 1 { "" } else { "s" },
+            removed.join(", "),
+            removed.len(),
+            if removed.len() == 1 { "" } else { "s" },
+            if stopped == 1 { "" } else { "es" },
+        )
+    }))
 }
 
 /// Whether a namespace of this name exists (leak checks).
