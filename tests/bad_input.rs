@@ -170,11 +170,13 @@ fn a_node_from_a_different_build_gets_a_clear_error() {
     let cfg_path = tmp.path().join("node-config.json");
     std::fs::write(&cfg_path, serde_json::to_string(&cfg).unwrap()).unwrap();
     let start = std::time::Instant::now();
-    let out = std::process::Command::new(EXE)
-        .args(["node", "controller", "--config", cfg_path.to_str().unwrap()])
-        .stdin(std::process::Stdio::null())
-        .output()
-        .unwrap();
+    let mut cmd = std::process::Command::new(EXE);
+    cmd.args(["node", "controller", "--config", cfg_path.to_str().unwrap()]);
+    let out = run_within(
+        cmd,
+        "a node against a foreign layout",
+        std::time::Duration::from_secs(60),
+    );
     assert!(
         start.elapsed() < std::time::Duration::from_secs(10),
         "a layout mismatch must not hang"
@@ -460,19 +462,35 @@ fn every_scenario_that_passes_check_runs() {
     }
 }
 
-proptest::proptest! {
-    #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
-
-    /// Random edits of a short paper-helix to edge values: every scenario
-    /// that validates builds its controller, plant and default policy and
-    /// runs in process. The run may still end early when the closed loop
-    /// diverges (a nominal mass 10x off, say: no validation can foresee
-    /// that), but only with a refused sample, never with a configuration error.
-    #[test]
-    fn whatever_validates_runs(
-        edits in proptest::collection::vec((0usize..FIELDS.len(), 0usize..VALUES.len()), 1..4)
-    ) {
-        use selftrig_runtime::{inproc, policy::PolicySpec, scenario::Scenario};
+/// Random edits of a short paper-helix to edge values: every scenario
+/// that validates builds its controller, plant and default policy and
+/// runs in process. The run may still end early when the closed loop
+/// diverges (a nominal mass 10x off, say: no validation can foresee
+/// that), but only with a refused sample, never with a configuration error.
+/// A case that does not validate asserts nothing, so a share of the cases
+/// must validate for the property to have been tested at all.
+#[test]
+fn whatever_validates_runs() {
+    use proptest::strategy::Strategy;
+    use proptest::test_runner::{Config, FileFailurePersistence, RngAlgorithm, TestCaseError, TestRng, TestRunner};
+    use selftrig_runtime::{inproc, policy::PolicySpec, scenario::Scenario};
+    use std::sync::atomic::{AtomicU32, Ordering};
+    const CASES: u32 = 64;
+    let validated = AtomicU32::new(0);
+    let edits = proptest::collection::vec((0usize..FIELDS.len(), 0usize..VALUES.len()), 1..4).boxed();
+    // A fixed seed: the share of validating cases is then a property of
+    // the edit tables, not of the draw. Earlier failures
+    // (bad_input.proptest-regressions) are replayed first, as the macro does.
+    let mut runner = TestRunner::new_with_rng(
+        Config {
+            cases: CASES,
+            source_file: Some(file!()),
+            failure_persistence: Some(Box::new(FileFailurePersistence::SourceParallel("proptest-regressions"))),
+            ..Config::default()
+        },
+        TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+    );
+    let result = runner.run(&edits, |edits| {
         let mut text = SHORT_HELIX
             .replacen("duration_s = 20.0", "duration_s = 1.0", 1)
             .replacen("settle_s = 3.0", "settle_s = 0.3", 1)
@@ -487,14 +505,33 @@ proptest::proptest! {
             text = text.replacen(&line, &template.replace("{}", VALUES[*v]), 1);
         }
         if let Ok(s) = Scenario::parse(&text, "edge.toml") {
-            let spec = PolicySpec::resolve(&s, &Default::default());
-            proptest::prop_assert!(spec.is_ok(), "{text}\n{:?}", spec.err());
-            match inproc::simulate(&s, &spec.unwrap()) {
+            validated.fetch_add(1, Ordering::Relaxed);
+            let spec = PolicySpec::resolve(&s, &Default::default())
+                .map_err(|e| TestCaseError::fail(format!("{text}\n{e:?}")))?;
+            match inproc::simulate(&s, &spec) {
                 Ok(_) | Err(selftrig_runtime::NodeError::Control { .. }) => {}
-                Err(e) => proptest::prop_assert!(false, "validated but refused to start:\n{text}\n{e}"),
+                Err(e) => {
+                    return Err(TestCaseError::fail(format!(
+                        "validated but refused to start:\n{text}\n{e}"
+                    )))
+                }
             }
         }
+        Ok(())
+    });
+    if let Err(e) = result {
+        panic!("{e}");
     }
+    // Of the 14 edge values about half are legal for most of the 14 keys,
+    // and a case edits 1 to 3 keys: roughly a third of the cases validate
+    // (measured: MEASURED of 64 at the fixed seed). A fifth is the floor below
+    // which the property has not been exercised enough to mean anything.
+    let n = validated.load(Ordering::Relaxed);
+    eprintln!("{n} of {CASES} random scenarios validated");
+    assert!(
+        n * 5 >= CASES,
+        "only {n} of {CASES} random scenarios validated: the property was hardly tested"
+    );
 }
 
 /// paper-helix (shortened to 1 s above), each edited line starting with its key.

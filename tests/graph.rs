@@ -3,8 +3,7 @@
 
 use serde_json::Value;
 use std::path::PathBuf;
-use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 mod common;
 
@@ -16,6 +15,9 @@ fn tmpdir() -> tempfile::TempDir {
 
 #[test]
 fn sim_clock_graph_is_byte_identical_to_in_process_run() {
+    // Sim-clock graphs are processes too: beside a wall-clock graph of this
+    // binary they would take CPU from the one being measured.
+    let _turn = wall_clock_turn();
     for policy in ["periodic", "self-triggered"] {
         let tmp = tmpdir();
         let graph = tmp.path().join("graph");
@@ -51,6 +53,7 @@ fn sim_clock_graph_is_byte_identical_to_in_process_run() {
 
 #[test]
 fn graph_is_three_processes() {
+    let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let s = run_graph(
         tmp.path(),
@@ -167,47 +170,39 @@ fn sigterm_to_launcher_stops_graph_cleanly() {
     let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let dir = tmp.path().to_path_buf();
-    let mut launcher = Command::new(EXE)
-        .args([
-            "run",
-            "--clock",
-            "wall",
-            "--policy",
-            "periodic",
-            "--duration",
-            "20",
-            "--out",
-            dir.to_str().unwrap(),
-        ])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Wait until the graph is up and running.
-    let start = Instant::now();
-    while !dir.join("pids.json").exists() || std::fs::read_to_string(dir.join("plant.log")).is_err() {
-        assert!(start.elapsed() < Duration::from_secs(20), "graph never started");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(1500));
-    // The leftover check sees a live graph, so it can fail.
-    let run_id = read_json(&dir.join("pids.json"))["run_id"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    let live = selftrig_runtime::ipc::run_resources(&run_id).expect("listing the run's iceoryx2 resources");
-    assert!(
-        live.iter().any(|r| r.contains("/command")),
-        "live graph resources not visible: {live:?}"
-    );
-    assert!(
-        live.iter().filter(|r| r.contains("alive node")).count() >= 3,
-        "{live:?}"
-    );
-    // SAFETY: signalling the child we spawned.
-    unsafe { libc::kill(launcher.id() as i32, libc::SIGTERM) };
-    let status = wait_timeout(&mut launcher, Duration::from_secs(15));
-    assert!(!status.success(), "an interrupted run must not exit 0");
+    let mut launcher = spawn_selftrig(&[
+        "run",
+        "--clock",
+        "wall",
+        "--policy",
+        "periodic",
+        "--duration",
+        "20",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    // Wait until the graph is up and the loop closed: commands flow and
+    // every node is alive. The leftover check then sees a live graph, so
+    // it can fail.
+    let mut live = Vec::new();
+    wait_until("the graph to run", Duration::from_secs(60), || {
+        launcher.assert_running();
+        let Ok(pids) = std::fs::read_to_string(dir.join("pids.json")) else {
+            return false;
+        };
+        let Some(run_id) = serde_json::from_str::<Value>(&pids)
+            .ok()
+            .and_then(|p| p["run_id"].as_str().map(String::from))
+        else {
+            return false;
+        };
+        live = selftrig_runtime::ipc::run_resources(&run_id).unwrap_or_default();
+        live.iter().any(|r| r.contains("/command")) && live.iter().filter(|r| r.contains("alive node")).count() >= 3
+    });
+    assert!(live.iter().any(|r| r.contains("/command")), "{live:?}");
+    launcher.signal(libc::SIGTERM);
+    let out = launcher.wait(Duration::from_secs(30));
+    assert!(!out.status.success(), "an interrupted run must not exit 0");
     assert!(
         !dir.join("summary.json").exists(),
         "an interrupted run must not look complete"
@@ -216,22 +211,9 @@ fn sigterm_to_launcher_stops_graph_cleanly() {
     assert_no_leftovers(&dir);
 }
 
-fn wait_timeout(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
-    let start = Instant::now();
-    loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            return s;
-        }
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            panic!("process did not exit within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn two_runs_at_once_both_complete() {
+    let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let dirs: Vec<PathBuf> = (0..2).map(|i| tmp.path().join(format!("r{i}"))).collect();
     let handles: Vec<_> = dirs

@@ -6,37 +6,58 @@
 mod common;
 
 use common::*;
-use selftrig_runtime::link::netns::{interface_exists, netns_exists};
+use selftrig_runtime::link::netns::{interface_exists, netns_exists, remove_leftovers};
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn tmpdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temp dir")
 }
 
-/// Why this machine cannot run a link, if it cannot.
-fn cannot_link() -> Option<&'static str> {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        return Some("not root (network namespaces need it)");
-    }
-    for (tool, why) in [("ip", "no `ip` (iproute2)"), ("tc", "no `tc` (iproute2)")] {
-        if Command::new(tool).arg("-V").output().is_err() {
-            return Some(why);
-        }
-    }
-    None
-}
+/// The tests that need root and iproute2 (network namespaces and tc).
+const NEEDS_NETNS: &[&str] = &[
+    "self_triggered_sends_fewer_bytes_than_periodic_at_1mbit",
+    "self_triggered_sends_fewer_bytes_than_periodic_unlimited",
+    "sigterm_to_the_launcher_removes_the_link",
+    "a_sigkilled_launchers_namespaces_are_found_removed_and_reported",
+    "a_link_outage_is_covered_by_the_failsafe_and_the_run_completes",
+    "a_killed_vehicle_bridge_is_restarted_and_the_run_completes",
+    "a_killed_ground_bridge_is_restarted_and_the_run_completes",
+];
 
+/// Return from test `$name` (saying so loudly) if this machine cannot link.
 macro_rules! require_link {
-    () => {
-        if let Some(why) = cannot_link() {
-            eprintln!("skipping: {why}");
+    ($name:literal) => {
+        debug_assert!(NEEDS_NETNS.contains(&$name), "{} missing from NEEDS_NETNS", $name);
+        if skipped($name, cannot_netns()) {
             return;
         }
     };
+}
+
+#[test]
+fn no_link_test_is_skipped() {
+    let why = cannot_netns();
+    let skipped: Vec<(&str, String)> = why
+        .map(|why| NEEDS_NETNS.iter().map(|t| (*t, why.clone())).collect())
+        .unwrap_or_default();
+    no_test_is_skipped(&skipped);
+}
+
+/// A `selftrig run --link` launcher; if the test fails while it runs, its
+/// process group is killed and what that left (namespaces, veths) removed.
+fn link_launcher(args: &[&str]) -> Child {
+    spawn_selftrig(args).on_drop(|| {
+        if let Ok(Some(line)) = remove_leftovers() {
+            eprintln!("{line}");
+        }
+    })
+}
+
+/// [`link_launcher`] run to the end.
+fn link_selftrig(args: &[&str]) -> std::process::Output {
+    link_launcher(args).wait(DEFAULT_LIMIT)
 }
 
 /// Nothing of the run is left: no graph or bridge process, no iceoryx2
@@ -69,7 +90,7 @@ fn assert_link_gone(dir: &Path) {
 
 fn link_run(dir: &Path, rate: &str, policy: &str) -> Value {
     let d = dir.to_str().unwrap();
-    let out = selftrig(&[
+    let out = link_selftrig(&[
         "run",
         "--out",
         d,
@@ -130,63 +151,135 @@ fn self_triggered_sends_fewer_bytes_than_periodic_at(rate: &str) {
 
 #[test]
 fn self_triggered_sends_fewer_bytes_than_periodic_at_1mbit() {
-    require_link!();
+    require_link!("self_triggered_sends_fewer_bytes_than_periodic_at_1mbit");
     self_triggered_sends_fewer_bytes_than_periodic_at("1mbit");
 }
 
 #[test]
 fn self_triggered_sends_fewer_bytes_than_periodic_unlimited() {
-    require_link!();
+    require_link!("self_triggered_sends_fewer_bytes_than_periodic_unlimited");
     self_triggered_sends_fewer_bytes_than_periodic_at("unlimited");
 }
 
 #[test]
 fn sigterm_to_the_launcher_removes_the_link() {
-    require_link!();
+    require_link!("sigterm_to_the_launcher_removes_the_link");
     let _turn = wall_clock_turn();
     let tmp = tmpdir();
     let dir = tmp.path();
-    let mut launcher = Command::new(EXE)
-        .args([
-            "run",
-            "--no-probe",
-            "--policy",
-            "periodic",
-            "--duration",
-            "20",
-            "--link",
-            "1mbit",
-            "--out",
-            dir.to_str().unwrap(),
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while !dir.join("pids.json").exists() || !dir.join("plant.log").exists() {
-        assert!(start.elapsed() < Duration::from_secs(60), "graph never started");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(1500));
+    let (launcher, link) = start_live_link(dir, true);
     // The checks see the live link, so they can fail.
-    let link = read_json(&dir.join("link.json"));
     let ns = link["netns"]["vehicle"].as_str().unwrap().to_string();
     assert!(netns_exists(&ns), "live namespace {ns} not visible");
     assert!(interface_exists(link["netns"]["veth_ground"].as_str().unwrap()));
-    // SAFETY: signalling the child we spawned.
-    unsafe { libc::kill(launcher.id() as i32, libc::SIGTERM) };
-    let until = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(s) = launcher.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < until, "the launcher did not stop");
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    assert!(!status.success(), "an interrupted run must not exit 0");
+    launcher.signal(libc::SIGTERM);
+    let out = launcher.wait(Duration::from_secs(60));
+    assert!(!out.status.success(), "an interrupted run must not exit 0");
     assert!(!dir.join("summary.json").exists());
     assert_link_gone(dir);
+}
+
+/// A 20 s periodic run at 1 Mbit/s writing to `dir`, once it controls the
+/// vehicle across the link; with `clean_up` its handle also removes what
+/// it leaves if the test fails.
+fn start_live_link(dir: &Path, clean_up: bool) -> (Child, Value) {
+    let d = dir.to_str().unwrap();
+    let args = [
+        "run",
+        "--no-probe",
+        "--policy",
+        "periodic",
+        "--duration",
+        "20",
+        "--link",
+        "1mbit",
+        "--out",
+        d,
+    ];
+    let mut launcher = if clean_up {
+        link_launcher(&args)
+    } else {
+        spawn_selftrig(&args)
+    };
+    let link = wait_for_live_link(dir, &mut launcher);
+    (launcher, link)
+}
+
+/// Wait until the link run in `dir` controls the vehicle across the link
+/// (the vehicle's plant has taken commands that crossed it: its command
+/// service is live); its `link.json`.
+fn wait_for_live_link(dir: &Path, launcher: &mut Child) -> Value {
+    wait_until("the link run to control the vehicle", Duration::from_secs(120), || {
+        launcher.assert_running();
+        let Ok(text) = std::fs::read_to_string(dir.join("link.json")) else {
+            return false;
+        };
+        let Ok(link) = serde_json::from_str::<Value>(&text) else {
+            return false;
+        };
+        let Some(run_id) = link["run_id"].as_str() else {
+            return false;
+        };
+        let live = selftrig_runtime::ipc::run_resources(&format!("{run_id}-vehicle")).unwrap_or_default();
+        dir.join("plant.log").exists() && live.iter().any(|r| r.contains("/command"))
+    });
+    read_json(&dir.join("link.json"))
+}
+
+/// A launcher killed with SIGKILL cannot remove its namespaces; the next
+/// `--link` run finds them, removes them and says so in one line.
+#[test]
+fn a_sigkilled_launchers_namespaces_are_found_removed_and_reported() {
+    require_link!("a_sigkilled_launchers_namespaces_are_found_removed_and_reported");
+    let _turn = wall_clock_turn();
+    let tmp = tmpdir();
+    let dir = tmp.path().join("killed");
+    // No clean-up on drop: what the killed launcher leaves is the test.
+    let (mut launcher, link) = start_live_link(&dir, false);
+    launcher.signal(libc::SIGKILL);
+    wait_until("the SIGKILLed launcher to go", Duration::from_secs(30), || {
+        launcher.try_status().is_some()
+    });
+    let names: Vec<String> = ["vehicle", "ground"]
+        .iter()
+        .map(|k| link["netns"][k].as_str().unwrap().to_string())
+        .collect();
+    for ns in &names {
+        assert!(
+            netns_exists(ns),
+            "a SIGKILLed launcher's namespace {ns} is already gone: nothing to find"
+        );
+    }
+    // The next run finds them, and says so.
+    let next = tmp.path().join("next");
+    let out = link_selftrig(&[
+        "run",
+        "--out",
+        next.to_str().unwrap(),
+        "--no-probe",
+        "--policy",
+        "periodic",
+        "--duration",
+        "1",
+        "--link",
+        "unlimited",
+    ]);
+    let text = ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let said: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("an earlier, killed run left"))
+        .collect();
+    assert_eq!(said.len(), 1, "one line expected: {err}\n{text}");
+    for ns in &names {
+        assert!(said[0].contains(ns.as_str()), "{ns} not named: {}", said[0]);
+        assert!(!netns_exists(ns), "{ns} still there after the next run");
+    }
+    for key in ["veth_vehicle", "veth_ground"] {
+        let dev = link["netns"][key].as_str().unwrap();
+        assert!(!interface_exists(dev), "veth {dev} left behind");
+    }
+    assert_link_gone(&next);
 }
 
 #[test]
@@ -206,12 +299,12 @@ fn link_refuses_sim_clock_and_bad_rates_in_one_line() {
     }
 }
 
-/// A 3 s self-triggered run at 1 Mbit/s with one injected fault: it must
-/// succeed and leave nothing behind; returns its summary.
-fn fault_run(fault: &str) -> Value {
+/// A self-triggered run of `duration` s at 1 Mbit/s with one injected
+/// fault: it must succeed and leave nothing behind; returns its summary.
+fn fault_run(fault: &str, duration: f64) -> Value {
     let tmp = tmpdir();
     let d = tmp.path().to_str().unwrap();
-    let out = selftrig(&[
+    let out = link_selftrig(&[
         "run",
         "--out",
         d,
@@ -219,7 +312,7 @@ fn fault_run(fault: &str) -> Value {
         "--policy",
         "self-triggered",
         "--duration",
-        "3",
+        &duration.to_string(),
         "--link",
         "1mbit",
         "--inject",
@@ -232,9 +325,9 @@ fn fault_run(fault: &str) -> Value {
 
 #[test]
 fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
-    require_link!();
+    require_link!("a_link_outage_is_covered_by_the_failsafe_and_the_run_completes");
     let _turn = wall_clock_turn();
-    let s = fault_run("link-down:300ms@1s");
+    let s = fault_run("link-down:300ms@1s", 3.0);
     let f = &s["faults"][0];
     assert_eq!(f["fault"], "link-down:300ms", "{f}");
     // No command can cross for 300 ms, far past the longest hold plus the
@@ -257,7 +350,14 @@ fn a_link_outage_is_covered_by_the_failsafe_and_the_run_completes() {
 /// flies the gap on its failsafe and the run completes.
 fn a_killed_bridge_is_restarted(site: &str) {
     let _turn = wall_clock_turn();
-    let s = fault_run(&format!("kill:bridge:{site}@1s"));
+    // The restart needs the launcher's backoff (graph.restart_backoff_s,
+    // 10 ms), a new bridge process, its Zenoh session and the other site's
+    // bridge finding it again (50-500 ms idle, seconds on a loaded
+    // machine), and then the failsafe's release at the next command: the
+    // run lasts 5 s past the kill, so "released before the end" tests the
+    // restart, not how busy the machine was.
+    const RUN_S: f64 = 6.0;
+    let s = fault_run(&format!("kill:bridge:{site}@1s"), RUN_S);
     let link = &s["link"];
     let restarts = link["bridge_restarts"].as_array().unwrap();
     assert_eq!(restarts.len(), 1, "{link}");
@@ -273,7 +373,7 @@ fn a_killed_bridge_is_restarted(site: &str) {
     let spans = s["failsafe"]["spans"].as_array().unwrap();
     assert!(
         spans.iter().any(|sp| sp["start_s"].as_f64().unwrap() >= 0.9
-            && sp["end_s"].as_f64().is_some_and(|e| e >= back - 0.5 && e < 3.0)),
+            && sp["end_s"].as_f64().is_some_and(|e| e >= back - 0.5 && e < RUN_S)),
         "restarted at {back} s; {}",
         s["failsafe"]
     );
@@ -284,13 +384,13 @@ fn a_killed_bridge_is_restarted(site: &str) {
 
 #[test]
 fn a_killed_vehicle_bridge_is_restarted_and_the_run_completes() {
-    require_link!();
+    require_link!("a_killed_vehicle_bridge_is_restarted_and_the_run_completes");
     a_killed_bridge_is_restarted("vehicle");
 }
 
 #[test]
 fn a_killed_ground_bridge_is_restarted_and_the_run_completes() {
-    require_link!();
+    require_link!("a_killed_ground_bridge_is_restarted_and_the_run_completes");
     a_killed_bridge_is_restarted("ground");
 }
 

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 mod common;
-use common::{ok, read_json, selftrig};
+use common::{ok, read_json, selftrig, wall_clock_turn};
 
 const PLOTS: [&str; 5] = ["tracking", "attitude", "triggers", "intervals", "latency"];
 
@@ -114,6 +114,9 @@ fn check_plots(dir: &Path, with_latency: bool) {
 
 #[test]
 fn hlogs_parse_back_with_the_summary_counts() {
+    // A wall-clock graph: it takes its turn (and the sim-clock graph run
+    // beside it in this binary waits for it too).
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().expect("tempdir");
     let wall = tmp.path().join("wall");
     ok(&selftrig(&[
@@ -145,6 +148,8 @@ fn hlogs_parse_back_with_the_summary_counts() {
 
 #[test]
 fn run_writes_report_and_report_compares_against_both_baselines() {
+    // Sim-clock graphs are processes too: not beside a wall-clock one.
+    let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().expect("tempdir");
     let root = tmp.path().join("main");
     // The main job's three runs, in sim clock to keep the test short.

@@ -11,11 +11,43 @@ mod common;
 use common::*;
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
+use std::time::Duration;
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
-    l.local_addr().unwrap().port()
+/// The tests this machine may not be able to run, and why not.
+fn cannot_run() -> Vec<(&'static str, String)> {
+    let mut out = Vec::new();
+    if let Some(why) = cannot_netns() {
+        out.push(("two_launchers_in_two_network_namespaces_meet_over_a_shaped_link", why));
+    }
+    if let Some(why) = cannot_shift_clock() {
+        out.push((
+            "a_known_clock_offset_between_the_sites_is_recovered_within_its_bound",
+            why,
+        ));
+    }
+    out
+}
+
+#[test]
+fn no_two_site_test_is_skipped() {
+    no_test_is_skipped(&cannot_run());
+}
+
+/// Why this machine cannot start a process whose CLOCK_MONOTONIC runs
+/// ahead of ours (a time namespace: `unshare --time`, root, Linux 5.6+).
+fn cannot_shift_clock() -> Option<String> {
+    let out = Command::new("unshare")
+        .args(["--time", "--monotonic", "1", "--fork", "true"])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => None,
+        Ok(o) => Some(format!(
+            "`unshare --time` refused (root and Linux 5.6+ needed): {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Some(format!("no `unshare` (util-linux): {e}")),
+    }
 }
 
 /// No process this site started and no iceoryx2 resource of it is left.
@@ -38,22 +70,31 @@ struct Hosts<'a> {
     netns: Option<(&'a str, &'a str)>,
     /// The vehicle's address as the ground reaches it.
     vehicle_addr: &'a str,
+    /// The ground's CLOCK_MONOTONIC runs this many seconds ahead of the
+    /// vehicle's (a time namespace), as two machines' clocks differ.
+    ground_ahead_s: Option<u64>,
 }
 
 const LOOPBACK: Hosts = Hosts {
     netns: None,
     vehicle_addr: "127.0.0.1",
+    ground_ahead_s: None,
 };
 
-fn launcher(ns: Option<&str>) -> Command {
-    match ns {
-        Some(ns) => {
-            let mut c = Command::new("ip");
-            c.args(["netns", "exec", ns, EXE]);
-            c
-        }
-        None => Command::new(EXE),
+/// A launcher's command: in network namespace `ns`, with its monotonic
+/// clock `ahead_s` ahead, as given.
+fn launcher(ns: Option<&str>, ahead_s: Option<u64>) -> Command {
+    let mut argv: Vec<String> = Vec::new();
+    if let Some(ns) = ns {
+        argv.extend(["ip", "netns", "exec", ns].map(String::from));
     }
+    if let Some(s) = ahead_s {
+        argv.extend(["unshare", "--time", "--monotonic", &s.to_string(), "--fork"].map(String::from));
+    }
+    argv.push(EXE.into());
+    let mut c = Command::new(&argv[0]);
+    c.args(&argv[1..]);
+    c
 }
 
 /// Vehicle and ground launchers of one run; both must succeed.
@@ -75,30 +116,30 @@ fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra
         vehicle_dir.to_str().unwrap(),
     ];
     args.extend_from_slice(vehicle_extra);
-    let vehicle = launcher(hosts.netns.map(|n| n.0))
-        .args(&args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut vehicle = launcher(hosts.netns.map(|n| n.0), None);
+    vehicle.args(&args);
+    let vehicle = Child::spawn(vehicle, "the vehicle's launcher");
     // The ground may start before or after the vehicle listens: it keeps
-    // asking for the offer.
-    let ground = launcher(hosts.netns.map(|n| n.1))
-        .args([
-            "run",
-            "--site",
-            "ground",
-            "--zenoh-connect",
-            &listen,
-            "--zenoh-wait-s",
-            "60",
-            "--json",
-            "--out",
-            ground_dir.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    let vehicle = vehicle.wait_with_output().unwrap();
+    // asking for the offer. Both are read as they print (neither can block
+    // on a full pipe) and killed with what they started if the test fails.
+    let mut ground = launcher(hosts.netns.map(|n| n.1), hosts.ground_ahead_s);
+    ground.args([
+        "run",
+        "--site",
+        "ground",
+        "--zenoh-connect",
+        &listen,
+        "--zenoh-wait-s",
+        "60",
+        "--json",
+        "--out",
+        ground_dir.to_str().unwrap(),
+    ]);
+    let ground = Child::spawn(ground, "the ground's launcher");
+    // A 3 s run, up to 60 s to meet, and teardown: well within the limit.
+    let limit = Duration::from_secs(300);
+    let ground = ground.wait(limit);
+    let vehicle = vehicle.wait(limit);
     ok(&vehicle);
     let ground_out: Value = serde_json::from_str(&ok(&ground)).expect("ground --json");
     assert_site_gone(vehicle_dir, "vehicle");
@@ -111,11 +152,12 @@ fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra
 /// test says why it skips without them).
 #[test]
 fn two_launchers_in_two_network_namespaces_meet_over_a_shaped_link() {
-    use selftrig_runtime::link::netns::{preflight, NetnsGuard, VEHICLE_ADDR};
+    use selftrig_runtime::link::netns::{NetnsGuard, VEHICLE_ADDR};
     use selftrig_runtime::link::{LinkRate, Site};
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 || preflight().is_err() {
-        eprintln!("skipping: needs root and iproute2 for network namespaces");
+    if skipped(
+        "two_launchers_in_two_network_namespaces_meet_over_a_shaped_link",
+        cannot_netns(),
+    ) {
         return;
     }
     let _turn = wall_clock_turn();
@@ -128,6 +170,7 @@ fn two_launchers_in_two_network_namespaces_meet_over_a_shaped_link() {
     let hosts = Hosts {
         netns: Some((names.netns(Site::Vehicle), names.netns(Site::Ground))),
         vehicle_addr: VEHICLE_ADDR,
+        ground_ahead_s: None,
     };
     let (v, g) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let (s, ground) = two_sites(&hosts, v.path(), g.path(), &["--policy", "self-triggered"]);
@@ -165,22 +208,12 @@ fn one_graph_runs_across_two_launchers_and_the_vehicle_merges_it() {
     assert!(s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0, "{s}");
     assert_eq!(s["integrity"]["link_decode_errors"], 0);
     assert_eq!(s["samples"], s["messages"]["sample"], "{s}");
-    // Both bridges' reports are in the vehicle's summary; the ground's
-    // carries the clock offset, which on one machine is zero: the estimate
-    // must lie within its own bound (half the probe's round trip).
+    // Both bridges' reports are in the vehicle's summary (the clock offset
+    // is checked where the clocks differ: see the time-namespace test).
     let link = &s["link"];
-    let clock = &link["bridges"]["ground"]["clock_offset"];
-    let (offset, rtt) = (clock["offset_ns"].as_i64().unwrap(), clock["rtt_ns"].as_u64().unwrap());
-    assert!(offset.unsigned_abs() <= rtt / 2, "{clock}");
+    assert!(link["bridges"]["ground"]["clock_offset"].is_object(), "{link}");
     assert!(link["bridges"]["vehicle"]["peer_failures"].is_null(), "{link}");
-    // Timestamps crossed in the receiver's clock: the one-way hops are
-    // positive and shorter than the round trip they are part of.
-    let lat = &s["latency_ns"];
-    let e2e = lat["e2e"]["p50"].as_u64().unwrap();
-    for hop in ["network_sample", "network_command", "sampler_to_controller"] {
-        let p50 = lat[hop]["p50"].as_u64().unwrap();
-        assert!(p50 > 0 && p50 < e2e, "{hop} p50 {p50} ns vs e2e {e2e} ns: {lat}");
-    }
+    assert_hops_in_the_receivers_clock(&s);
     // Bytes per direction from the bridges' frames.
     assert!(link["bytes"]["to_ground"].as_u64().unwrap() > 0, "{link}");
     assert!(link["bytes"]["to_vehicle"].as_u64().unwrap() > 0, "{link}");
@@ -188,6 +221,53 @@ fn one_graph_runs_across_two_launchers_and_the_vehicle_merges_it() {
     assert!(g.path().join("offer.json").exists());
     assert!(g.path().join("node-config-ground.json").exists());
     assert!(!g.path().join("plant.json").exists());
+}
+
+/// Timestamps crossed in the receiver's clock: the one-way hops are
+/// positive and shorter than the round trip they are part of.
+fn assert_hops_in_the_receivers_clock(s: &Value) {
+    let lat = &s["latency_ns"];
+    let e2e = lat["e2e"]["p50"].as_u64().unwrap();
+    for hop in ["network_sample", "network_command", "sampler_to_controller"] {
+        let p50 = lat[hop]["p50"].as_u64().unwrap();
+        assert!(p50 > 0 && p50 < e2e, "{hop} p50 {p50} ns vs e2e {e2e} ns: {lat}");
+    }
+}
+
+/// Two machines' clocks differ: the ground's runs 5000 s ahead (its own
+/// time namespace, so its nodes and bridge all read the shifted clock).
+/// The ground's bridge must find that offset, with its sign, within its
+/// own bound (half the probe's round trip), and every timestamp that
+/// crossed must still land in the receiver's clock.
+#[test]
+fn a_known_clock_offset_between_the_sites_is_recovered_within_its_bound() {
+    if skipped(
+        "a_known_clock_offset_between_the_sites_is_recovered_within_its_bound",
+        cannot_shift_clock(),
+    ) {
+        return;
+    }
+    const AHEAD_S: u64 = 5000;
+    let _turn = wall_clock_turn();
+    let hosts = Hosts {
+        ground_ahead_s: Some(AHEAD_S),
+        ..LOOPBACK
+    };
+    let (v, g) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (s, ground) = two_sites(&hosts, v.path(), g.path(), &["--policy", "self-triggered"]);
+    assert_eq!(ground["run_id"], s["run_id"], "{ground}");
+    let clock = &s["link"]["bridges"]["ground"]["clock_offset"];
+    let (offset, rtt) = (clock["offset_ns"].as_i64().unwrap(), clock["rtt_ns"].as_u64().unwrap());
+    // ground = vehicle + offset
+    let injected = (AHEAD_S * 1_000_000_000) as i64;
+    assert!(rtt > 0, "{clock}");
+    assert!(
+        (offset - injected).unsigned_abs() <= rtt / 2,
+        "estimated {offset} ns, injected {injected} ns, bound {} ns: {clock}",
+        rtt / 2
+    );
+    assert!(s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0, "{s}");
+    assert_hops_in_the_receivers_clock(&s);
 }
 
 #[test]
@@ -207,10 +287,7 @@ fn a_ground_with_no_vehicle_gives_up_in_one_line_and_leaves_nothing() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
-    assert!(
-        err.contains("offer from the vehicle") || err.contains("timed out"),
-        "{err}"
-    );
+    assert_one_line_error(&out, "offer from the vehicle");
     assert_bridges_gone(&read_json(&g.path().join("link.json")));
 }
 

@@ -1,9 +1,25 @@
 //! Helpers shared by the integration tests that launch the real graph.
+//!
+//! - Every child goes through [`child::Child`]: a time limit, both pipes
+//!   read at once, its process group killed on drop (a failing test leaves
+//!   no launcher, node or bridge behind). [`selftrig`] runs a command to
+//!   the end; [`spawn_selftrig`] starts one to signal or watch.
+//! - Waits are for a condition ([`wait_until`]), never a fixed sleep.
+//! - A test the machine cannot run skips loudly ([`skip`]).
 #![allow(dead_code)]
+
+pub mod child;
+pub mod skip;
+
+#[allow(unused_imports)]
+pub use child::{free_port, run_within, wait_until, Child, DEFAULT_LIMIT};
+#[allow(unused_imports)]
+pub use skip::{cannot_netns, no_test_is_skipped, skipped};
 
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output};
+use std::time::Duration;
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_selftrig");
 
@@ -14,9 +30,34 @@ pub fn wall_clock_turn() -> std::sync::MutexGuard<'static, ()> {
     TURN.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Run the binary with `args`, capturing its output.
+/// Run the binary with `args` to the end ([`DEFAULT_LIMIT`] at most),
+/// capturing its output.
 pub fn selftrig(args: &[&str]) -> Output {
-    Command::new(EXE).args(args).output().expect("run selftrig")
+    selftrig_within(args, DEFAULT_LIMIT)
+}
+
+/// [`selftrig`] with its own time limit.
+pub fn selftrig_within(args: &[&str], limit: Duration) -> Output {
+    let mut cmd = Command::new(EXE);
+    cmd.args(args);
+    run_within(cmd, &format!("selftrig {}", args.join(" ")), limit)
+}
+
+/// Start the binary with `args`; the handle kills its process group (the
+/// launcher and everything it started) when it drops.
+pub fn spawn_selftrig(args: &[&str]) -> Child {
+    let mut cmd = Command::new(EXE);
+    cmd.args(args);
+    Child::spawn(cmd, &format!("selftrig {}", args.join(" ")))
+}
+
+/// The run's one-line error: stderr must hold exactly one line starting
+/// `error` and it must contain `needle`.
+pub fn assert_one_line_error(out: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(errors.len(), 1, "one error line expected: {err}");
+    assert!(errors[0].contains(needle), "`{needle}` not in the error line: {err}");
 }
 
 /// Assert the command succeeded (showing both streams if not); its stdout.
