@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
-# Regenerates every results table of README.md from the commands that
-# produce them and prints them as markdown on stdout, each under the exact
-# command that made it, with the machine and its wake-up floor on top.
-# Paste the output as is: every figure is what the command printed in this
-# one invocation (no best-of-several).
+# Regenerates every results table from the commands that produce them and
+# writes them as markdown to docs/results.md (RESULTS=FILE to write
+# elsewhere), each under the exact command that made it, with the machine
+# and its wake-up floor on top: every figure is what the command printed in
+# this one invocation (no best-of-several). The hand-written notes between
+# `<!-- notes -->` and `<!-- /notes -->` in the file it replaces are kept
+# (say there what changed since the previous figures, and why). The
+# README's headline table quotes some of these figures: update it from
+# the new page.
 #
-#   scripts/readme-results.sh > results.md      # about 20 minutes (root: bench link)
+#   scripts/readme-results.sh      # about 20 minutes (root: bench link)
 #
 # Environment: OUT=DIR keeps the run directories there (default: a fresh
 # temporary directory, kept and named at the end); SOAK_S=N soak length in
@@ -122,7 +126,8 @@ fi
 elapsed=$(cat "$OUT/elapsed_s" 2>/dev/null || echo n/a)
 CURRENT="formatting the tables (python3)"
 
-python3 - "$OUT" "$elapsed" <<'PY'
+TABLES="$OUT/tables.md"
+python3 - "$OUT" "$elapsed" > "$TABLES" <<'PY'
 import json, os, platform, re, subprocess, sys
 
 out, elapsed = sys.argv[1], sys.argv[2]
@@ -367,3 +372,33 @@ print("### Soak\n")
 cmd("soak")
 code(open(os.path.join(out, "soak.txt")).read())
 PY
+
+# docs/results.md: a header, the kept notes, then the tables (their
+# `###` sections become the page's `##`).
+RESULTS="${RESULTS:-docs/results.md}"
+CURRENT="writing $RESULTS"
+python3 - "$TABLES" "$RESULTS" "$elapsed" "$OUT" <<'PY'
+import datetime, os, re, sys
+
+tables, results, elapsed, out = sys.argv[1:5]
+notes = ""
+if os.path.exists(results):
+    m = re.search(r"<!-- notes -->\n(.*?)<!-- /notes -->", open(results).read(), re.S)
+    if m:
+        notes = m.group(1)
+body = re.sub(r"^###", "##", open(tables).read(), flags=re.M).replace("(docs/img/", "(img/").replace(out, "$OUT")
+day = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+with open(results + ".tmp", "w") as f:
+    f.write("# Results\n\n")
+    f.write(f"Everything on this page is the output of **one run** of `scripts/readme-results.sh` "
+            f"(finished {day}, {elapsed} s), which runs every command below and writes each table under "
+            "the exact command that made it. Paths under the script's output directory (`OUT=DIR`) are "
+            "shown as `$OUT`. The machine's own wake-up floor comes first: wall-clock figures on a VM "
+            "move by tens of percent between runs, and a busy host freezes the VM for up to ~100 ms, "
+            "which no runtime can hide.\n\n")
+    f.write("<!-- notes -->\n" + notes + "<!-- /notes -->\n\n")
+    f.write(body)
+os.replace(results + ".tmp", results)
+print(f"readme-results: wrote {results}", file=sys.stderr)
+PY
+CURRENT=
