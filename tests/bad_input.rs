@@ -524,7 +524,7 @@ fn whatever_validates_runs() {
     }
     // Of the 14 edge values about half are legal for most of the 14 keys,
     // and a case edits 1 to 3 keys: roughly a third of the cases validate
-    // (measured: MEASURED of 64 at the fixed seed). A fifth is the floor below
+    // (measured: 24 of 64 at the fixed seed). A fifth is the floor below
     // which the property has not been exercised enough to mean anything.
     let n = validated.load(Ordering::Relaxed);
     eprintln!("{n} of {CASES} random scenarios validated");

@@ -62,6 +62,11 @@ pub(super) struct NodeProc {
     /// Its CPU time (clock ticks) when its last line arrived: a silent node
     /// whose CPU time grows is spinning, one whose does not is waiting.
     cpu_at_beat: u64,
+    /// It printed again after a silence past the hang timeout during which
+    /// it spun (its CPU time grew by at least half the silence): it was
+    /// hung, even if the watchdog could not run to see it then (see
+    /// `take_line`). The silence, ns.
+    spun_silent_ns: Option<u64>,
     /// Its stdout reached EOF: every line it printed (DONE included) has been read.
     output_closed: bool,
     /// Running totals from its last heartbeat.
@@ -143,6 +148,13 @@ impl Drop for WatchdogPriority {
     }
 }
 
+/// Nanoseconds per clock tick of `/proc/PID/stat` CPU times.
+fn ns_per_tick() -> u64 {
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    1_000_000_000 / u64::try_from(hz).ok().filter(|&h| h > 0).unwrap_or(100)
+}
+
 /// CPU time (user + system, clock ticks) process `pid` has used; 0 when
 /// it cannot be read.
 fn cpu_ticks(pid: u32) -> u64 {
@@ -181,6 +193,8 @@ pub(super) struct Supervisor<'a> {
     pub(super) cleanup_failures: Vec<String>,
     /// The two-site link and its bridges, watched with the nodes (`--link`).
     pub(super) link: Option<crate::link::LinkRun>,
+    /// `graph.hang_timeout_s`, ns.
+    hang_ns: u64,
 }
 
 impl<'a> Supervisor<'a> {
@@ -200,6 +214,7 @@ impl<'a> Supervisor<'a> {
             ended: Vec::new(),
             cleanup_failures: Vec::new(),
             link: None,
+            hang_ns: (spec.scenario.graph.hang_timeout_s * 1e9) as u64,
         }
     }
 
@@ -294,6 +309,7 @@ impl<'a> Supervisor<'a> {
             state: NodeState::Starting,
             last_heartbeat_ns: now_ns(),
             cpu_at_beat: 0,
+            spun_silent_ns: None,
             output_closed: false,
             last_totals: Totals::default(),
             reaped: None,
@@ -377,7 +393,7 @@ impl<'a> Supervisor<'a> {
             Clock::Wall => spec.scenario.duration_s * 2.0 + 30.0,
             Clock::Sim => spec.scenario.duration_s * 5.0 + 60.0,
         };
-        let hang_ns = (spec.scenario.graph.hang_timeout_s * 1e9) as u64;
+        let hang_ns = self.hang_ns;
         let ticks = spec.scenario.ticks().max(1) as f64;
         let mut faults: Vec<Fault> = spec.faults.clone();
         faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
@@ -453,21 +469,29 @@ impl<'a> Supervisor<'a> {
             // sampler beside it). The hung one is the one whose CPU time
             // grew while it was silent, else the one silent longest. Only
             // it is killed; the others get a fresh timeout from now.
-            let culprit = silent.iter().copied().max_by_key(|&i| {
-                let p = &self.procs[i];
-                let spun = cpu_ticks(p.child.id()).saturating_sub(p.cpu_at_beat);
-                (spun, std::cmp::Reverse(p.last_heartbeat_ns))
+            // (One that spun through a silence it has since ended comes first.)
+            let spun_through = (0..self.procs.len())
+                .filter(|&i| self.procs[i].state == NodeState::Running)
+                .max_by_key(|&i| self.procs[i].spun_silent_ns.unwrap_or(0))
+                .filter(|&i| self.procs[i].spun_silent_ns.is_some());
+            let culprit = spun_through.or_else(|| {
+                silent.iter().copied().max_by_key(|&i| {
+                    let p = &self.procs[i];
+                    let spun = cpu_ticks(p.child.id()).saturating_sub(p.cpu_at_beat);
+                    (spun, std::cmp::Reverse(p.last_heartbeat_ns))
+                })
             });
             if let Some(c) = culprit {
+                let silent_s = self.procs[c].spun_silent_ns.unwrap_or(hang_ns) as f64 * 1e-9;
+                for p in self.procs.iter_mut() {
+                    p.spun_silent_ns = None;
+                }
                 for &i in &silent {
                     self.procs[i].last_heartbeat_ns = now;
                 }
                 let p = &mut self.procs[c];
                 p.kill();
-                failed.push((
-                    p.role,
-                    format!("{HUNG}: no heartbeat for {:.1} s", hang_ns as f64 * 1e-9),
-                ));
+                failed.push((p.role, format!("{HUNG}: no heartbeat for {silent_s:.1} s")));
             }
             for (role, reason) in failed {
                 self.handle_failure(role, reason)?;
@@ -505,7 +529,7 @@ impl<'a> Supervisor<'a> {
         observer: &mut dyn Observer,
         ticks: f64,
     ) -> Result<(), LaunchError> {
-        let t0 = self.t0;
+        let (t0, hang_ns) = (self.t0, self.hang_ns);
         let p = self.proc_mut(role);
         if p.generation != gen {
             return Ok(());
@@ -514,8 +538,18 @@ impl<'a> Supervisor<'a> {
             p.output_closed = true;
             return Ok(());
         };
+        // A FIFO node spinning on a CPU can keep even the watchdog from
+        // running there until it stops (the kernel throttles all real-time
+        // threads of a CPU together): the silence is then seen only when
+        // its next line arrives, and it was a hang if the node spun through it.
+        let cpu = cpu_ticks(p.child.id());
+        let silent_ns = arrived_ns.saturating_sub(p.last_heartbeat_ns);
+        let spun_ns = cpu.saturating_sub(p.cpu_at_beat).saturating_mul(ns_per_tick());
+        if p.state == NodeState::Running && silent_ns > hang_ns && spun_ns >= silent_ns / 2 {
+            p.spun_silent_ns = Some(silent_ns);
+        }
         p.last_heartbeat_ns = p.last_heartbeat_ns.max(arrived_ns);
-        p.cpu_at_beat = cpu_ticks(p.child.id());
+        p.cpu_at_beat = cpu;
         match FromNode::parse(&line) {
             Ok(FromNode::Done) => p.state = NodeState::Done,
             Ok(FromNode::Ready) if p.state == NodeState::Starting => {
