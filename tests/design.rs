@@ -98,9 +98,14 @@ fn the_scenario_key_is_the_flag() {
     let tmp = tempfile::tempdir().unwrap();
     let out = selftrig(&["scenario", "show", "paper-helix"]);
     let toml = String::from_utf8(ok(&out).into_bytes()).unwrap();
-    assert!(toml.contains("design = \"mid-tick\""), "{toml}");
+    // `[control]`'s `actuation` line, with a design after it.
+    let with = |design: &str| {
+        let line = "actuation = \"horizon\"";
+        assert!(toml.contains(line), "{toml}");
+        toml.replacen(line, &format!("{line}\ndesign = \"{design}\""), 1)
+    };
     let path = tmp.path().join("paper.toml");
-    std::fs::write(&path, toml.replacen("design = \"mid-tick\"", "design = \"paper\"", 1)).unwrap();
+    std::fs::write(&path, with("paper")).unwrap();
     let args = ["--policy", "periodic", "--duration", "2"];
     let mut by_key = vec!["--scenario", path.to_str().unwrap()];
     by_key.extend_from_slice(&args);
@@ -108,7 +113,7 @@ fn the_scenario_key_is_the_flag() {
     by_flag.extend_from_slice(&args);
     assert_eq!(outcome(&sim(&by_key)), outcome(&sim(&by_flag)));
     // A design that does not exist: one line naming the key, exit 2.
-    std::fs::write(&path, toml.replacen("design = \"mid-tick\"", "design = \"late\"", 1)).unwrap();
+    std::fs::write(&path, with("late")).unwrap();
     let out = selftrig(&["sim", "--scenario", path.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     assert_one_line_error(&out, "design");
