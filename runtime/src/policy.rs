@@ -69,6 +69,13 @@ pub struct PolicySpec {
     /// Absolute-floor policy: V below which the paper's test is skipped.
     #[serde(default = "crate::scenario::default_v_floor")]
     pub v_floor: f64,
+    /// Shortest commanded horizon, ticks (0: the hold m_k). A controller that
+    /// talks to its vehicle over a network sends forces for at least this many
+    /// ticks, however soon it samples again, so a command delayed past its
+    /// first tick still has ticks to play: the delay-tolerant periodic
+    /// baseline (`periodic:1:horizon=5`). Any policy may use it.
+    #[serde(default)]
+    pub horizon_ticks: usize,
 }
 
 /// Optional overrides, as the CLI collects them.
@@ -94,6 +101,8 @@ pub struct PolicyOverrides {
     pub drift_memory_s: Option<f64>,
     /// `--v-floor`.
     pub v_floor: Option<f64>,
+    /// `--horizon`.
+    pub horizon_ticks: Option<usize>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -111,6 +120,9 @@ pub enum PolicyError {
     #[error("invalid periodic interval {0} ticks: must lie in 1..={max}", max = crate::messages::MAX_HORIZON)]
     /// Periodic interval outside 1..=[`MAX_HORIZON`](crate::messages::MAX_HORIZON).
     BadInterval(usize),
+    #[error("invalid --horizon {0} ticks: must lie in 0..={max} (0: the hold)", max = crate::messages::MAX_HORIZON)]
+    /// Commanded horizon above [`MAX_HORIZON`](crate::messages::MAX_HORIZON).
+    BadHorizon(usize),
     #[error("invalid {name} {value}: must be {need}")]
     /// A tolerance, memory or floor out of range.
     BadParameter {
@@ -147,6 +159,7 @@ impl PolicySpec {
             tol_att_rad: o.tol_att_rad.unwrap_or(t.tol_att_rad),
             drift_memory_s: o.drift_memory_s.unwrap_or(t.drift_memory_s),
             v_floor: o.v_floor.unwrap_or(t.v_floor),
+            horizon_ticks: o.horizon_ticks.unwrap_or(0),
         };
         let mut spec = spec;
         if spec.kind == PolicyKind::Adaptive && t.policy != PolicyKind::Adaptive {
@@ -168,6 +181,9 @@ impl PolicySpec {
         }
         if self.interval_ticks == 0 || self.interval_ticks > crate::messages::MAX_HORIZON {
             return Err(PolicyError::BadInterval(self.interval_ticks));
+        }
+        if self.horizon_ticks > crate::messages::MAX_HORIZON {
+            return Err(PolicyError::BadHorizon(self.horizon_ticks));
         }
         let positive = |name, value: f64| {
             if value.is_finite() && value > 0.0 {
@@ -223,11 +239,16 @@ impl PolicySpec {
     }
 
     /// A short label: `self-triggered`, `drift-rate`, `absolute-floor` or
-    /// `periodic-5` (used as directory name).
+    /// `periodic-5`, with `-h<L>` for a commanded horizon of at least L
+    /// ticks (`periodic-1-h5`; used as directory name).
     pub fn label(&self) -> String {
-        match self.kind {
+        let name = match self.kind {
             PolicyKind::Periodic => format!("periodic-{}", self.interval_ticks),
             k => k.name().to_string(),
+        };
+        match self.horizon_ticks {
+            0 => name,
+            h => format!("{name}-h{h}"),
         }
     }
 
@@ -241,6 +262,7 @@ impl PolicySpec {
         };
         match self.kind {
             PolicyKind::Periodic => self.label(),
+            _ if self.horizon_ticks > 0 => format!("{} h{}", self.label(), self.horizon_ticks),
             PolicyKind::SelfTriggered => format!("self-triggered {reference} M{}", self.m_max),
             PolicyKind::AbsoluteFloor => {
                 format!("absolute-floor {reference} V<{:e} M{}", self.v_floor, self.m_max)

@@ -7,8 +7,8 @@ use selftrig_runtime::loops::LoopSpec;
 // the runtime's `clap` feature, so there is no CLI copy of them.
 use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{
-    ActuationKind, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO, MAX_DURATION_S,
-    MAX_RECORDED_TICKS,
+    ActuationKind, LateCommands, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError, DEFAULT_SCENARIO,
+    MAX_DURATION_S, MAX_RECORDED_TICKS,
 };
 
 /// Every failure the CLI reports: one line, and an exit code (2 for bad input).
@@ -88,6 +88,11 @@ pub struct PolicyOpts {
     /// V below which --policy absolute-floor skips the paper's test [default: 5e-6].
     #[arg(long, value_name = "V")]
     pub v_floor: Option<f64>,
+    /// Command forces for at least this many ticks, however soon the next
+    /// sample is (0: the hold). A command delayed past its first tick by a
+    /// network still has ticks to play. Wall clock only [default: 0].
+    #[arg(long, value_name = "TICKS")]
+    pub horizon: Option<usize>,
 }
 
 impl PolicyOpts {
@@ -103,6 +108,7 @@ impl PolicyOpts {
             tol_att_rad: self.tol_att,
             drift_memory_s: self.drift_memory,
             v_floor: self.v_floor,
+            horizon_ticks: self.horizon,
         }
     }
 
@@ -127,6 +133,11 @@ pub struct LoopOpts {
     /// Run length in seconds [default: the scenario's, 20].
     #[arg(long)]
     pub duration: Option<f64>,
+    /// What the plant does with a command that arrives after its whole
+    /// horizon: refuse it as stale, or take it within the failsafe grace as
+    /// the hold [default: the scenario's `graph.late_commands`, refuse].
+    #[arg(long, value_enum, value_name = "RULE")]
+    pub late_commands: Option<LateCommands>,
     #[command(flatten)]
     pub latency: LatencyModelArg,
     #[command(flatten)]
@@ -181,6 +192,9 @@ impl LoopOpts {
     pub fn load(&self, lockstep: bool) -> Result<(Scenario, PolicySpec), CliError> {
         let mut scenario = Scenario::load(&self.scenario.scenario)?;
         apply_run_overrides(&mut scenario, self.actuation, self.duration)?;
+        if let Some(rule) = self.late_commands {
+            scenario.graph.late_commands = rule;
+        }
         self.latency.apply(&mut scenario, lockstep)?;
         let policy = self.policy.resolve(&scenario)?;
         super::design::warn_if_degenerate(&scenario, &policy)?;

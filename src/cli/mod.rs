@@ -7,6 +7,7 @@ mod design;
 mod eval;
 mod link;
 mod node;
+mod policy_choice;
 mod report;
 mod run;
 mod scenario_cmd;

@@ -351,6 +351,14 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         return super::link::run_ground(&a, remote.clone());
     }
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
+    if clock == Clock::Sim && policy.horizon_ticks > 0 {
+        // The sim-clock plant steps each vehicle to its command's last tick,
+        // which a horizon longer than the hold moves past the next sample.
+        return Err(CliError::Usage(
+            "--horizon needs --clock wall (the sim-clock plant steps to each command's end; `selftrig sim` takes it)"
+                .into(),
+        ));
+    }
     let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
     if link.is_some() && !loops.is_single() {
         return Err(CliError::Usage(

@@ -16,6 +16,8 @@ use selftrig_scheduler::{DecisionInput, TriggerPolicy};
 pub struct ControllerNode {
     indi: IndiController,
     policy: Box<dyn TriggerPolicy>,
+    /// Shortest commanded horizon, ticks ([`PolicySpec::horizon_ticks`]).
+    min_horizon: u32,
     horizon: [Forces; MAX_HORIZON],
     epoch: u32,
     seq: u64,
@@ -43,6 +45,7 @@ impl ControllerNode {
         Ok(Self {
             indi,
             policy: policy.build(scenario)?,
+            min_horizon: policy.horizon_ticks as u32,
             horizon: [Forces::zeros(); MAX_HORIZON],
             epoch,
             seq: 0,
@@ -107,16 +110,19 @@ impl ControllerNode {
         let d = self.policy.decide(&input);
         let decision_ns = clock.map(|c| c().saturating_sub(t_decide)).unwrap_or(0);
         let m = d.m.clamp(1, MAX_HORIZON as u32);
-        self.indi.activate(&reading, &xi, m as usize, &mut self.horizon)?;
+        // The hold decides the next sample; the command may reach further
+        // (a delay-tolerant horizon), and its first m ticks are the same.
+        let ticks = m.max(self.min_horizon);
+        self.indi.activate(&reading, &xi, ticks as usize, &mut self.horizon)?;
         self.seq += 1;
         cmd.layout = LAYOUT_VERSION;
         cmd.epoch = self.epoch;
         cmd.seq = self.seq;
         cmd.sample_seq = s.seq;
         cmd.first_tick = s.tick;
-        cmd.ticks = m;
+        cmd.ticks = ticks;
         cmd.sample_read_ns = s.read_ns;
-        for (dst, src) in cmd.forces.iter_mut().zip(&self.horizon[..m as usize]) {
+        for (dst, src) in cmd.forces.iter_mut().zip(&self.horizon[..ticks as usize]) {
             *dst = (*src).into();
         }
         *sched = Schedule {

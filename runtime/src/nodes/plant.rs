@@ -6,7 +6,7 @@ use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Registers};
 use crate::record::{Log, TrajectoryRow};
-use crate::scenario::Scenario;
+use crate::scenario::{LateCommands, Scenario};
 use crate::summary::{Tracking, TrackingAccumulator};
 use selftrig_controller::Trajectory;
 use selftrig_plant::{failsafe_forces, quaternion, BodyParams, Forces, Plant};
@@ -97,6 +97,9 @@ pub struct PlantNode {
     reference: Trajectory,
     nominal: BodyParams,
     grace_ticks: u64,
+    /// Ticks after its horizon a late command is still taken
+    /// (`graph.late_commands`: 0 refuses it, the grace holds its last force).
+    late_grace_ticks: u64,
     rate_damping: f64,
     failsafe: Log<FailsafeSpan>,
     integrity: StreamIntegrity,
@@ -133,6 +136,10 @@ impl PlantNode {
             reference: scenario.trajectory(),
             nominal: scenario.nominal_body(),
             grace_ticks: (scenario.graph.failsafe_grace_s / dt).ceil() as u64,
+            late_grace_ticks: match scenario.graph.late_commands {
+                LateCommands::Refuse => 0,
+                LateCommands::Hold => (scenario.graph.failsafe_grace_s / dt).ceil() as u64,
+            },
             rate_damping: scenario.graph.failsafe_rate_damping,
             failsafe: Log::with_capacity(4096),
             integrity: StreamIntegrity::default(),
@@ -187,7 +194,7 @@ impl PlantNode {
         let verdict = if !c.is_valid() {
             self.integrity.non_finite += 1;
             Err(CommandRejection::NonFinite)
-        } else if c.end_tick() * self.dt_ns <= arrival_ns.max(self.tick_start_ns()) {
+        } else if (c.end_tick() + self.late_grace_ticks) * self.dt_ns <= arrival_ns.max(self.tick_start_ns()) {
             self.integrity.stale += 1;
             Err(CommandRejection::Stale)
         } else {

@@ -346,6 +346,31 @@ pub enum RestartPolicy {
     OnFailure,
 }
 
+/// What the plant does with a command that arrives after its whole horizon
+/// (late: the link or the controller delayed it past its last tick).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum LateCommands {
+    /// Refuse it as stale: its forces are all for ticks that have passed.
+    #[default]
+    Refuse,
+    /// Take it while the plant would still hold (within the failsafe grace
+    /// after its horizon): the freshest late command's last force is a
+    /// better hold than an older command's.
+    Hold,
+}
+
+impl LateCommands {
+    /// The name used in scenario files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LateCommands::Refuse => "refuse",
+            LateCommands::Hold => "hold",
+        }
+    }
+}
+
 /// Real-time requests for one node; absent fields take the CLI's defaults.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -372,6 +397,9 @@ pub struct GraphSection {
     pub failsafe_grace_s: f64,
     /// Rate damping of the failsafe torque, 1/s [default: 4].
     pub failsafe_rate_damping: f64,
+    /// A command that arrives after its whole horizon: refused, or taken
+    /// within the grace as the hold [default: refuse].
+    pub late_commands: LateCommands,
     /// Samples older than this when the controller sees them are refused
     /// (wall clock) [default: 0.01 s].
     pub max_sample_age_s: f64,
@@ -400,6 +428,7 @@ impl Default for GraphSection {
             restart_backoff_s: 0.01,
             failsafe_grace_s: 0.02,
             failsafe_rate_damping: 4.0,
+            late_commands: LateCommands::Refuse,
             max_sample_age_s: 0.01,
             hang_timeout_s: 2.0,
             command_latency_us: 0.0,
