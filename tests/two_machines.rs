@@ -56,12 +56,22 @@ fn launcher(ns: Option<&str>) -> Command {
     }
 }
 
+/// A fresh link key (`selftrig link keygen`), as both machines would hold it.
+fn link_key(dir: &Path) -> String {
+    let key = dir.join("link.key");
+    ok(&selftrig(&["link", "keygen", key.to_str().unwrap()]));
+    key.to_str().unwrap().to_string()
+}
+
 /// Vehicle and ground launchers of one run; both must succeed.
 fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (Value, Value) {
     let port = if hosts.netns.is_some() { 7447 } else { free_port() };
     let listen = format!("tcp/{}:{port}", hosts.vehicle_addr);
+    let key = link_key(vehicle_dir);
     let mut args = vec![
         "run",
+        "--link-key",
+        &key,
         "--site",
         "vehicle",
         "--zenoh-listen",
@@ -92,6 +102,8 @@ fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra
             &listen,
             "--zenoh-wait-s",
             "60",
+            "--link-key",
+            &key,
             "--json",
             "--out",
             ground_dir.to_str().unwrap(),
@@ -194,8 +206,11 @@ fn one_graph_runs_across_two_launchers_and_the_vehicle_merges_it() {
 fn a_ground_with_no_vehicle_gives_up_in_one_line_and_leaves_nothing() {
     let g = tempfile::tempdir().unwrap();
     let port = free_port();
+    let key = link_key(g.path());
     let out = selftrig(&[
         "run",
+        "--link-key",
+        &key,
         "--site",
         "ground",
         "--zenoh-connect",

@@ -27,9 +27,21 @@ pub struct Lockstep {
     controller: ControllerNode,
     cmd: Command,
     sched: Schedule,
+    /// Every sample and command goes through the link's wire codec and
+    /// back ([`Lockstep::through_the_wire`]).
+    wire: bool,
 }
 
 impl Lockstep {
+    /// Send every sample and command through the link's compact codec
+    /// (f32 states, fixed-point forces) and back, as a `--link` run would,
+    /// with the schedule derived from the command as the vehicle's bridge
+    /// does: the codec's effect on tracking, alone.
+    pub fn through_the_wire(mut self) -> Self {
+        self.wire = true;
+        self
+    }
+
     /// The nodes of `scenario` under `policy`, keeping at most `log_rows`
     /// trajectory rows and activations (preallocated: stepping never allocates).
     pub fn new(scenario: &Scenario, policy: &PolicySpec, log_rows: usize) -> Result<Self, NodeError> {
@@ -39,6 +51,7 @@ impl Lockstep {
             controller: ControllerNode::new(scenario, policy, log_rows)?,
             cmd: Command::default(),
             sched: Schedule::default(),
+            wire: false,
         })
     }
 
@@ -50,7 +63,10 @@ impl Lockstep {
     /// One tick: sample and answer if a sample is due, then integrate the tick.
     pub fn tick(&mut self) -> Result<StepEvents, NodeError> {
         if self.sampler.due(self.plant.tick()) {
-            let sample = self.sampler.read(&self.plant.registers(), 0, 0);
+            let mut sample = self.sampler.read(&self.plant.registers(), 0, 0);
+            if self.wire {
+                sample = crate::link::wire::round_trip_sample(&sample);
+            }
             // An offline run stops at a refused sample (near-singular B(x)):
             // the scenario is outside the controller's domain, and the run
             // says where. The graph instead skips it, as a flying vehicle
@@ -58,6 +74,10 @@ impl Lockstep {
             self.controller
                 .on_sample(&sample, 0, None, &mut self.cmd, &mut self.sched)
                 .map_err(|e| NodeError::Control { t: sample.t, source: e })?;
+            if self.wire {
+                crate::link::wire::round_trip_command(&mut self.cmd);
+                self.sched = crate::link::wire::schedule_of(&self.cmd);
+            }
             // A fresh, valid command from our own controller: a rejection
             // here is counted under integrity like any other.
             let _ = self.plant.receive_command_now(&self.cmd);

@@ -3,11 +3,12 @@
 //! entry point (`selftrig node bridge`).
 
 use super::common::CliError;
-use clap::Args;
+use clap::{Args, Subcommand};
 use selftrig_runtime::ipc::{Clock, Role, WaitMode};
 use selftrig_runtime::launch::{Fault, FaultKind};
+use selftrig_runtime::link::auth::LinkKey;
 use selftrig_runtime::link::{LinkRate, LinkSpec, RemoteSite, Site};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// `--site`: this machine as one end of a two-machine graph.
@@ -30,6 +31,46 @@ pub struct SiteArgs {
     /// How long to wait for the other site, s (its user may start it later).
     #[arg(long, value_name = "S", default_value_t = 120.0, requires = "site")]
     pub zenoh_wait_s: f64,
+    /// The link's secret key, the same file on both machines (write one
+    /// with `selftrig link keygen FILE`, mode 0600): every frame and
+    /// handshake message is authenticated with it. Required with --site.
+    #[arg(long, value_name = "FILE", requires = "site")]
+    pub link_key: Option<PathBuf>,
+}
+
+/// `selftrig link ...`.
+#[derive(Debug, Subcommand)]
+pub enum LinkCommand {
+    /// Write a fresh link key to FILE (mode 0600; never over an existing
+    /// file); copy it to the other machine and pass it to both as --link-key.
+    Keygen {
+        /// Where to write it.
+        file: PathBuf,
+    },
+}
+
+/// `selftrig link keygen FILE`.
+pub fn run_link_command(c: LinkCommand) -> Result<ExitCode, CliError> {
+    match c {
+        LinkCommand::Keygen { file } => {
+            LinkKey::write_new(&file).map_err(|e| CliError::Usage(e.to_string()))?;
+            println!(
+                "wrote a {}-byte link key to {} (mode 0600): copy it to the other machine, pass --link-key {} to both",
+                selftrig_runtime::link::auth::KEY_LEN,
+                file.display(),
+                file.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+/// A launch error as the CLI reports it: a bad link key is bad input (exit 2).
+pub fn launch_error(e: selftrig_runtime::launch::LaunchError) -> CliError {
+    match e {
+        selftrig_runtime::launch::LaunchError::LinkKey(why) => CliError::Usage(why),
+        e => CliError::Run(e.to_string()),
+    }
 }
 
 /// Only Zenoh's TCP transport is built in: `tcp/HOST:PORT`.
@@ -75,7 +116,22 @@ pub fn link_spec(rate: Option<LinkRate>, a: &SiteArgs) -> Result<Option<LinkSpec
         listen: a.zenoh_listen.clone(),
         connect: a.zenoh_connect.clone(),
         wait_s: a.zenoh_wait_s,
+        // Checked by `check_key`, after the other flags.
+        key_file: a.link_key.clone().unwrap_or_default(),
     })))
+}
+
+/// Never a silent unauthenticated run: `--site` needs a usable key file.
+fn check_key(r: &RemoteSite) -> Result<(), CliError> {
+    if r.key_file.as_os_str().is_empty() {
+        return Err(CliError::Usage(format!(
+            "--site {} needs --link-key FILE (the same file on both machines; write one with `selftrig link keygen FILE`)",
+            r.site.name()
+        )));
+    }
+    LinkKey::load(&r.key_file)
+        .map(drop)
+        .map_err(|e| CliError::Usage(e.to_string()))
 }
 
 /// The faults a site can inject: its own nodes' and its own bridge's.
@@ -137,7 +193,14 @@ pub fn check(link: Option<&LinkSpec>, clock: Clock, wait: WaitMode, faults: &[Fa
     }
     match link {
         LinkSpec::Shaped(_) => selftrig_runtime::link::netns::preflight().map_err(|e| CliError::Usage(e.to_string())),
-        LinkSpec::Remote(r) => check_site_faults(r, faults),
+        LinkSpec::Remote(r) => {
+            check_site_faults(r, faults)?;
+            // A ground's key is checked after its other flags (run_ground).
+            if r.site == Site::Vehicle {
+                check_key(r)?;
+            }
+            Ok(())
+        }
     }
 }
 
@@ -171,6 +234,7 @@ pub fn run_ground(a: &super::run::RunArgs, remote: RemoteSite) -> Result<ExitCod
             "--site ground takes scenario, policy and duration from the vehicle's offer: drop {flag} (give it to the vehicle)"
         )));
     }
+    check_key(&remote)?;
     let exe = std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?;
     let out_dir = a
         .out
@@ -209,7 +273,7 @@ pub fn run_ground(a: &super::run::RunArgs, remote: RemoteSite) -> Result<ExitCod
     bar.set_message(format!("ground: waiting for the vehicle's offer ({peer})"));
     let out = launch_ground(&spec, &rt, &mut Spinner(bar.clone())).map_err(|e| {
         bar.abandon();
-        CliError::Run(e.to_string())
+        launch_error(e)
     })?;
     bar.finish_and_clear();
     let ground = out.link.bridges.get("ground");
@@ -263,7 +327,12 @@ pub fn run_ground(a: &super::run::RunArgs, remote: RemoteSite) -> Result<ExitCod
 /// `selftrig node bridge --config FILE`.
 #[cfg(feature = "link")]
 pub fn bridge_node(config: &Path) -> Result<ExitCode, CliError> {
-    selftrig_runtime::link::bridge_main(config).map_err(|e| CliError::Run(format!("bridge node: {e}")))?;
+    use selftrig_runtime::link::BridgeError;
+    selftrig_runtime::link::bridge_main(config).map_err(|e| match e {
+        // Exit 2: the launcher reports this line as bad input.
+        BridgeError::Key(why) => CliError::Usage(why),
+        e => CliError::Run(format!("bridge node: {e}")),
+    })?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -74,6 +74,9 @@ pub enum Command {
     Report(report::ReportArgs),
     /// Run the graph for a long time (optionally under random faults) and check its health.
     Soak(soak::SoakArgs),
+    /// The two-site link's tools (`link keygen FILE`).
+    #[command(subcommand)]
+    Link(link::LinkCommand),
     /// One node of the graph (started by `selftrig run`).
     #[command(hide = true)]
     Node(node::NodeArgs),
@@ -115,6 +118,7 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Some(Command::Scenario(c)) => scenario_cmd::run(c),
         Some(Command::Bench(c)) => bench::run(c),
         Some(Command::Report(a)) => report::run(a),
+        Some(Command::Link(c)) => link::run_link_command(c),
         None => run::run(run::RunArgs::main_job()),
     }
 }

@@ -330,7 +330,7 @@ pub fn run_one(
     };
     let out = launch(&spec, &mut |f| bar.set_position((f * 1000.0) as u64)).map_err(|e| {
         bar.abandon();
-        CliError::Run(e.to_string())
+        super::link::launch_error(e)
     })?;
     bar.finish();
     Ok(out.summary)

@@ -252,7 +252,7 @@ fn merge_dir(
             schedule: sampler.integrity.get("schedule").copied(),
             sampler_resyncs: sampler.resyncs,
             control_refusals: controller.control_refusals,
-            link_decode_errors: None,
+            ..IntegritySummary::default()
         },
         failsafe,
         events,

@@ -131,6 +131,10 @@ pub enum LaunchError {
     #[error("link: {0}")]
     /// The two-site link could not be set up (see [`crate::link`]).
     Link(String),
+    #[error("{0}")]
+    /// The link key is missing, unusable or not the other site's (bad
+    /// input: exit 2 at the CLI).
+    LinkKey(String),
 }
 
 /// What a finished run produced.

@@ -4,8 +4,14 @@
 //!
 //! | site    | iceoryx2 -> Zenoh | Zenoh -> iceoryx2     |
 //! |---------|-------------------|-----------------------|
-//! | vehicle | `sample`          | `command`, `schedule` |
-//! | ground  | `command`, `schedule` | `sample`          |
+//! | vehicle | `sample`          | `command` (and the `schedule` it implies, [`wire::schedule_of`]) |
+//! | ground  | `command` (its `schedule` is read and dropped) | `sample` |
+//!
+//! Every frame is authenticated with the pairing's session key
+//! ([`super::auth`]); a frame that fails its tag, or is not fresh, is
+//! counted and dropped before iceoryx2. The streams start only once the
+//! two bridges have paired ([`super::handshake`]): the ground's hello,
+//! sealed with the link key, is its "ready", never Zenoh's matching status.
 //!
 //! One plain thread per stream, each owning its iceoryx2 ports (its own
 //! iceoryx2 node); Zenoh is used through its blocking `Wait` API, so the
@@ -20,14 +26,14 @@
 //! valid forces only). A frame that does not decode is counted and dropped:
 //! it never reaches a publisher.
 //!
-//! Control plane as for every node: `READY` once both sides are connected
-//! (every Zenoh publisher has its remote subscriber, every local port is
-//! open), heartbeats every 250 ms, the report `DIR/bridge-<site>.json`,
+//! Control plane as for every node: `READY` once paired and every local
+//! port is open, heartbeats every 250 ms, the report `DIR/bridge-<site>.json`,
 //! then `DONE`; a `STOP` line or a closed stdin stops it.
 
+use super::auth::{self, LinkKey, Nonce, ReplayWindow};
 use super::handshake::{GroundEnd, VehicleEnd};
 use super::remote::{ClockOffset, Control};
-use super::wire::{self, Frame, WireError, MAX_FRAME};
+use super::wire::{self, Frame, PutAt, WireError, MAX_FRAME};
 use super::{BridgeConfig, Site};
 use crate::clock::now_ns;
 use crate::control::{say, FromNode, Heartbeat, ToNode};
@@ -71,6 +77,12 @@ pub enum BridgeError {
     /// The report could not be written.
     #[error("writing the bridge report: {0}")]
     Report(#[from] std::io::Error),
+    /// The link key is missing, unusable, or not the other site's.
+    #[error("{0}")]
+    Key(String),
+    /// The vehicle is paired with another ground.
+    #[error("the vehicle refused this ground: it is paired with another ground (the run goes on there)")]
+    Refused,
 }
 
 pub(super) fn zerr(e: impl std::fmt::Display) -> BridgeError {
@@ -91,11 +103,13 @@ trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
     const STREAM: &'static str;
     /// Its `network` latency histogram's name.
     const HOP: &'static str;
-    fn encode(&self, bridge_sent_ns: u64, buf: &mut [u8; MAX_FRAME]) -> usize;
-    fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError>;
-    /// Its timestamps, each moved by `by` ns (from the other machine's
-    /// clock to this one's, or back).
-    fn shift_clock(&mut self, by: impl Fn(u64) -> u64);
+    fn encode(&self, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError>;
+    /// `at_ns`: the frame's put in this machine's clock.
+    fn decode(frame: &Frame, at_ns: u64, into: &mut Self) -> Result<(), WireError>;
+    /// The vehicle-side schedule it implies (a command's), published next to it.
+    fn implied_schedule(&self) -> Option<Schedule> {
+        None
+    }
     /// Copy into a loaned message.
     fn copy_to(&self, out: &mut Self) {
         *out = *self;
@@ -105,51 +119,29 @@ trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
 impl Forwarded for Sample {
     const STREAM: &'static str = "sample";
     const HOP: &'static str = "network_sample";
-    fn encode(&self, t: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-        wire::encode_sample(self, t, buf)
+    fn encode(&self, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError> {
+        wire::encode_sample(self, at, key, buf)
     }
-    fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
-        *into = frame.sample()?;
+    fn decode(frame: &Frame, at_ns: u64, into: &mut Self) -> Result<(), WireError> {
+        *into = frame.sample(at_ns)?;
         Ok(())
-    }
-    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
-        self.scheduled_ns = by(self.scheduled_ns);
-        self.read_ns = by(self.read_ns);
-        self.sent_ns = by(self.sent_ns);
     }
 }
 
 impl Forwarded for Command {
     const STREAM: &'static str = "command";
     const HOP: &'static str = "network_command";
-    fn encode(&self, t: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-        wire::encode_command(self, t, buf)
+    fn encode(&self, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError> {
+        wire::encode_command(self, at, key, buf)
     }
-    fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
-        frame.command_into(into)
+    fn decode(frame: &Frame, at_ns: u64, into: &mut Self) -> Result<(), WireError> {
+        frame.command_into(at_ns, into)
     }
-    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
-        self.sample_read_ns = by(self.sample_read_ns);
-        self.sent_ns = by(self.sent_ns);
+    fn implied_schedule(&self) -> Option<Schedule> {
+        Some(wire::schedule_of(self))
     }
     fn copy_to(&self, out: &mut Self) {
         out.copy_valid_from(self);
-    }
-}
-
-impl Forwarded for Schedule {
-    const STREAM: &'static str = "schedule";
-    const HOP: &'static str = "network_schedule";
-    fn encode(&self, t: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-        wire::encode_schedule(self, t, buf)
-    }
-    fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
-        *into = frame.schedule()?;
-        Ok(())
-    }
-    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
-        self.sample_read_ns = by(self.sample_read_ns);
-        self.sent_ns = by(self.sent_ns);
     }
 }
 
@@ -171,12 +163,14 @@ fn local_node(
     Ok(create_node(&format!("selftrig-bridge-{stream}-{local_run_id}")).map_err(crate::ipc::IpcError::from)?)
 }
 
-/// iceoryx2 -> Zenoh. Timestamps leave in the other machine's clock.
+/// iceoryx2 -> Zenoh. Frames are stamped in the vehicle's clock; the
+/// payload's stamps travel as ages, clock-free.
 fn uplink<T: Forwarded>(
     publisher: Publisher<'static>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
+    key: &LinkKey,
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
     let names = ServiceNames::new(&cfg.local_run_id);
@@ -185,15 +179,18 @@ fn uplink<T: Forwarded>(
     let mut buf = [0u8; MAX_FRAME];
     let mut counts = BridgeStream::default();
     while !stop_requested() {
-        let Some(mut m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
+        let Some(m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
             continue;
         };
-        let n = if clock == ClockOffset::SAME_CLOCK {
-            m.encode(now_ns(), &mut buf)
-        } else {
-            // `m` is our own copy: move its stamps into the other clock.
-            m.shift_clock(|t| clock.to_remote(t));
-            m.encode(clock.to_remote(now_ns()), &mut buf)
+        let now = now_ns();
+        let at = PutAt {
+            local_ns: now,
+            wire_ns: clock.to_remote(now),
+        };
+        let Ok(n) = m.encode(at, key, &mut buf) else {
+            // A field past the wire's range: not sent, counted.
+            counts.send_errors += 1;
+            continue;
         };
         match publisher.put(&buf[..n]).wait() {
             Ok(()) => {
@@ -210,47 +207,100 @@ fn uplink<T: Forwarded>(
     })
 }
 
-/// Zenoh -> iceoryx2. Timestamps arrive in this machine's clock.
+/// Read a local stream that does not cross (the ground controller's
+/// schedule, implied by its command on the vehicle) so its publisher has
+/// its reader, and drop it.
+fn drain_schedules(cfg: &BridgeConfig, opened: &Opened, stream: &'static str) -> Result<StreamResult, BridgeError> {
+    let node = local_node(stream, &cfg.local_run_id)?;
+    let names = ServiceNames::new(&cfg.local_run_id);
+    let mut inbox = Inbox::<Schedule>::open(&node, &names, stream, cfg.wait).map_err(crate::ipc::IpcError::from)?;
+    opened.fetch_add(1, Ordering::AcqRel);
+    while !stop_requested() {
+        inbox.next(POLL).map_err(crate::ipc::IpcError::from)?;
+    }
+    Ok(StreamResult {
+        stream,
+        counts: BridgeStream::default(),
+        network: None,
+    })
+}
+
+/// Say once per stream why frames of another version are refused.
+fn warn_version(e: &WireError, warned: &mut bool, stream: &str) {
+    if let (WireError::Version(_), false) = (e, *warned) {
+        *warned = true;
+        eprintln!("warning: {stream}: refused a {e}");
+    }
+}
+
+/// Zenoh -> iceoryx2. Stamps arrive in this machine's clock. Only frames
+/// whose tag verifies and that are fresh reach the local publisher.
 fn downlink<T: Forwarded>(
     subscriber: Subscriber<RingChannelHandler<zenoh::sample::Sample>>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
+    key: &LinkKey,
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
     let names = ServiceNames::new(&cfg.local_run_id);
     let mut outbox = Outbox::<T>::open(&node, &names, T::STREAM, cfg.wait).map_err(crate::ipc::IpcError::from)?;
+    let mut schedules = match T::default().implied_schedule() {
+        Some(_) => {
+            Some(Outbox::<Schedule>::open(&node, &names, "schedule", cfg.wait).map_err(crate::ipc::IpcError::from)?)
+        }
+        None => None,
+    };
     opened.fetch_add(1, Ordering::AcqRel);
     // Allocated once: a Command is 3 KB.
     let mut scratch = Box::<T>::default();
     let mut integrity = StreamIntegrity::default();
+    let mut window = ReplayWindow::default();
     let mut network = LatencyHist::new(T::HOP);
     let mut counts = BridgeStream::default();
+    let mut warned = false;
+    let clock_error_ns = clock.rtt_ns / 2;
     while !stop_requested() {
         let Some(z) = subscriber.recv_timeout(POLL).map_err(zerr)? else {
             continue;
         };
         let at = now_ns();
         let bytes = z.payload().to_bytes();
-        let frame = match wire::parse(&bytes).and_then(|f| T::decode(&f, &mut scratch).map(|()| f)) {
+        let frame = match wire::parse(&bytes, key) {
             Ok(f) => f,
-            Err(_) => {
+            Err(WireError::Auth) => {
+                counts.auth_failures += 1;
+                continue;
+            }
+            Err(e) => {
+                warn_version(&e, &mut warned, T::STREAM);
                 counts.decode_errors += 1;
                 continue;
             }
         };
+        let sent = clock.to_local(frame.sent_ns);
+        if !auth::in_time(sent, at, clock_error_ns) || !window.accept(frame.epoch, frame.seq) {
+            counts.replays += 1;
+            continue;
+        }
+        if T::decode(&frame, sent, &mut scratch).is_err() {
+            counts.decode_errors += 1;
+            continue;
+        }
         counts.frames += 1;
         counts.frame_bytes += bytes.len() as u64;
-        if clock != ClockOffset::SAME_CLOCK {
-            scratch.shift_clock(|t| clock.to_local(t));
-        }
-        network.record_between(clock.to_local(frame.bridge_sent_ns), at);
+        network.record_between(sent, at);
         // Counted, not filtered: the receiving node checks sequence and
         // content itself, as it would without the link.
         let fresh = matches!(integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
         integrity.consume(frame.epoch, frame.seq, fresh);
         if outbox.send(|m| scratch.copy_to(m)).is_err() {
             counts.send_errors += 1;
+        }
+        if let (Some(out), Some(sched)) = (schedules.as_mut(), scratch.implied_schedule()) {
+            if out.send(|m| *m = sched).is_err() {
+                counts.send_errors += 1;
+            }
         }
     }
     counts.integrity = Some(integrity);
@@ -331,33 +381,56 @@ fn spawn_stop_reader() -> std::sync::mpsc::Receiver<ToNode> {
     rx
 }
 
-/// This bridge's part in a two-machine handshake.
+/// This bridge's part in the pairing.
 enum Peer {
-    /// Both sites on one machine, one launcher: nothing to agree on.
-    Local,
     Vehicle(VehicleEnd),
     Ground(GroundEnd),
 }
 
-/// Spawn the forwarding thread of one stream.
+/// What a forwarding thread does.
+#[derive(Clone, Copy)]
+enum Job {
+    Up(&'static str),
+    Down(&'static str),
+    Drain(&'static str),
+}
+
+/// Spawn the thread of one stream.
 fn forward(
-    stream: &'static str,
+    job: Job,
     up: Option<Publisher<'static>>,
     down: Option<Subscriber<RingChannelHandler<zenoh::sample::Sample>>>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
+    key: &LinkKey,
 ) -> std::thread::JoinHandle<Result<StreamResult, BridgeError>> {
-    let (cfg, opened) = (cfg.clone(), opened.clone());
-    std::thread::spawn(move || match (up, down, stream) {
-        (Some(p), _, "command") => uplink::<Command>(p, &cfg, &opened, clock),
-        (Some(p), _, "schedule") => uplink::<Schedule>(p, &cfg, &opened, clock),
-        (Some(p), _, _) => uplink::<Sample>(p, &cfg, &opened, clock),
-        (None, Some(sub), "command") => downlink::<Command>(sub, &cfg, &opened, clock),
-        (None, Some(sub), "schedule") => downlink::<Schedule>(sub, &cfg, &opened, clock),
-        (None, Some(sub), _) => downlink::<Sample>(sub, &cfg, &opened, clock),
-        (None, None, _) => unreachable!("a stream is forwarded one way"),
+    let (cfg, opened, key) = (cfg.clone(), opened.clone(), key.clone());
+    std::thread::spawn(move || match (job, up, down) {
+        (Job::Up("command"), Some(p), _) => uplink::<Command>(p, &cfg, &opened, clock, &key),
+        (Job::Up(_), Some(p), _) => uplink::<Sample>(p, &cfg, &opened, clock, &key),
+        (Job::Down("command"), _, Some(sub)) => downlink::<Command>(sub, &cfg, &opened, clock, &key),
+        (Job::Down(_), _, Some(sub)) => downlink::<Sample>(sub, &cfg, &opened, clock, &key),
+        (Job::Drain(stream), _, _) => drain_schedules(&cfg, &opened, stream),
+        _ => unreachable!("an up job has a publisher, a down job a subscriber"),
     })
+}
+
+/// A nonce of the config, hex.
+fn nonce(hex: &Option<String>, what: &str) -> Result<Option<Nonce>, BridgeError> {
+    hex.as_deref()
+        .map(|h| {
+            auth::nonce_from_hex(h)
+                .ok_or_else(|| BridgeError::Zenoh(format!("the {what} nonce {h:?} is not 16 bytes of hex")))
+        })
+        .transpose()
+}
+
+/// The ground a restarted vehicle bridge had paired with.
+fn paired_before(dir: &Path) -> Option<Nonce> {
+    let text = std::fs::read_to_string(dir.join(super::PAIRING_FILE)).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    auth::nonce_from_hex(v["ground"].as_str()?)
 }
 
 /// Wait until `n` local ports are open, a thread ended, or a stop.
@@ -383,71 +456,88 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     };
     let text = std::fs::read_to_string(config_path).map_err(|e| cfg_err(e.to_string()))?;
     let mut cfg: BridgeConfig = serde_json::from_str(&text).map_err(|e| cfg_err(e.to_string()))?;
+    let key = LinkKey::load(&cfg.key_file).map_err(|e| BridgeError::Key(e.to_string()))?;
     let lines = spawn_stop_reader();
     let session = open_session(&cfg)?;
     let wait_s = cfg.remote.as_ref().map_or(HANDSHAKE_S as f64, |r| r.wait_s);
-    let peer = match (&cfg.remote, cfg.site) {
-        (None, _) => Peer::Local,
-        (Some(r), Site::Vehicle) => {
-            let offer = r
-                .offer
-                .as_ref()
-                .ok_or_else(|| cfg_err("a vehicle bridge needs its offer".into()))?;
-            Peer::Vehicle(VehicleEnd::serve(&session, &cfg, offer)?)
+    let ground_nonce = nonce(&cfg.ground_nonce, "ground")?;
+    let (peer, clock) = match cfg.site {
+        Site::Vehicle => {
+            let vehicle = nonce(&cfg.vehicle_nonce, "vehicle")?
+                .ok_or_else(|| cfg_err("a vehicle bridge needs its nonce".into()))?;
+            let offer = match &cfg.remote {
+                None => None,
+                Some(r) => Some(
+                    r.offer
+                        .as_ref()
+                        .ok_or_else(|| cfg_err("a two-machine vehicle bridge needs its offer".into()))?,
+                ),
+            };
+            let known = ground_nonce.or_else(|| paired_before(&cfg.out_dir));
+            let end = VehicleEnd::serve(&session, &cfg, &key, vehicle, known, offer)?;
+            (Peer::Vehicle(end), ClockOffset::SAME_CLOCK)
         }
-        (Some(_), Site::Ground) => {
-            let (offer, end) = GroundEnd::join(&session, wait_s)?;
-            cfg.run_id = offer.run_id.clone();
-            cfg.local_run_id = Site::Ground.local_run_id(&offer.run_id);
-            cfg.wait = offer.config.wait;
-            crate::rundir::write_json(&cfg.out_dir.join(super::OFFER_FILE), &offer)?;
-            Peer::Ground(end)
+        Site::Ground => {
+            let ground = ground_nonce.ok_or_else(|| cfg_err("a ground bridge needs its nonce".into()))?;
+            let (vehicle, clock) = match &cfg.remote {
+                None => (
+                    nonce(&cfg.vehicle_nonce, "vehicle")?
+                        .ok_or_else(|| cfg_err("a ground bridge needs the vehicle's nonce".into()))?,
+                    ClockOffset::SAME_CLOCK,
+                ),
+                Some(_) => {
+                    let j = super::handshake::join(&session, &key, wait_s)?;
+                    cfg.run_id = j.offer.run_id.clone();
+                    cfg.local_run_id = Site::Ground.local_run_id(&j.offer.run_id);
+                    cfg.wait = j.offer.config.wait;
+                    crate::rundir::write_json(&cfg.out_dir.join(super::OFFER_FILE), &j.offer)?;
+                    (j.vehicle, j.clock)
+                }
+            };
+            let end = GroundEnd::listen(&session, &key, &cfg.run_id, &vehicle, &ground, clock)?;
+            (Peer::Ground(end), clock)
         }
     };
-    let clock = match &peer {
-        Peer::Ground(g) => g.clock,
-        _ => ClockOffset::SAME_CLOCK,
-    };
-    let key = |stream: &str| format!("{SERVICE_ROOT}/{}/{stream}", cfg.run_id);
-    // Subscribers first, so the other site's publishers can match them
-    // while this one waits for its own to match. A two-machine ground asks
-    // for samples only once its controller is ready (GRAPH-READY): the
-    // vehicle's bridge is ready, and its run starts, when that subscriber
-    // appears.
-    let (ups, downs, later): (&[&'static str], &[&'static str], &[&'static str]) = match (cfg.site, &peer) {
-        (Site::Vehicle, _) => (&["sample"], &["command", "schedule"], &[]),
-        (Site::Ground, Peer::Ground(_)) => (&["command", "schedule"], &[], &["sample"]),
-        (Site::Ground, _) => (&["command", "schedule"], &["sample"], &[]),
+    let key_of = |stream: &str| format!("{SERVICE_ROOT}/{}/{stream}", cfg.run_id);
+    // Subscribers first. A two-machine ground asks for samples only once
+    // its controller is ready (GRAPH-READY), then says hello: the vehicle
+    // pairs, is ready, and its run starts.
+    let remote_ground = matches!(peer, Peer::Ground(_)) && cfg.remote.is_some();
+    let (ups, downs, later): (&[&'static str], &[&'static str], &[&'static str]) = match (cfg.site, remote_ground) {
+        (Site::Vehicle, _) => (&["sample"], &["command"], &[]),
+        (Site::Ground, true) => (&["command"], &[], &["sample"]),
+        (Site::Ground, false) => (&["command"], &["sample"], &[]),
     };
     let mut subs = Vec::new();
     for s in downs {
-        subs.push((*s, subscriber(&session, key(s))?));
+        subs.push((*s, subscriber(&session, key_of(s))?));
     }
     let mut pubs = Vec::new();
     for s in ups {
-        pubs.push((*s, publisher(&session, key(s))?));
+        pubs.push((*s, publisher(&session, key_of(s))?));
     }
-    let until = now_ns() + (wait_s * 1e9) as u64;
-    for (_, p) in &pubs {
-        while !p.matching_status().wait().map_err(zerr)?.matching() {
-            if stop_requested() {
-                return Ok(());
-            }
-            if now_ns() > until {
-                return Err(BridgeError::Handshake("subscriber", wait_s as u64));
-            }
-            std::thread::sleep(Duration::from_millis(5));
+    // The pairing: the streams run on its session key.
+    let session_key = match &peer {
+        Peer::Vehicle(v) => v.await_ground(wait_s)?,
+        Peer::Ground(g) if !remote_ground => {
+            g.pair(wait_s)?;
+            g.session_key().clone()
         }
-    }
+        Peer::Ground(g) => g.session_key().clone(),
+    };
     let opened: Opened = Arc::new(AtomicUsize::new(0));
+    let k = &session_key;
     let mut threads: Vec<_> = pubs
         .into_iter()
-        .map(|(s, p)| forward(s, Some(p), None, &cfg, &opened, clock))
+        .map(|(s, p)| forward(Job::Up(s), Some(p), None, &cfg, &opened, clock, k))
         .chain(
             subs.into_iter()
-                .map(|(s, sub)| forward(s, None, Some(sub), &cfg, &opened, clock)),
+                .map(|(s, sub)| forward(Job::Down(s), None, Some(sub), &cfg, &opened, clock, k)),
         )
         .collect();
+    if cfg.site == Site::Ground {
+        threads.push(forward(Job::Drain("schedule"), None, None, &cfg, &opened, clock, k));
+    }
     let mut n = threads.len();
     if await_opened(&opened, n, &threads) {
         say(&FromNode::Ready);
@@ -468,11 +558,14 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             Ok(ToNode::GraphReady) if waiting_for_graph => {
                 waiting_for_graph = false;
                 for s in later {
-                    let sub = subscriber(&session, key(s))?;
-                    threads.push(forward(s, None, Some(sub), &cfg, &opened, clock));
+                    let sub = subscriber(&session, key_of(s))?;
+                    threads.push(forward(Job::Down(s), None, Some(sub), &cfg, &opened, clock, k));
                     n += 1;
                 }
                 await_opened(&opened, n, &threads);
+                if let Peer::Ground(g) = &peer {
+                    g.pair(wait_s)?;
+                }
             }
             Ok(ToNode::Start { t0_ns, .. }) => {
                 if let Peer::Vehicle(v) = &peer {
@@ -506,7 +599,13 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     }
     let report_path = super::bridge_report_path(&cfg.out_dir, cfg.site);
     match &peer {
-        Peer::Local => {}
+        Peer::Vehicle(v) => {
+            (report.refused_grounds, report.control_auth_failures) = v.refusals();
+        }
+        Peer::Ground(g) => report.control_auth_failures = g.auth_failures(),
+    }
+    match &peer {
+        Peer::Vehicle(_) | Peer::Ground(_) if cfg.remote.is_none() => {}
         Peer::Vehicle(v) => {
             v.put(Control::End)?;
             if !v.await_report(Duration::from_secs_f64(wait_s)) {

@@ -27,6 +27,7 @@
 //! The bridge itself needs the `link` cargo feature (Zenoh); everything else
 //! here builds without it.
 
+pub mod auth;
 pub mod netns;
 pub mod rate;
 pub mod remote;
@@ -139,6 +140,8 @@ pub struct RemoteSite {
     pub connect: Vec<String>,
     /// How long to wait for the other site (its user may start it later), s.
     pub wait_s: f64,
+    /// The link key (`--link-key FILE`, the same file on both machines).
+    pub key_file: PathBuf,
 }
 
 /// What the vehicle's bridge offers the ground's (the Zenoh queryable
@@ -149,6 +152,9 @@ pub struct Offer {
     pub protocol: u32,
     /// The run id (Zenoh keys `selftrig/<run_id>/...`).
     pub run_id: String,
+    /// The vehicle's pairing nonce, hex: part of the session key, so a
+    /// pairing of an earlier run with the same link key does not verify.
+    pub vehicle_nonce: String,
     /// The vehicle's node config: the ground takes scenario, policy, wait
     /// mode and loops from it, and sets its own run id, directory and
     /// real-time placement.
@@ -176,6 +182,17 @@ pub struct BridgeConfig {
     /// sites on this machine, started together by one launcher).
     #[serde(default)]
     pub remote: Option<RemoteBridge>,
+    /// The link key's file ([`auth::LinkKey::load`]).
+    pub key_file: PathBuf,
+    /// The vehicle's pairing nonce, hex (a two-machine ground learns it
+    /// from the offer).
+    #[serde(default)]
+    pub vehicle_nonce: Option<String>,
+    /// The ground's pairing nonce, hex: fixed for the run, so a restarted
+    /// ground bridge is the same ground (a vehicle learns it when it pairs,
+    /// unless both sites are here).
+    #[serde(default)]
+    pub ground_nonce: Option<String>,
 }
 
 /// A two-machine bridge's part of the handshake.
@@ -190,6 +207,13 @@ pub struct RemoteBridge {
 
 /// Where a two-machine ground's bridge writes the offer it joined.
 pub const OFFER_FILE: &str = "offer.json";
+
+/// Where a vehicle's bridge writes the ground it paired with, so that a
+/// restarted vehicle bridge accepts that ground only.
+pub const PAIRING_FILE: &str = "pairing-vehicle.json";
+
+/// Where `--link` writes the run's fresh key (mode 0600).
+pub const RUN_KEY_FILE: &str = "link.key";
 
 /// Where a site's bridge writes its report (`summary::BridgeReport`).
 pub fn bridge_report_path(dir: &Path, site: Site) -> PathBuf {

@@ -5,11 +5,19 @@
 //!
 //! | step | who | key | what |
 //! |---|---|---|---|
-//! | 1 | ground asks, vehicle answers | [`OFFER_KEY`] | the [`Offer`](super::Offer): run id, scenario, policy |
-//! | 2 | ground asks, vehicle answers, [`CLOCK_PROBES`] times | `selftrig/<run>/clock` | the vehicle's CLOCK_MONOTONIC |
-//! | 3 | both | `selftrig/<run>/{sample,command,schedule}` | the graph's streams, once the ground's controller is ready |
-//! | 4 | vehicle puts | `selftrig/<run>/control` | [`Control::Start`] with the vehicle's t0, later [`Control::End`] |
-//! | 5 | ground asks with a payload, vehicle stores and answers | `selftrig/<run>/file/<name>` | each of [`GROUND_FILES`] |
+//! | 1 | ground asks with a 16 B challenge, vehicle answers | [`OFFER_KEY`] | the [`Offer`](super::Offer): run id, vehicle nonce, scenario, policy; sealed with the link key over the challenge |
+//! | 2 | ground asks with a challenge, vehicle answers, [`CLOCK_PROBES`] times | `selftrig/<run>/clock` | the vehicle's CLOCK_MONOTONIC, sealed with the link key over the challenge |
+//! | 3 | ground puts, until answered | `selftrig/<run>/hello` | [`Hello`]: the ground is ready (its controller and sample subscriber are), sealed with the link key |
+//! | 4 | vehicle puts | `selftrig/<run>/control` | [`Control::Paired`] (session key) to the first ground, [`Control::Refused`] (link key) to any other; [`Control::Ask`] while it waits |
+//! | 5 | both | `selftrig/<run>/{sample,command}` | the graph's streams, authenticated frames ([`super::wire`]) |
+//! | 6 | vehicle puts | `selftrig/<run>/control` | [`Control::Start`] with the vehicle's t0, later [`Control::End`] (session key) |
+//! | 7 | ground asks with a payload, vehicle stores and answers | `selftrig/<run>/file/<name>` | each of [`GROUND_FILES`], sealed with the session key |
+//!
+//! Both sites on one machine (`--link`) run steps 3 to 5 only. A sealed
+//! message is `tag (8 B) ‖ body`, the tag HMAC-SHA-256 over `purpose ‖ 0x00
+//! ‖ body` ([`super::auth::LinkKey::seal`]); bodies are JSON. Matching
+//! status (that some subscriber exists) decides nothing: a passive
+//! subscriber to `selftrig/**` changes nothing in a run.
 //!
 //! Pure: the Zenoh side is in the bridge.
 //!
@@ -27,7 +35,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Version of this handshake; a bridge refuses an offer of another.
-pub const PROTOCOL: u32 = 1;
+pub const PROTOCOL: u32 = 2;
 
 /// Where the vehicle's bridge offers its run (one vehicle per Zenoh network).
 pub const OFFER_KEY: &str = "selftrig/offer";
@@ -54,9 +62,25 @@ pub fn key(run_id: &str, what: &str) -> String {
 }
 
 /// What the vehicle's bridge tells the ground's during the run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum Control {
+    /// The vehicle waits for a ground: a ready ground says [`Hello`] again
+    /// (a restarted vehicle bridge learns that its ground is there).
+    /// Sealed with the link key.
+    Ask,
+    /// The vehicle paired with the ground of this nonce (hex). Sealed with
+    /// the session key: proof that the vehicle holds the link key.
+    Paired {
+        /// The ground's nonce.
+        ground: String,
+    },
+    /// The vehicle is paired with another ground and refused this one.
+    /// Sealed with the link key.
+    Refused {
+        /// The refused ground's nonce.
+        ground: String,
+    },
     /// The vehicle's nodes start at `t0_ns` (the vehicle's clock).
     Start {
         /// CLOCK_MONOTONIC of the vehicle, ns.
@@ -64,6 +88,38 @@ pub enum Control {
     },
     /// The vehicle's run is over: stop the controller and send its files.
     End,
+}
+
+impl Control {
+    /// Whether it must be sealed with the session key (what only the
+    /// paired vehicle may say); the others are sealed with the link key.
+    pub fn needs_session(&self) -> bool {
+        matches!(self, Control::Paired { .. } | Control::Start { .. } | Control::End)
+    }
+}
+
+/// The ground's "ready": its controller and its sample subscriber are up.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Hello {
+    /// The run it joins.
+    pub run_id: String,
+    /// The ground's nonce (hex), fixed for the run.
+    pub ground: String,
+}
+
+/// Seal purposes (domain separation: a message sealed for one purpose
+/// never opens as another).
+pub mod purpose {
+    /// The offer, over the ground's challenge (`offer <hex challenge>`).
+    pub const OFFER: &str = "offer";
+    /// A clock answer, over the probe's challenge.
+    pub const CLOCK: &str = "clock";
+    /// The ground's hello.
+    pub const HELLO: &str = "hello";
+    /// A control message of the vehicle.
+    pub const CONTROL: &str = "control";
+    /// A file of the ground (`file <name>`).
+    pub const FILE: &str = "file";
 }
 
 /// The offset between the two machines' CLOCK_MONOTONIC, from probes:
@@ -181,7 +237,12 @@ mod tests {
 
     #[test]
     fn control_messages_round_trip() {
-        for c in [Control::Start { t0_ns: 123 }, Control::End] {
+        for c in [
+            Control::Start { t0_ns: 123 },
+            Control::End,
+            Control::Ask,
+            Control::Paired { ground: "ab".into() },
+        ] {
             let j = serde_json::to_string(&c).unwrap();
             assert_eq!(serde_json::from_str::<Control>(&j).unwrap(), c);
         }

@@ -161,8 +161,15 @@ impl LinkRun {
             LinkSpec::Remote(_) => return Err(link_err("a ground site joins a run (LinkRun::join), it starts none")),
         };
         let mut run = LinkRun::new(link.clone(), netns, &spec.exe, &spec.out_dir, run_id);
+        let nonce = || super::auth::random::<{ super::auth::NONCE_LEN }>().map(|n| super::auth::to_hex(&n));
+        let vehicle_nonce = nonce()?;
         let bridges: Vec<BridgeConfig> = match link {
             LinkSpec::Shaped(_) => {
+                // A fresh key per run, readable by its owner only.
+                let key_file = spec.out_dir.join(super::RUN_KEY_FILE);
+                let _ = std::fs::remove_file(&key_file);
+                super::auth::LinkKey::write_new(&key_file).map_err(link_err)?;
+                let ground_nonce = nonce()?;
                 let endpoint = format!("tcp/{}:{}", netns::VEHICLE_ADDR, netns::ZENOH_PORT);
                 Site::ALL
                     .into_iter()
@@ -183,6 +190,9 @@ impl LinkRun {
                         out_dir: spec.out_dir.clone(),
                         wait: spec.wait,
                         remote: None,
+                        key_file: key_file.clone(),
+                        vehicle_nonce: Some(vehicle_nonce.clone()),
+                        ground_nonce: Some(ground_nonce.clone()),
                     })
                     .collect()
             }
@@ -199,9 +209,13 @@ impl LinkRun {
                     offer: Some(Offer {
                         protocol: super::remote::PROTOCOL,
                         run_id: run_id.to_string(),
+                        vehicle_nonce: vehicle_nonce.clone(),
                         config: cfg.clone(),
                     }),
                 }),
+                key_file: r.key_file.clone(),
+                vehicle_nonce: Some(vehicle_nonce.clone()),
+                ground_nonce: None,
             }],
         };
         for b in &bridges {
@@ -235,6 +249,12 @@ impl LinkRun {
                 wait_s: remote.wait_s,
                 offer: None,
             }),
+            key_file: remote.key_file.clone(),
+            vehicle_nonce: None,
+            // Fixed for the run: a restarted ground bridge is the same ground.
+            ground_nonce: Some(super::auth::to_hex(
+                &super::auth::random::<{ super::auth::NONCE_LEN }>()?
+            )),
         })?;
         run.await_ready()?;
         let path = dir.join(super::OFFER_FILE);
@@ -467,6 +487,15 @@ impl LinkRun {
                 }
                 if let Ok(Some(status)) = b.child.try_wait() {
                     let site = b.site;
+                    // Exit 2: the key (its line says what is wrong with it).
+                    if status.code() == Some(2) {
+                        return Err(LaunchError::LinkKey(
+                            rundir::last_log_line(&self.log_path(site))
+                                .trim_start_matches(": ")
+                                .trim_start_matches("error: ")
+                                .to_string(),
+                        ));
+                    }
                     return Err(LaunchError::NodeFailed {
                         role: "bridge",
                         detail: format!(
@@ -624,13 +653,13 @@ impl WireCounts {
                 .fold((0, 0), |(bytes, n), s| (bytes + s.frame_bytes, n + s.frames))
         };
         let (g_bytes, g_frames) = sent("vehicle", &["sample"]);
-        let (v_bytes, v_frames) = sent("ground", &["command", "schedule"]);
+        let (v_bytes, v_frames) = sent("ground", &["command"]);
         let gaps = bridges
             .values()
             .flat_map(|b| b.streams.values())
             .filter_map(|s| s.integrity.map(|i| i.gaps))
             .sum();
-        let mut counted = "two machines: the bridges' frames (payload, header, checksum), packets = frames; drops = sequence gaps at the receiving bridges".to_string();
+        let mut counted = "two machines: the bridges' frames (header, payload, tag, checksum), packets = frames; drops = sequence gaps at the receiving bridges".to_string();
         if !bridges.contains_key("ground") {
             counted.push_str("; the ground bridge's report did not arrive, so to_vehicle is 0");
         }
@@ -655,6 +684,9 @@ impl WireCounts {
 pub fn attach(summary: &mut GraphSummary, link: LinkSummary) {
     let facts = &mut summary.facts;
     facts.integrity.link_decode_errors = Some(link.decode_errors());
+    facts.integrity.link_auth_failures = Some(link.auth_failures());
+    facts.integrity.link_replays = Some(link.replays());
+    facts.integrity.link_refused_grounds = Some(link.bridges.values().map(|b| b.refused_grounds.len() as u64).sum());
     for b in link.bridges.values() {
         for (hop, p) in &b.network_ns {
             facts.latency_ns.insert(hop.clone(), *p);

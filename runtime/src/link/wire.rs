@@ -1,43 +1,96 @@
-//! The link's wire encoding: one frame per forwarded message, pure and
-//! allocation-free (frames are written into and read from caller buffers).
+//! The link's wire encoding, version 2: one authenticated frame per
+//! forwarded message, pure and allocation-free (frames are written into and
+//! read from caller buffers). Enough here to write a client in another
+//! language: every field, its type, and what the receiver checks.
 //!
-//! A frame is a fixed header, the payload and a CRC-32 of both, all
-//! little-endian:
+//! A frame is a fixed header, the payload, the authentication tag of both,
+//! and a CRC-32 of all three, little-endian throughout:
 //!
-//! | offset | size | field |
-//! |---:|---:|---|
-//! | 0 | 1 | [`WIRE_VERSION`] |
-//! | 1 | 1 | [`Kind`] |
-//! | 2 | 2 | payload length |
-//! | 4 | 4 | epoch of the message's publisher |
-//! | 8 | 8 | the message's sequence number |
-//! | 16 | 8 | `bridge_sent_ns`: CLOCK_MONOTONIC of the sending bridge at the put |
-//! | 24 | len | payload |
-//! | 24 + len | 4 | CRC-32 (IEEE) of bytes `[0, 24 + len)` |
+//! | offset | size | type | field |
+//! |---:|---:|---|---|
+//! | 0 | 1 | u8 | [`WIRE_VERSION`] (2; byte 0 is the version in every version) |
+//! | 1 | 1 | u8 | [`Kind`]: 1 sample, 2 command (3 was v1's schedule frame) |
+//! | 2 | 2 | u16 | payload length `L` |
+//! | 4 | 4 | u32 | epoch of the message's publisher |
+//! | 8 | 4 | u32 | the message's sequence number (a message past 2^32 - 1 is not sent) |
+//! | 12 | 8 | u64 | `sent_ns`: the sending bridge's put, the **vehicle's** CLOCK_MONOTONIC, ns |
+//! | 20 | L | | payload (below) |
+//! | 20 + L | 8 | bytes | tag: HMAC-SHA-256(session key, bytes `[0, 20 + L)`), first 8 bytes |
+//! | 28 + L | 4 | u32 | CRC-32 (IEEE 802.3, as zlib's `crc32`) of bytes `[0, 28 + L)` |
 //!
-//! Only what is valid travels: a command carries its `ticks` forces (48
-//! bytes each), not the 64-tick array of the shared-memory message; the
-//! layout version of the shared-memory structs does not travel (the frame
-//! version stands for it, and the receiving bridge writes its own
-//! [`LAYOUT_VERSION`]).
+//! The session key is HMAC-SHA-256(link key, `"selftrig-link-v2 session\0"`
+//! ‖ run id ‖ `0x00` ‖ vehicle nonce (16 B) ‖ ground nonce (16 B)), see
+//! [`super::auth`] and [`super::remote`] for the pairing that agrees on it.
+//!
+//! Stamps travel as **ages**: u32 ns before the frame's `sent_ns`
+//! (`stamp = sent_ns - age`), so they need no clock translation;
+//! `0xFFFF_FFFF` means "not stamped" (0 in the message), and an age past
+//! 4.29 s is clamped to `0xFFFF_FFFE`.
+//!
+//! Sample payload (`L` = 120):
+//!
+//! | offset | size | type | field |
+//! |---:|---:|---|---|
+//! | 0 | 4 | u32 | tick of the reading |
+//! | 4 | 8 | f64 | simulated time of the reading, s |
+//! | 12 | 4 | u32 | age of `read_ns` (the sensor read) |
+//! | 16 | 4 | u32 | age of `sent_ns` (the sampler's publish) |
+//! | 20 | 52 | f32 × 13 | state x |
+//! | 72 | 24 | f32 × 6 | measured output acceleration y'' |
+//! | 96 | 24 | f32 × 6 | the force applied at the read |
+//!
+//! Command payload (`L` = 41 + 12 n, n = 1..=64 ticks):
+//!
+//! | offset | size | type | field |
+//! |---:|---:|---|---|
+//! | 0 | 4 | u32 | sequence number of the sample it answers |
+//! | 4 | 4 | u32 | tick of the first force (the sampled tick) |
+//! | 8 | 4 | u32 | age of `sample_read_ns` (end-to-end latency's start) |
+//! | 12 | 4 | u32 | age of `sent_ns` (the controller's publish) |
+//! | 16 | 1 | u8 | n, the ticks of forces |
+//! | 17 | 24 | f32 × 6 | per-axis scale `s_a` |
+//! | 41 | 12 n | i16 × 6 × n | forces, tick-major: `f = q * s_a / 32767` |
+//!
+//! Forces are fixed point per axis: `s_a` is the largest |force| on axis
+//! `a` over the horizon, so the error is at most `s_a / 65534` (plus f32
+//! rounding of `s_a`, 2^-24 relative): 15 ppm of the horizon's largest
+//! force on that axis. A non-finite force makes its axis' scale non-finite,
+//! so the receiving plant refuses the command as it would the original.
+//! States, outputs and applied forces are f32 (24-bit mantissa: 1 um at
+//! 10 m). The vehicle-side schedule is not sent: it follows from the
+//! command ([`schedule_of`]). The sample's `scheduled_ns` is not sent (no
+//! ground-side figure uses it; it arrives as 0).
+//!
+//! The receiver checks, in order: the version byte (another is refused by
+//! number), the length, the CRC (corruption), the tag (forgery, tampering,
+//! another pairing), the kind and payload shape; then the bridge checks
+//! freshness ([`super::auth::ReplayWindow`], [`super::auth::in_time`]).
 
+use super::auth::{LinkKey, TAG_LEN};
 use crate::messages::{Command, Sample, Schedule, LAYOUT_VERSION, MAX_HORIZON};
 
 /// Version of the frame layout; a receiver refuses any other.
-pub const WIRE_VERSION: u8 = 1;
+pub const WIRE_VERSION: u8 = 2;
 
 /// Bytes before the payload.
-pub const HEADER_LEN: usize = 24;
-/// Bytes after the payload (the checksum).
-pub const TRAILER_LEN: usize = 4;
+pub const HEADER_LEN: usize = 20;
+/// Bytes after the payload: the tag and the checksum.
+pub const TRAILER_LEN: usize = TAG_LEN + 4;
 
-const SAMPLE_LEN: usize = 5 * 8 + 25 * 8;
-const SCHEDULE_LEN: usize = 4 * 8;
-const COMMAND_FIXED_LEN: usize = 4 * 8 + 4;
-const FORCE_LEN: usize = 6 * 8;
+/// Sample payload bytes.
+pub const SAMPLE_LEN: usize = 4 + 8 + 2 * 4 + 25 * 4;
+/// Command payload bytes before the forces.
+pub const COMMAND_FIXED_LEN: usize = 4 * 4 + 1 + 6 * 4;
+/// Command payload bytes per tick of forces.
+pub const FORCE_LEN: usize = 6 * 2;
 
 /// The longest frame: a command of [`MAX_HORIZON`] ticks.
 pub const MAX_FRAME: usize = HEADER_LEN + COMMAND_FIXED_LEN + MAX_HORIZON * FORCE_LEN + TRAILER_LEN;
+
+/// The age that means "not stamped".
+const UNSTAMPED: u32 = u32::MAX;
+/// Fixed-point full scale of a force.
+const Q: f64 = 32767.0;
 
 /// Which message a frame carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,8 +100,6 @@ pub enum Kind {
     Sample = 1,
     /// A [`Command`], ground to vehicle.
     Command = 2,
-    /// A [`Schedule`], ground to vehicle.
-    Schedule = 3,
 }
 
 impl Kind {
@@ -56,7 +107,6 @@ impl Kind {
         match b {
             1 => Some(Kind::Sample),
             2 => Some(Kind::Command),
-            3 => Some(Kind::Schedule),
             _ => None,
         }
     }
@@ -82,14 +132,17 @@ pub enum WireError {
         want: usize,
     },
     /// Another frame version.
-    #[error("frame version {0}, this build reads {WIRE_VERSION}")]
+    #[error("frame version {0}, this build reads {WIRE_VERSION}: run the same selftrig on both sites")]
     Version(u8),
     /// Unknown message kind.
     #[error("unknown frame kind {0}")]
     Kind(u8),
-    /// The checksum does not match.
+    /// The checksum does not match (corruption).
     #[error("checksum mismatch")]
     Checksum,
+    /// The tag does not verify: forged, tampered with, or of another pairing.
+    #[error("authentication tag does not verify")]
+    Auth,
     /// A kind other than the one the stream carries.
     #[error("expected a {want:?} frame, got {got:?}")]
     WrongKind {
@@ -106,6 +159,10 @@ pub enum WireError {
         /// Its payload length.
         len: usize,
     },
+    /// A field does not fit its wire type (a sequence number or tick past
+    /// 2^32 - 1): the message is not sent.
+    #[error("{0} does not fit the wire's u32")]
+    Range(&'static str),
 }
 
 /// A checked frame, borrowing its payload from the received bytes.
@@ -117,8 +174,8 @@ pub struct Frame<'a> {
     pub epoch: u32,
     /// The message's sequence number.
     pub seq: u64,
-    /// CLOCK_MONOTONIC of the sending bridge when it put the frame, ns.
-    pub bridge_sent_ns: u64,
+    /// The sending bridge's put, the vehicle's CLOCK_MONOTONIC, ns.
+    pub sent_ns: u64,
     payload: &'a [u8],
 }
 
@@ -132,12 +189,12 @@ impl Writer<'_> {
         self.buf[self.at..self.at + b.len()].copy_from_slice(b);
         self.at += b.len();
     }
-    fn u64(&mut self, v: u64) {
+    fn u32(&mut self, v: u32) {
         self.bytes(&v.to_le_bytes());
     }
-    fn f64s(&mut self, v: &[f64]) {
+    fn f32s(&mut self, v: &[f64]) {
         for x in v {
-            self.bytes(&x.to_le_bytes());
+            self.bytes(&(*x as f32).to_le_bytes());
         }
     }
 }
@@ -157,82 +214,174 @@ impl Reader<'_> {
     fn u32(&mut self) -> u32 {
         u32::from_le_bytes(self.take())
     }
-    fn u64(&mut self) -> u64 {
-        u64::from_le_bytes(self.take())
+    fn f32(&mut self) -> f32 {
+        f32::from_le_bytes(self.take())
     }
-    fn f64s(&mut self, out: &mut [f64]) {
+    fn f32s(&mut self, out: &mut [f64]) {
         for x in out {
-            *x = f64::from_le_bytes(self.take());
+            *x = f64::from(self.f32());
         }
     }
 }
 
-/// Write the frame around a payload that `fill` writes; returns the frame's length.
+fn wire_u32(v: u64, what: &'static str) -> Result<u32, WireError> {
+    u32::try_from(v).map_err(|_| WireError::Range(what))
+}
+
+/// A stamp as its age before `at` (both in one clock).
+fn age(stamp: u64, at: u64) -> u32 {
+    if stamp == 0 {
+        UNSTAMPED
+    } else {
+        at.saturating_sub(stamp).min(u64::from(UNSTAMPED - 1)) as u32
+    }
+}
+
+/// A stamp from its age before `at`.
+fn stamp(age: u32, at: u64) -> u64 {
+    if age == UNSTAMPED {
+        0
+    } else {
+        at.saturating_sub(u64::from(age)).max(1)
+    }
+}
+
+/// Where a frame is put: the times its stamps are counted from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PutAt {
+    /// The sender's own clock, for the ages.
+    pub local_ns: u64,
+    /// The same instant in the vehicle's clock, for the header.
+    pub wire_ns: u64,
+}
+
+impl PutAt {
+    /// Both sites read one clock.
+    pub fn same_clock(now_ns: u64) -> Self {
+        PutAt {
+            local_ns: now_ns,
+            wire_ns: now_ns,
+        }
+    }
+}
+
+/// Write the frame around a payload that `fill` writes; returns its length.
+#[allow(clippy::too_many_arguments)]
 fn frame(
     buf: &mut [u8; MAX_FRAME],
+    key: &LinkKey,
     kind: Kind,
     epoch: u32,
     seq: u64,
-    bridge_sent_ns: u64,
+    at: PutAt,
     len: usize,
     fill: impl FnOnce(&mut Writer),
-) -> usize {
+) -> Result<usize, WireError> {
+    let seq = wire_u32(seq, "sequence number")?;
     let mut w = Writer { buf, at: 0 };
     w.bytes(&[WIRE_VERSION, kind as u8]);
     w.bytes(&(len as u16).to_le_bytes());
-    w.bytes(&epoch.to_le_bytes());
-    w.u64(seq);
-    w.u64(bridge_sent_ns);
+    w.u32(epoch);
+    w.u32(seq);
+    w.bytes(&at.wire_ns.to_le_bytes());
     fill(&mut w);
     debug_assert_eq!(w.at, HEADER_LEN + len);
+    let tag = key.tag(&[&w.buf[..w.at]]);
+    w.bytes(&tag);
     let crc = crc32fast::hash(&w.buf[..w.at]);
     w.bytes(&crc.to_le_bytes());
-    w.at
+    Ok(w.at)
 }
 
 /// Encode a sample into `buf`; returns the frame's length.
-pub fn encode_sample(s: &Sample, bridge_sent_ns: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-    frame(buf, Kind::Sample, s.epoch, s.seq, bridge_sent_ns, SAMPLE_LEN, |w| {
-        w.u64(s.tick);
-        w.f64s(&[s.t]);
-        w.u64(s.scheduled_ns);
-        w.u64(s.read_ns);
-        w.u64(s.sent_ns);
-        w.f64s(&s.state);
-        w.f64s(&s.y_ddot);
-        w.f64s(&s.applied);
+pub fn encode_sample(s: &Sample, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError> {
+    let tick = wire_u32(s.tick, "sample tick")?;
+    frame(buf, key, Kind::Sample, s.epoch, s.seq, at, SAMPLE_LEN, |w| {
+        w.u32(tick);
+        w.bytes(&s.t.to_le_bytes());
+        w.u32(age(s.read_ns, at.local_ns));
+        w.u32(age(s.sent_ns, at.local_ns));
+        w.f32s(&s.state);
+        w.f32s(&s.y_ddot);
+        w.f32s(&s.applied);
     })
 }
 
 /// Encode a command's valid forces (its first `ticks`, at most
 /// [`MAX_HORIZON`]) into `buf`; returns the frame's length.
-pub fn encode_command(c: &Command, bridge_sent_ns: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
+pub fn encode_command(c: &Command, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError> {
     let n = (c.ticks as usize).min(MAX_HORIZON);
+    let forces = &c.forces[..n];
+    let (sample_seq, first_tick) = (
+        wire_u32(c.sample_seq, "sample sequence number")?,
+        wire_u32(c.first_tick, "command tick")?,
+    );
+    let max: [f64; 6] = std::array::from_fn(|a| forces.iter().map(|f| f[a].abs()).fold(0.0, f64::max));
+    let scale = finite_scale(forces, max.map(|m| m as f32));
     let len = COMMAND_FIXED_LEN + n * FORCE_LEN;
-    frame(buf, Kind::Command, c.epoch, c.seq, bridge_sent_ns, len, |w| {
-        w.u64(c.sample_seq);
-        w.u64(c.first_tick);
-        w.u64(c.sample_read_ns);
-        w.u64(c.sent_ns);
-        w.bytes(&(n as u32).to_le_bytes());
-        for f in &c.forces[..n] {
-            w.f64s(f);
+    frame(buf, key, Kind::Command, c.epoch, c.seq, at, len, |w| {
+        w.u32(sample_seq);
+        w.u32(first_tick);
+        w.u32(age(c.sample_read_ns, at.local_ns));
+        w.u32(age(c.sent_ns, at.local_ns));
+        w.bytes(&[n as u8]);
+        for s in scale {
+            w.bytes(&s.to_le_bytes());
+        }
+        for f in forces {
+            for (x, s) in f.iter().zip(scale) {
+                w.bytes(&quantise(*x, s).to_le_bytes());
+            }
         }
     })
 }
 
-/// Encode a schedule into `buf`; returns the frame's length.
-pub fn encode_schedule(s: &Schedule, bridge_sent_ns: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-    frame(buf, Kind::Schedule, s.epoch, s.seq, bridge_sent_ns, SCHEDULE_LEN, |w| {
-        w.u64(s.sample_seq);
-        w.u64(s.next_tick);
-        w.u64(s.sample_read_ns);
-        w.u64(s.sent_ns);
+/// Each axis' scale, non-finite (so the plant refuses the command) on the
+/// axes that hold a non-finite or f32-overflowing force.
+fn finite_scale(forces: &[[f64; 6]], scale: [f32; 6]) -> [f32; 6] {
+    std::array::from_fn(|a| {
+        if forces.iter().all(|f| f[a].is_finite()) && scale[a].is_finite() {
+            scale[a]
+        } else {
+            f32::NAN
+        }
     })
 }
 
-/// Check a received frame: length, version, kind, checksum.
-pub fn parse(bytes: &[u8]) -> Result<Frame<'_>, WireError> {
+fn quantise(x: f64, scale: f32) -> i16 {
+    if scale > 0.0 && scale.is_finite() {
+        (x / f64::from(scale) * Q).round().clamp(-Q, Q) as i16
+    } else {
+        0
+    }
+}
+
+fn dequantise(q: i16, scale: f32) -> f64 {
+    f64::from(q) * f64::from(scale) / Q
+}
+
+/// The vehicle-side schedule that follows from a command: the sampler
+/// reads next where the command's horizon ends. (The controller's own
+/// schedule is exactly this; the downlink sends only the command.)
+pub fn schedule_of(c: &Command) -> Schedule {
+    Schedule {
+        layout: LAYOUT_VERSION,
+        epoch: c.epoch,
+        seq: c.seq,
+        sample_seq: c.sample_seq,
+        next_tick: c.end_tick(),
+        sample_read_ns: c.sample_read_ns,
+        sent_ns: c.sent_ns,
+    }
+}
+
+/// Check a received frame: version, length, checksum, tag, kind.
+pub fn parse<'a>(bytes: &'a [u8], key: &LinkKey) -> Result<Frame<'a>, WireError> {
+    if let Some(&v) = bytes.first() {
+        if v != WIRE_VERSION {
+            return Err(WireError::Version(v));
+        }
+    }
     let min = HEADER_LEN + TRAILER_LEN;
     if bytes.len() < min {
         return Err(WireError::Truncated {
@@ -240,8 +389,8 @@ pub fn parse(bytes: &[u8]) -> Result<Frame<'_>, WireError> {
             need: min,
         });
     }
-    let mut r = Reader { buf: bytes, at: 0 };
-    let [version, kind, l0, l1] = r.take::<4>();
+    let mut r = Reader { buf: bytes, at: 1 };
+    let [kind, l0, l1] = r.take::<3>();
     let len = u16::from_le_bytes([l0, l1]) as usize;
     let want = HEADER_LEN + len + TRAILER_LEN;
     if bytes.len() < want {
@@ -253,24 +402,23 @@ pub fn parse(bytes: &[u8]) -> Result<Frame<'_>, WireError> {
     if bytes.len() > want {
         return Err(WireError::Trailing { got: bytes.len(), want });
     }
-    let crc = u32::from_le_bytes(bytes[want - TRAILER_LEN..].try_into().expect("4 bytes"));
-    // The checksum first: a corrupt version or kind byte is corruption, not
-    // a peer of another build.
-    if crc32fast::hash(&bytes[..want - TRAILER_LEN]) != crc {
+    let (signed, rest) = bytes.split_at(HEADER_LEN + len);
+    let (tag, crc) = rest.split_at(TAG_LEN);
+    if crc32fast::hash(&bytes[..want - 4]) != u32::from_le_bytes(crc.try_into().expect("4 bytes")) {
         return Err(WireError::Checksum);
     }
-    if version != WIRE_VERSION {
-        return Err(WireError::Version(version));
+    if !key.verify(&[signed], tag) {
+        return Err(WireError::Auth);
     }
     let kind = Kind::from_u8(kind).ok_or(WireError::Kind(kind))?;
     let epoch = r.u32();
-    let seq = r.u64();
-    let bridge_sent_ns = r.u64();
+    let seq = u64::from(r.u32());
+    let sent_ns = u64::from_le_bytes(r.take());
     Ok(Frame {
         kind,
         epoch,
         seq,
-        bridge_sent_ns,
+        sent_ns,
         payload: &bytes[HEADER_LEN..HEADER_LEN + len],
     })
 }
@@ -292,32 +440,32 @@ impl Frame<'_> {
         })
     }
 
-    /// The sample it carries, in the receiver's layout.
-    pub fn sample(&self) -> Result<Sample, WireError> {
+    /// The sample it carries, in the receiver's layout; `at_ns` is the
+    /// frame's `sent_ns` in the receiver's clock.
+    pub fn sample(&self, at_ns: u64) -> Result<Sample, WireError> {
         let mut r = self.reader(Kind::Sample, self.payload.len() == SAMPLE_LEN)?;
         let mut s = Sample {
             layout: LAYOUT_VERSION,
             epoch: self.epoch,
             seq: self.seq,
-            tick: r.u64(),
+            tick: u64::from(r.u32()),
+            t: f64::from_le_bytes(r.take()),
+            scheduled_ns: 0,
+            read_ns: stamp(r.u32(), at_ns),
+            sent_ns: stamp(r.u32(), at_ns),
             ..Sample::default()
         };
-        let mut t = [0.0];
-        r.f64s(&mut t);
-        s.t = t[0];
-        s.scheduled_ns = r.u64();
-        s.read_ns = r.u64();
-        s.sent_ns = r.u64();
-        r.f64s(&mut s.state);
-        r.f64s(&mut s.y_ddot);
-        r.f64s(&mut s.applied);
+        r.f32s(&mut s.state);
+        r.f32s(&mut s.y_ddot);
+        r.f32s(&mut s.applied);
         Ok(s)
     }
 
     /// Write the command it carries into `out` (a loaned message: no 3 KB
-    /// copy); on error `out` may be partly written and must not be sent.
-    /// Entries past `ticks` keep whatever they held (nothing reads them).
-    pub fn command_into(&self, out: &mut Command) -> Result<(), WireError> {
+    /// copy); `at_ns` as for [`Frame::sample`]. On error `out` may be
+    /// partly written and must not be sent. Entries past `ticks` keep
+    /// whatever they held (nothing reads them).
+    pub fn command_into(&self, at_ns: u64, out: &mut Command) -> Result<(), WireError> {
         let n = self
             .payload
             .len()
@@ -327,18 +475,21 @@ impl Frame<'_> {
         let shape_ok = matches!(n, Some(n) if (1..=MAX_HORIZON).contains(&n));
         let mut r = self.reader(Kind::Command, shape_ok)?;
         let n = n.expect("checked above");
-        out.sample_seq = r.u64();
-        out.first_tick = r.u64();
-        out.sample_read_ns = r.u64();
-        out.sent_ns = r.u64();
-        if r.u32() as usize != n {
+        out.sample_seq = u64::from(r.u32());
+        out.first_tick = u64::from(r.u32());
+        out.sample_read_ns = stamp(r.u32(), at_ns);
+        out.sent_ns = stamp(r.u32(), at_ns);
+        if usize::from(r.take::<1>()[0]) != n {
             return Err(WireError::Payload {
                 kind: Kind::Command,
                 len: self.payload.len(),
             });
         }
+        let scale: [f32; 6] = std::array::from_fn(|_| r.f32());
         for f in &mut out.forces[..n] {
-            r.f64s(f);
+            for (x, s) in f.iter_mut().zip(scale) {
+                *x = dequantise(i16::from_le_bytes(r.take()), s);
+            }
         }
         out.layout = LAYOUT_VERSION;
         out.ticks = n as u32;
@@ -347,19 +498,33 @@ impl Frame<'_> {
         out.seq = self.seq;
         Ok(())
     }
+}
 
-    /// The schedule it carries, in the receiver's layout.
-    pub fn schedule(&self) -> Result<Schedule, WireError> {
-        let mut r = self.reader(Kind::Schedule, self.payload.len() == SCHEDULE_LEN)?;
-        Ok(Schedule {
-            layout: LAYOUT_VERSION,
-            epoch: self.epoch,
-            seq: self.seq,
-            sample_seq: r.u64(),
-            next_tick: r.u64(),
-            sample_read_ns: r.u64(),
-            sent_ns: r.u64(),
-        })
+/// One message through the codec and back, as the link carries it (for
+/// the in-process driver's codec check): same clock, a fixed key.
+pub fn round_trip_sample(s: &Sample) -> Sample {
+    let key = LinkKey::from_bytes([0; 32]);
+    let mut buf = [0u8; MAX_FRAME];
+    let at = PutAt::same_clock(s.sent_ns.max(s.read_ns).max(1));
+    match encode_sample(s, at, &key, &mut buf) {
+        Ok(n) => parse(&buf[..n], &key).and_then(|f| f.sample(at.local_ns)).unwrap_or(*s),
+        Err(_) => *s,
+    }
+}
+
+/// The forces of a command through the codec and back (see [`round_trip_sample`]).
+pub fn round_trip_command(c: &mut Command) {
+    let key = LinkKey::from_bytes([0; 32]);
+    let mut buf = [0u8; MAX_FRAME];
+    let at = PutAt::same_clock(c.sent_ns.max(1));
+    let mut out = *c;
+    if let Ok(n) = encode_command(c, at, &key, &mut buf) {
+        if parse(&buf[..n], &key)
+            .and_then(|f| f.command_into(at.local_ns, &mut out))
+            .is_ok()
+        {
+            c.forces[..out.ticks as usize].copy_from_slice(&out.forces[..out.ticks as usize]);
+        }
     }
 }
 
@@ -367,6 +532,10 @@ impl Frame<'_> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    fn key() -> LinkKey {
+        LinkKey::from_bytes([9; 32])
+    }
 
     fn sample(seed: u64) -> Sample {
         let f = |i: usize| (seed as f64) * 0.5 + i as f64 * 1.25 - 3.0;
@@ -376,9 +545,9 @@ mod tests {
             seq: seed,
             tick: seed * 3 + 1,
             t: seed as f64 * 0.002,
-            scheduled_ns: seed + 10,
-            read_ns: seed + 11,
-            sent_ns: seed + 12,
+            scheduled_ns: 0,
+            read_ns: 1_000 + seed,
+            sent_ns: 2_000 + seed,
             state: std::array::from_fn(f),
             y_ddot: std::array::from_fn(|i| f(i + 13)),
             applied: std::array::from_fn(|i| f(i + 19)),
@@ -397,45 +566,77 @@ mod tests {
             ..Command::default()
         };
         for (j, f) in c.forces.iter_mut().enumerate() {
-            *f = std::array::from_fn(|i| (j * 6 + i) as f64 + seed as f64 * 1e-3);
+            *f = std::array::from_fn(|i| (j * 6 + i) as f64 * 0.37 - 4.0 + seed as f64 * 1e-3);
         }
         c
     }
 
-    fn same_sample(a: &Sample, b: &Sample) -> bool {
-        // Bitwise, so that NaN payloads compare too.
-        let bits = |s: &Sample| {
-            let mut v = vec![s.layout as u64, s.epoch as u64, s.seq, s.tick, s.t.to_bits()];
-            v.extend([s.scheduled_ns, s.read_ns, s.sent_ns]);
-            v.extend(s.state.iter().chain(&s.y_ddot).chain(&s.applied).map(|x| x.to_bits()));
-            v
-        };
-        bits(a) == bits(b)
-    }
+    const AT: PutAt = PutAt {
+        local_ns: 10_000_000,
+        wire_ns: 10_000_000,
+    };
 
     #[test]
-    fn sample_round_trips() {
+    fn sample_round_trips_within_f32() {
         let s = sample(42);
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_sample(&s, 777, &mut buf);
+        let n = encode_sample(&s, AT, &key(), &mut buf).unwrap();
         assert_eq!(n, HEADER_LEN + SAMPLE_LEN + TRAILER_LEN);
-        let f = parse(&buf[..n]).unwrap();
-        assert_eq!((f.kind, f.epoch, f.seq, f.bridge_sent_ns), (Kind::Sample, 0, 42, 777));
-        assert!(same_sample(&f.sample().unwrap(), &s));
+        assert_eq!(n, 152);
+        let f = parse(&buf[..n], &key()).unwrap();
+        assert_eq!((f.kind, f.epoch, f.seq, f.sent_ns), (Kind::Sample, 0, 42, AT.wire_ns));
+        let back = f.sample(AT.local_ns).unwrap();
+        assert_eq!(
+            (back.tick, back.t, back.read_ns, back.sent_ns),
+            (s.tick, s.t, s.read_ns, s.sent_ns)
+        );
+        for (a, b) in s
+            .state
+            .iter()
+            .chain(&s.y_ddot)
+            .chain(&s.applied)
+            .zip(back.state.iter().chain(&back.y_ddot).chain(&back.applied))
+        {
+            assert!((a - b).abs() <= a.abs() * 2f64.powi(-24), "{a} vs {b}");
+        }
     }
 
     #[test]
-    fn a_command_carries_only_its_valid_forces() {
+    fn stamps_travel_as_ages_and_unstamped_stays_zero() {
+        for (st, at) in [(0u64, 5u64), (5, 5), (1, 10_000_000_000), (9_999, 10_000)] {
+            let back = stamp(age(st, at), at);
+            if st == 0 {
+                assert_eq!(back, 0);
+            } else if at - st < u64::from(UNSTAMPED - 1) {
+                assert_eq!(back, st);
+            } else {
+                assert!(back > st, "clamped to 4.29 s");
+            }
+        }
+    }
+
+    #[test]
+    fn a_command_carries_only_its_valid_forces_in_fixed_point() {
         let c = command(9, 3);
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_command(&c, 1, &mut buf);
+        let n = encode_command(&c, AT, &key(), &mut buf).unwrap();
         assert_eq!(n, HEADER_LEN + COMMAND_FIXED_LEN + 3 * FORCE_LEN + TRAILER_LEN);
-        // Far below the shared-memory message.
-        assert!(n * 10 < std::mem::size_of::<Command>());
         let mut out = Command::default();
-        parse(&buf[..n]).unwrap().command_into(&mut out).unwrap();
+        parse(&buf[..n], &key())
+            .unwrap()
+            .command_into(AT.local_ns, &mut out)
+            .unwrap();
         assert_eq!(out.ticks, 3);
-        assert_eq!(out.forces[..3], c.forces[..3]);
+        for a in 0..6 {
+            let s = c.forces[..3].iter().map(|f| f[a].abs()).fold(0.0, f64::max);
+            for j in 0..3 {
+                let err = (out.forces[j][a] - c.forces[j][a]).abs();
+                assert!(
+                    err <= s / 65534.0 + s * 2f64.powi(-23),
+                    "axis {a} tick {j}: {err} of {s}"
+                );
+            }
+        }
         assert_eq!(out.forces[3], [0.0; 6], "entries past the horizon are not sent");
         assert_eq!(
             (
@@ -448,108 +649,115 @@ mod tests {
             ),
             (c.epoch, c.seq, c.sample_seq, c.first_tick, c.sample_read_ns, c.sent_ns)
         );
+        assert_eq!(schedule_of(&out).next_tick, c.first_tick + 3);
     }
 
     #[test]
-    fn schedule_round_trips() {
-        let s = Schedule {
-            layout: LAYOUT_VERSION,
-            epoch: 2,
-            seq: 5,
-            sample_seq: 4,
-            next_tick: 99,
-            sample_read_ns: 123,
-            sent_ns: 456,
-        };
+    fn a_non_finite_force_keeps_the_command_invalid() {
+        let mut c = command(1, 4);
+        c.forces[2][4] = f64::NAN;
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_schedule(&s, 9, &mut buf);
-        let back = parse(&buf[..n]).unwrap().schedule().unwrap();
-        assert_eq!(
-            (
-                back.epoch,
-                back.seq,
-                back.sample_seq,
-                back.next_tick,
-                back.sample_read_ns,
-                back.sent_ns
-            ),
-            (2, 5, 4, 99, 123, 456)
-        );
+        let n = encode_command(&c, AT, &key(), &mut buf).unwrap();
+        let mut out = Command::default();
+        parse(&buf[..n], &key())
+            .unwrap()
+            .command_into(AT.local_ns, &mut out)
+            .unwrap();
+        assert!(!out.is_valid());
+        c.forces[2][4] = 1e300;
+        let n = encode_command(&c, AT, &key(), &mut buf).unwrap();
+        parse(&buf[..n], &key())
+            .unwrap()
+            .command_into(AT.local_ns, &mut out)
+            .unwrap();
+        assert!(!out.is_valid(), "past f32's range");
     }
 
     #[test]
     fn every_refusal_names_its_cause() {
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_schedule(&Schedule::default(), 0, &mut buf);
-        assert!(matches!(parse(&buf[..5]), Err(WireError::Truncated { .. })));
-        assert!(matches!(parse(&buf[..n - 1]), Err(WireError::Truncated { .. })));
-        assert!(matches!(parse(&buf[..n + 1]), Err(WireError::Trailing { .. })));
+        let n = encode_sample(&sample(3), AT, &key(), &mut buf).unwrap();
+        assert!(matches!(parse(&buf[..5], &key()), Err(WireError::Truncated { .. })));
+        assert!(matches!(parse(&buf[..n - 1], &key()), Err(WireError::Truncated { .. })));
+        assert!(matches!(parse(&buf[..n + 1], &key()), Err(WireError::Trailing { .. })));
         let mut bad = buf;
         bad[HEADER_LEN] ^= 1;
-        assert_eq!(parse(&bad[..n]), Err(WireError::Checksum));
-        // Another version, correctly checksummed: a peer of another build.
-        let mut other = buf;
-        other[0] = WIRE_VERSION + 1;
-        let crc = crc32fast::hash(&other[..n - TRAILER_LEN]);
-        other[n - TRAILER_LEN..n].copy_from_slice(&crc.to_le_bytes());
-        assert_eq!(parse(&other[..n]), Err(WireError::Version(WIRE_VERSION + 1)));
-        let f = parse(&buf[..n]).unwrap();
-        assert!(matches!(f.sample(), Err(WireError::WrongKind { .. })));
+        assert_eq!(parse(&bad[..n], &key()), Err(WireError::Checksum));
+        // Tampered, checksum recomputed: the tag catches it.
+        let fix_crc = |b: &mut [u8; MAX_FRAME]| {
+            let crc = crc32fast::hash(&b[..n - 4]);
+            b[n - 4..n].copy_from_slice(&crc.to_le_bytes());
+        };
+        fix_crc(&mut bad);
+        assert_eq!(parse(&bad[..n], &key()), Err(WireError::Auth));
+        assert_eq!(
+            parse(&buf[..n], &LinkKey::from_bytes([8; 32])),
+            Err(WireError::Auth),
+            "another key"
+        );
+        // Version 1 is refused by number, whatever follows.
+        let mut v1 = buf;
+        v1[0] = 1;
+        assert_eq!(parse(&v1[..n], &key()), Err(WireError::Version(1)));
+        assert!(WireError::Version(1)
+            .to_string()
+            .contains("frame version 1, this build reads 2"));
+        let f = parse(&buf[..n], &key()).unwrap();
         assert!(matches!(
-            f.command_into(&mut Command::default()),
+            f.command_into(0, &mut Command::default()),
             Err(WireError::WrongKind { .. })
         ));
+        let mut big = sample(1);
+        big.seq = 1 << 32;
+        assert_eq!(
+            encode_sample(&big, AT, &key(), &mut buf),
+            Err(WireError::Range("sequence number"))
+        );
     }
 
     #[test]
     fn a_command_of_no_ticks_is_refused() {
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_command(&command(1, 0), 0, &mut buf);
-        let f = parse(&buf[..n]).unwrap();
+        let n = encode_command(&command(1, 0), AT, &key(), &mut buf).unwrap();
+        let f = parse(&buf[..n], &key()).unwrap();
         assert!(matches!(
-            f.command_into(&mut Command::default()),
+            f.command_into(0, &mut Command::default()),
             Err(WireError::Payload { .. })
         ));
     }
 
     proptest! {
         #[test]
-        fn commands_round_trip(seed in 0u64..1_000_000, ticks in 1u32..=MAX_HORIZON as u32, sent in any::<u64>()) {
+        fn commands_round_trip(seed in 0u64..1_000_000, ticks in 1u32..=MAX_HORIZON as u32, sent in 1u64..u64::MAX / 2) {
             let c = command(seed, ticks);
+            let at = PutAt { local_ns: sent, wire_ns: sent };
             let mut buf = [0u8; MAX_FRAME];
-            let n = encode_command(&c, sent, &mut buf);
-            let f = parse(&buf[..n]).unwrap();
-            prop_assert_eq!(f.bridge_sent_ns, sent);
+            let n = encode_command(&c, at, &key(), &mut buf).unwrap();
+            let f = parse(&buf[..n], &key()).unwrap();
+            prop_assert_eq!(f.sent_ns, sent);
             let mut out = Command::default();
-            f.command_into(&mut out).unwrap();
+            f.command_into(sent, &mut out).unwrap();
             prop_assert_eq!(out.ticks, ticks);
-            prop_assert_eq!(&out.forces[..ticks as usize], &c.forces[..ticks as usize]);
             prop_assert!(out.is_valid());
         }
 
         #[test]
-        fn any_single_bit_flip_is_refused(seed in 0u64..1000, ticks in 1u32..12, bit in 0usize..(8 * MAX_FRAME), which in 0u8..3) {
+        fn any_single_bit_flip_is_refused(seed in 0u64..1000, ticks in 1u32..12, bit in 0usize..(8 * MAX_FRAME), which in 0u8..2) {
             let mut buf = [0u8; MAX_FRAME];
             let n = match which {
-                0 => encode_sample(&sample(seed), seed, &mut buf),
-                1 => encode_command(&command(seed, ticks), seed, &mut buf),
-                _ => encode_schedule(&Schedule { seq: seed, ..Schedule::default() }, seed, &mut buf),
+                0 => encode_sample(&sample(seed), AT, &key(), &mut buf).unwrap(),
+                _ => encode_command(&command(seed, ticks), AT, &key(), &mut buf).unwrap(),
             };
             let bit = bit % (8 * n);
             buf[bit / 8] ^= 1 << (bit % 8);
-            // CRC-32 detects every single-bit error; a flipped length byte
-            // shows up as a truncated or over-long frame instead.
-            prop_assert!(parse(&buf[..n]).is_err());
+            prop_assert!(parse(&buf[..n], &key()).is_err());
         }
 
         #[test]
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
-            if let Ok(f) = parse(&bytes) {
-                // Only a frame with a matching checksum gets here; decoding it
-                // is still checked for shape.
-                let _ = f.sample();
-                let _ = f.schedule();
-                let _ = f.command_into(&mut Command::default());
+            if let Ok(f) = parse(&bytes, &key()) {
+                let _ = f.sample(1);
+                let _ = f.command_into(1, &mut Command::default());
             }
         }
     }

@@ -118,6 +118,17 @@ pub struct IntegritySummary {
     /// Frames the link's bridges refused to decode (`--link` runs only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub link_decode_errors: Option<u64>,
+    /// Frames and control messages the link's bridges refused for their
+    /// authentication tag (forged, tampered, another pairing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link_auth_failures: Option<u64>,
+    /// Authentic frames the link's bridges refused as replays (seen
+    /// before, or stamped out of bounds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link_replays: Option<u64>,
+    /// Grounds a vehicle refused because it had paired with another.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link_refused_grounds: Option<u64>,
 }
 
 /// One stretch of failsafe forces.

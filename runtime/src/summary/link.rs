@@ -26,6 +26,15 @@ pub struct BridgeStream {
     pub frame_bytes: u64,
     /// Received frames refused by the wire decoder (never published).
     pub decode_errors: u64,
+    /// Received frames whose authentication tag did not verify: forged,
+    /// tampered with, or of another pairing (never published).
+    #[serde(default)]
+    pub auth_failures: u64,
+    /// Received frames with a valid tag that were not fresh: an
+    /// `(epoch, sequence)` already seen (or below the replay window), or a
+    /// timestamp out of bounds (never published).
+    #[serde(default)]
+    pub replays: u64,
     /// Sending side: puts Zenoh refused; receiving side: local publishes
     /// that failed.
     pub send_errors: u64,
@@ -61,6 +70,14 @@ pub struct BridgeReport {
     /// ground could not send; a report the vehicle did not receive).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub peer_failures: Vec<String>,
+    /// A vehicle: grounds that tried to join after it had paired, refused
+    /// (their nonces).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refused_grounds: Vec<String>,
+    /// Control-plane messages (hello, control, offer, clock, files) whose
+    /// tag did not verify, ignored.
+    #[serde(default)]
+    pub control_auth_failures: u64,
 }
 
 /// A bridge that failed during a run and was started again.
@@ -118,6 +135,23 @@ impl LinkSummary {
             .values()
             .flat_map(|b| b.streams.values())
             .map(|s| s.decode_errors)
+            .sum()
+    }
+
+    /// Frames and control messages either bridge refused for their tag.
+    pub fn auth_failures(&self) -> u64 {
+        self.bridges
+            .values()
+            .map(|b| b.control_auth_failures + b.streams.values().map(|s| s.auth_failures).sum::<u64>())
+            .sum()
+    }
+
+    /// Authentic frames either bridge refused as not fresh.
+    pub fn replays(&self) -> u64 {
+        self.bridges
+            .values()
+            .flat_map(|b| b.streams.values())
+            .map(|s| s.replays)
             .sum()
     }
 }
