@@ -2,7 +2,9 @@
 //! (`run --site vehicle|ground`), and a third Zenoh session written with
 //! Zenoh's own API, nothing of this repository's link code, acting as the
 //! attacker: it watches, replays genuine frames, tampers with them and
-//! forges new ones from the documented layout (`link/wire.rs`). None may
+//! forges new ones from the documented layout (`link/wire.rs`; for that
+//! it is a peer the ground connects to as well, so it receives the ground's
+//! commands as well as the vehicle's samples). None may
 //! reach the actuators, each must be counted, and the vehicle must track as
 //! it does without the attack. Plus the keys' refusals (one line, exit 2)
 //! and the compact codec's effect on tracking (in process, same seeds).
@@ -59,9 +61,16 @@ fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
 }
 
 fn ground(port: u16, key: &Path, dir: &Path) -> Child {
+    ground_also(port, None, key, dir)
+}
+
+/// A ground that also connects to `also` (an attacker's endpoint).
+fn ground_also(port: u16, also: Option<u16>, key: &Path, dir: &Path) -> Child {
+    let also = also.map(|p| format!("tcp/127.0.0.1:{p}"));
     Command::new(EXE)
+        .arg("run")
+        .args(also.iter().flat_map(|a| ["--zenoh-connect", a.as_str()]))
         .args([
-            "run",
             "--site",
             "ground",
             "--zenoh-connect",
@@ -84,19 +93,35 @@ fn ground(port: u16, key: &Path, dir: &Path) -> Child {
 fn finish(v: Child, g: Child, vdir: &Path) -> Value {
     let g = g.wait_with_output().unwrap();
     let v = v.wait_with_output().unwrap();
-    ok(&v);
+    if !v.status.success() {
+        let logs: Vec<String> = ["bridge-vehicle.log"]
+            .iter()
+            .map(|f| std::fs::read_to_string(vdir.join(f)).unwrap_or_default())
+            .collect();
+        panic!(
+            "vehicle failed: {}\nground: {}\nvehicle bridge: {logs:?}",
+            String::from_utf8_lossy(&v.stderr),
+            String::from_utf8_lossy(&g.stderr)
+        );
+    }
     ok(&g);
     read_json(&vdir.join("summary.json"))
 }
 
-/// An attacker's Zenoh session, connected to the vehicle's endpoint.
-fn attacker(port: u16) -> zenoh::Session {
+/// An attacker's Zenoh session, a peer connected to the vehicle's
+/// endpoint; with `listen`, also one the ground reaches (it connects there
+/// too), so it receives the ground's commands as well as the vehicle's
+/// samples.
+fn attacker(port: u16, listen: Option<u16>) -> zenoh::Session {
     let mut c = zenoh::Config::default();
+    let mode = "\"peer\"";
+    let listen = listen.map_or("[]".to_string(), |p| format!("[\"tcp/127.0.0.1:{p}\"]"));
     for (k, v) in [
-        ("mode", "\"peer\"".to_string()),
+        ("mode", mode.to_string()),
         ("scouting/multicast/enabled", "false".into()),
         ("scouting/gossip/enabled", "false".into()),
         ("connect/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("listen/endpoints", listen),
     ] {
         c.insert_json5(k, &v).unwrap();
     }
@@ -137,12 +162,15 @@ struct Stage {
     base: f64,
     vd: PathBuf,
     gd: PathBuf,
+    /// Where the ground connects.
     port: u16,
+    /// Where it connects too (the attacker's listening endpoint).
+    also: Option<u16>,
     v: Child,
     z: zenoh::Session,
 }
 
-fn stage() -> Stage {
+fn stage(on_the_path: bool) -> Stage {
     let tmp = tempfile::tempdir().unwrap();
     let key = keygen(tmp.path(), "k");
     let base = baseline(tmp.path(), &key);
@@ -150,7 +178,8 @@ fn stage() -> Stage {
     let port = free_port();
     let v = vehicle(port, &key, &vd, "60");
     std::thread::sleep(Duration::from_millis(1500));
-    let z = attacker(port);
+    let also = on_the_path.then(free_port);
+    let z = attacker(port, also);
     Stage {
         _tmp: tmp,
         key,
@@ -158,6 +187,7 @@ fn stage() -> Stage {
         vd,
         gd,
         port,
+        also,
         v,
         z,
     }
@@ -175,7 +205,8 @@ fn a_passive_subscriber_before_the_ground_changes_nothing() {
         port,
         v,
         z,
-    } = stage();
+        ..
+    } = stage(false);
     let seen = Arc::new(AtomicU64::new(0));
     let s2 = seen.clone();
     let _sub = z
@@ -302,14 +333,15 @@ fn forged_replayed_and_tampered_frames_never_reach_the_actuators() {
         vd,
         gd,
         port,
+        also,
         v,
         z,
-    } = stage();
+    } = stage(true);
     let stop = Arc::new(AtomicBool::new(false));
     let (on_commands, on_samples) = (Arc::new(Attack::default()), Arc::new(Attack::default()));
     let a1 = attack(&z, "selftrig/*/command", true, stop.clone(), on_commands.clone());
     let a2 = attack(&z, "selftrig/*/sample", false, stop.clone(), on_samples.clone());
-    let g = ground(port, &key, &gd);
+    let g = ground_also(port, also, &key, &gd);
     let s = finish(v, g, &vd);
     stop.store(true, Ordering::Relaxed);
     a1.join().unwrap();
@@ -326,6 +358,11 @@ fn forged_replayed_and_tampered_frames_never_reach_the_actuators() {
     );
     let i = &s["integrity"];
     let veh = &s["link"]["bridges"]["vehicle"]["streams"]["command"];
+    eprintln!(
+        "attack on commands: {replayed} replayed, {tampered} tampered, {forged} forged, {} untagged; vehicle bridge: {veh}; position RMS {} m (without: {base} m)",
+        n(&on_commands.untagged),
+        pos_rms(&s)
+    );
     let gnd = &s["link"]["bridges"]["ground"];
     // Each refused and counted at the vehicle's bridge (a frame the
     // attacker put while the link queue was full may be lost, never passed).
