@@ -97,12 +97,22 @@ fn launcher(ns: Option<&str>, ahead_s: Option<u64>) -> Command {
     c
 }
 
+/// A fresh link key (`selftrig link keygen`), as both machines would hold it.
+fn link_key(dir: &Path) -> String {
+    let key = dir.join("link.key");
+    ok(&selftrig(&["link", "keygen", key.to_str().unwrap()]));
+    key.to_str().unwrap().to_string()
+}
+
 /// Vehicle and ground launchers of one run; both must succeed.
 fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra: &[&str]) -> (Value, Value) {
     let port = if hosts.netns.is_some() { 7447 } else { free_port() };
     let listen = format!("tcp/{}:{port}", hosts.vehicle_addr);
+    let key = link_key(vehicle_dir);
     let mut args = vec![
         "run",
+        "--link-key",
+        &key,
         "--site",
         "vehicle",
         "--zenoh-listen",
@@ -131,6 +141,8 @@ fn two_sites(hosts: &Hosts, vehicle_dir: &Path, ground_dir: &Path, vehicle_extra
         &listen,
         "--zenoh-wait-s",
         "60",
+        "--link-key",
+        &key,
         "--json",
         "--out",
         ground_dir.to_str().unwrap(),
@@ -274,8 +286,11 @@ fn a_known_clock_offset_between_the_sites_is_recovered_within_its_bound() {
 fn a_ground_with_no_vehicle_gives_up_in_one_line_and_leaves_nothing() {
     let g = tempfile::tempdir().unwrap();
     let port = free_port();
+    let key = link_key(g.path());
     let out = selftrig(&[
         "run",
+        "--link-key",
+        &key,
         "--site",
         "ground",
         "--zenoh-connect",

@@ -252,13 +252,14 @@ fn check_args(a: &LinkBenchArgs) -> Result<(), CliError> {
 }
 
 pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
+    // Bad input is bad input on any machine: checked before root is.
+    check_args(&a)?;
     super::super::link::check(
         Some(&LinkSpec::Shaped(LinkRate::Unlimited)),
         Clock::Wall,
         WaitMode::Block,
         &[],
     )?;
-    check_args(&a)?;
     let (scenario, _) = a.closed_loop.load(false)?;
     // Every choice resolves before the first flight: a bad one is bad input.
     for c in &a.policies {
