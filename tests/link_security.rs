@@ -16,16 +16,11 @@ use common::*;
 use serde_json::Value;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::Duration;
 use zenoh::Wait;
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
-    l.local_addr().unwrap().port()
-}
 
 /// `selftrig link keygen` into `dir`.
 fn keygen(dir: &Path, name: &str) -> PathBuf {
@@ -35,8 +30,8 @@ fn keygen(dir: &Path, name: &str) -> PathBuf {
 }
 
 fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
-    Command::new(EXE)
-        .args([
+    let mut cmd = Command::new(EXE);
+    cmd.args([
             "run",
             "--site",
             "vehicle",
@@ -53,11 +48,8 @@ fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
             "self-triggered",
             "--out",
             dir.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+        ]);
+    Child::spawn(cmd, "the vehicle's launcher")
 }
 
 fn ground(port: u16, key: &Path, dir: &Path) -> Child {
@@ -67,8 +59,8 @@ fn ground(port: u16, key: &Path, dir: &Path) -> Child {
 /// A ground that also connects to `also` (an attacker's endpoint).
 fn ground_also(port: u16, also: Option<u16>, key: &Path, dir: &Path) -> Child {
     let also = also.map(|p| format!("tcp/127.0.0.1:{p}"));
-    Command::new(EXE)
-        .arg("run")
+    let mut cmd = Command::new(EXE);
+    cmd.arg("run")
         .args(also.iter().flat_map(|a| ["--zenoh-connect", a.as_str()]))
         .args([
             "--site",
@@ -82,17 +74,14 @@ fn ground_also(port: u16, also: Option<u16>, key: &Path, dir: &Path) -> Child {
             "--json",
             "--out",
             dir.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+        ]);
+    Child::spawn(cmd, "the ground's launcher")
 }
 
 /// The vehicle's summary after both launchers succeeded.
 fn finish(v: Child, g: Child, vdir: &Path) -> Value {
-    let g = g.wait_with_output().unwrap();
-    let v = v.wait_with_output().unwrap();
+    let g = g.wait(DEFAULT_LIMIT);
+    let v = v.wait(DEFAULT_LIMIT);
     if !v.status.success() {
         let logs: Vec<String> = ["bridge-vehicle.log"]
             .iter()
@@ -177,7 +166,10 @@ fn stage(on_the_path: bool) -> Stage {
     let (vd, gd) = (tmp.path().join("v"), tmp.path().join("g"));
     let port = free_port();
     let v = vehicle(port, &key, &vd, "60");
-    std::thread::sleep(Duration::from_millis(1500));
+    // The attacker dials the vehicle once it listens.
+    wait_until("the vehicle's Zenoh listener", Duration::from_secs(60), || {
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
+    });
     let also = on_the_path.then(free_port);
     let z = attacker(port, also);
     Stage {
@@ -218,6 +210,7 @@ fn a_passive_subscriber_before_the_ground_changes_nothing() {
         })
         .wait()
         .unwrap();
+    // Two seconds of watching before any ground: nothing may flow.
     std::thread::sleep(Duration::from_secs(2));
     assert_eq!(seen.load(Ordering::Relaxed), 0, "no sample flows before a ground pairs");
     let g = ground(port, &key, &gd);
@@ -403,14 +396,8 @@ fn a_second_ground_is_refused_and_the_run_goes_on() {
     let g1 = ground(port, &key, &g1d);
     // The second ground, with the right key, once the first has paired.
     let paired = vd.join("pairing-vehicle.json");
-    for _ in 0..600 {
-        if paired.exists() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert!(paired.exists(), "the first ground paired");
-    let g2 = ground(port, &key, &g2d).wait_with_output().unwrap();
+    wait_until("the first ground's pairing", Duration::from_secs(30), || paired.exists());
+    let g2 = ground(port, &key, &g2d).wait(DEFAULT_LIMIT);
     let err2 = String::from_utf8_lossy(&g2.stderr);
     assert!(!g2.status.success(), "{err2}");
     assert!(err2.contains("paired with another ground"), "{err2}");
@@ -492,7 +479,7 @@ fn a_ground_with_another_key_gets_one_line_and_exit_2_and_the_run_goes_on() {
     let (vd, gd, wd) = (tmp.path().join("v"), tmp.path().join("g"), tmp.path().join("w"));
     let port = free_port();
     let v = vehicle(port, &key, &vd, "60");
-    let wrong = ground(port, &other, &wd).wait_with_output().unwrap();
+    let wrong = ground(port, &other, &wd).wait(DEFAULT_LIMIT);
     assert_one_line(&wrong, "different keys", "a ground with another key");
     // The vehicle waits on, and flies with the right ground.
     let g = ground(port, &key, &gd);
