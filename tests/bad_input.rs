@@ -165,6 +165,7 @@ fn a_node_from_a_different_build_gets_a_clear_error() {
         wait: selftrig_runtime::ipc::WaitMode::Block,
         rt: Default::default(),
         record_trajectory: true,
+        record: false,
         loops: Default::default(),
     };
     let cfg_path = tmp.path().join("node-config.json");

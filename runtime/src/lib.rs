@@ -32,6 +32,7 @@ pub mod pingpong;
 pub mod policy;
 pub mod probe;
 pub mod record;
+pub mod replay;
 pub mod rt;
 pub mod rundir;
 pub mod scenario;

@@ -7,6 +7,7 @@ mod design;
 mod eval;
 mod link;
 mod node;
+mod replay;
 mod report;
 mod run;
 mod scenario_cmd;
@@ -72,6 +73,9 @@ pub enum Command {
     Bench(bench::BenchCommand),
     /// Compare finished runs: one table (savings vs both baselines) and plots.
     Report(report::ReportArgs),
+    /// Fly a recorded run again in process and compare it with its record:
+    /// `identical`, or the first divergence.
+    Replay(replay::ReplayArgs),
     /// Run the graph for a long time (optionally under random faults) and check its health.
     Soak(soak::SoakArgs),
     /// One node of the graph (started by `selftrig run`).
@@ -91,6 +95,7 @@ fn quiet_on_broken_pipe(command: &Option<Command>) {
                 | Command::Decide(_)
                 | Command::Scenario(_)
                 | Command::Report(_)
+                | Command::Replay(_)
                 | Command::Sweep(_)
                 | Command::Eval(_)
         )
@@ -115,6 +120,7 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Some(Command::Scenario(c)) => scenario_cmd::run(c),
         Some(Command::Bench(c)) => bench::run(c),
         Some(Command::Report(a)) => report::run(a),
+        Some(Command::Replay(a)) => replay::run(a),
         None => run::run(run::RunArgs::main_job()),
     }
 }

@@ -158,6 +158,11 @@ pub struct RunArgs {
     /// Print the summaries as one JSON object keyed by label.
     #[arg(long)]
     pub json: bool,
+    /// Do not record the run (by default every message and the plant's
+    /// receipts go to DIR/record/ in iceoryx2's record format, for
+    /// `selftrig replay DIR`).
+    #[arg(long)]
+    pub no_record: bool,
     /// Run vehicle (plant, sampler) and ground (controller) in two network
     /// namespaces joined by a veth shaped to RATE in each direction, a Zenoh
     /// bridge per site: 1mbit, 500kbit, unlimited (root, iproute2, wall clock,
@@ -296,6 +301,8 @@ pub struct GraphOptions<'a> {
     pub loops: LoopSpec,
     /// Keep every tick and activation (false: statistics only).
     pub record: bool,
+    /// Record the run for `selftrig replay` (DIR/record/).
+    pub record_run: bool,
     /// The two-site link of wall-clock runs (`--link`, `--site`).
     pub link: Option<selftrig_runtime::link::LinkSpec>,
 }
@@ -319,6 +326,7 @@ pub fn run_one(
         exe,
         faults: o.faults.to_vec(),
         record_trajectory: o.record,
+        record: o.record_run,
         machine: if clock == Clock::Wall { o.machine } else { None },
         loops: o.loops,
         link: if clock == Clock::Wall { o.link.clone() } else { None },
@@ -378,6 +386,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
         machine,
         loops,
         record: true,
+        record_run: !a.no_record,
         link: link.clone(),
     };
     let mut results: Vec<(String, GraphSummary)> = Vec::new();

@@ -282,6 +282,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         exe: std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?,
         faults: faults.clone(),
         record_trajectory: false,
+        record: false,
         machine,
         loops: a.loops.spec()?,
         link: None,

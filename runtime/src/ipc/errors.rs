@@ -193,6 +193,9 @@ pub enum IpcError {
     /// The node configuration file.
     #[error("node config: {0}")]
     Config(String),
+    /// The plant's record could not be written.
+    #[error(transparent)]
+    Record(#[from] crate::replay::RecordError),
     /// The node logic refused to go on.
     #[error("{0}")]
     Node(#[from] crate::NodeError),

@@ -155,6 +155,10 @@ pub struct NodeConfig {
     /// (a long soak keeps only statistics, so memory stays flat).
     #[serde(default = "yes")]
     pub record_trajectory: bool,
+    /// Record the run for `selftrig replay` (the plant keeps its receipts;
+    /// the launcher records the messages), see [`crate::replay`].
+    #[serde(default)]
+    pub record: bool,
 }
 
 fn yes() -> bool {

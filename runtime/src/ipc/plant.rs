@@ -6,6 +6,7 @@ use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Inter
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Registers};
 use crate::nodes::{ActuatorMode, CommandRejection, PlantNode, StepEvents};
+use crate::replay::PlantRecord;
 use crate::rt::RtApplied;
 use crate::rundir;
 use iceoryx2::prelude::*;
@@ -200,11 +201,23 @@ pub(super) fn rejection_event(r: CommandRejection) -> EventKind {
 
 /// Receive a command at `arrival_ns` of plant time, noting what the
 /// integrity checks found (a gap shows as a jump in the gap counter).
-pub(super) fn receive_and_note(plant: &mut PlantNode, c: &Command, arrival_ns: Option<u64>, events: &mut EventLog) {
+pub(super) fn receive_and_note(
+    plant: &mut PlantNode,
+    c: &Command,
+    arrival_ns: Option<u64>,
+    events: &mut EventLog,
+    record: &mut PlantRecord,
+) {
     let receipt = match arrival_ns {
         Some(at) => plant.receive_command(c, at),
         None => plant.receive_command_now(c),
     };
+    record.receipt(
+        plant.tick(),
+        c,
+        arrival_ns.unwrap_or(crate::replay::plant_log::ARRIVAL_NOW),
+        &receipt,
+    );
     if receipt.missed_before > 0 {
         events.note(EventKind::CommandGap);
     }
@@ -252,9 +265,23 @@ pub(super) struct Lane {
     commands: Option<Inbox<Command>>,
     stats: ReceiverStats,
     events: EventLog,
+    record: PlantRecord,
 }
 
 impl Lane {
+    /// Receive a command (see [`receive_and_note`]), noted in the record.
+    fn receive(&mut self, c: &Command, arrival_ns: Option<u64>) {
+        receive_and_note(&mut self.plant, c, arrival_ns, &mut self.events, &mut self.record);
+    }
+
+    /// Integrate the current tick, noting what the actuators did.
+    fn step(&mut self) {
+        let tick = self.plant.tick();
+        let step = self.plant.step();
+        self.record.step(tick, step);
+        note_step(step, &mut self.events);
+    }
+
     fn publish(&mut self) -> Result<(), IpcError> {
         let regs = self.plant.registers();
         self.registers.send(|r| {
@@ -278,7 +305,7 @@ impl Lane {
             };
             check_layout(c.layout)?;
             self.stats.record_arrival(&c, now_ns());
-            receive_and_note(&mut self.plant, &c, None, &mut self.events);
+            receive_and_note(&mut self.plant, &c, None, &mut self.events, &mut self.record);
             if c.first_tick == self.plant.tick() {
                 return Ok(());
             }
@@ -321,6 +348,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             commands,
             stats: ReceiverStats::new(),
             events: EventLog::new(t0),
+            record: PlantRecord::new(ticks, base.control.dt_s, cfg.record),
         })
         .collect();
     let mut heartbeat = Heartbeat::new();
@@ -350,7 +378,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 report_progress(tick);
             }
             for l in lanes.iter_mut() {
-                note_step(l.plant.step(), &mut l.events);
+                l.step();
             }
             if heartbeat.due() {
                 plant_heartbeat(&mut lanes);
@@ -379,15 +407,14 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                     outcome = Err(e);
                     break 'ticks;
                 }
-                let l = &mut lanes[i];
-                receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
+                lanes[i].receive(&c, Some(arrived.saturating_sub(t0)));
             }
             // Each vehicle's registers go out as soon as its tick is
             // integrated: a sampler due on loop i waits for vehicle i, not
             // for all N.
             for l in lanes.iter_mut() {
                 if k > 0 {
-                    note_step(l.plant.step(), &mut l.events);
+                    l.step();
                 }
                 if k < ticks {
                     l.publish()?;
@@ -412,8 +439,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         // or queues each by its horizon; none reaches the actuators).
         for (c, i, arrived) in after_end {
             check_layout(c.layout)?;
-            let l = &mut lanes[i];
-            receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
+            lanes[i].receive(&c, Some(arrived.saturating_sub(t0)));
         }
     }
     let dir = &cfg.out_dir;
@@ -426,6 +452,8 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         say(&FromNode::Writing);
         let overrun = if i == 0 { &overrun } else { &no_overrun };
         rundir::write_trajectory(&cfg.loops.dir(dir, i), l.plant.log().rows())?;
+        let service = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i).name("plant")?;
+        l.record.write(&cfg.loops.dir(dir, i), service.as_str())?;
         let report = NodeReport {
             traffic: BTreeMap::from([
                 ("registers".into(), l.registers.traffic),

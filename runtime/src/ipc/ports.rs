@@ -92,7 +92,7 @@ pub fn pubsub<T: Debug + ZeroCopySend + 'static>(
         .max_subscribers(3)
         .max_nodes(8)
         .history_size(0)
-        .subscriber_max_buffer_size(4)
+        .subscriber_max_buffer_size(crate::replay::RECORDER_BUFFER)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|source| OpenError::PubSub {

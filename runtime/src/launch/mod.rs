@@ -27,6 +27,7 @@
 //!     exe: "target/release/selftrig".into(),
 //!     faults: Vec::new(),
 //!     record_trajectory: true,
+//!     record: true,
 //!     machine: None,
 //!     loops: Default::default(),
 //!     link: None,
@@ -77,6 +78,9 @@ pub struct LaunchSpec {
     /// Keep every tick and activation in trajectory.csv and samples.csv (false
     /// for long soaks: statistics only, flat memory).
     pub record_trajectory: bool,
+    /// Record the run for `selftrig replay` (`DIR/record/`, see
+    /// [`crate::replay`]); `--no-record` turns it off.
+    pub record: bool,
     /// The machine's wake-up floor, probed before the run (summary.json `machine`).
     pub machine: Option<crate::probe::MachineFloor>,
     /// How many loops the graph hosts (`--loops`) and what each flies.
@@ -225,13 +229,25 @@ fn supervised<'a>(
     let mut sup = Supervisor::new(spec, cfg_path, run_id.to_string());
     sup.link = link;
     let mut result = Ok(());
+    // Subscribed before any node exists: the record misses no message.
+    let recorder = if spec.record && spec.link.is_none() {
+        match crate::replay::MessageRecorder::start(run_id, &spec.loops, &spec.out_dir) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                result = Err(LaunchError::Report(e.to_string()));
+                None
+            }
+        }
+    } else {
+        None
+    };
     for &role in roles {
+        if result.is_err() {
+            break;
+        }
         match sup.spawn(role, 0) {
             Ok(p) => sup.procs.push(p),
-            Err(e) => {
-                result = Err(e);
-                break;
-            }
+            Err(e) => result = Err(e),
         }
     }
     if let (Ok(()), Err(e)) = (&result, sup.write_pids()) {
@@ -241,6 +257,11 @@ fn supervised<'a>(
         result = sup.supervise(observer);
     }
     teardown(&mut sup.procs, result.is_ok());
+    if let Some(r) = recorder {
+        if let (Err(e), Ok(())) = (r.finish(), &result) {
+            result = Err(LaunchError::Report(format!("recording: {e}")));
+        }
+    }
     let link = sup.link.take().map(crate::link::LinkRun::finish);
     sup.note_cleanup(crate::ipc::cleanup_dead_nodes());
     (sup, result, link)
@@ -268,6 +289,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
         wait: spec.wait,
         rt: spec.rt.clone(),
         record_trajectory: spec.record_trajectory,
+        record: spec.record && spec.link.is_none(),
         loops: spec.loops,
     };
     let cfg_path = dir.join("node-config.json");
@@ -370,6 +392,7 @@ pub fn launch_ground(
         exe: g.exe.clone(),
         faults: g.faults.clone(),
         record_trajectory: offer.config.record_trajectory,
+        record: false,
         machine: None,
         loops: offer.config.loops,
         link: Some(crate::link::LinkSpec::Remote(g.remote.clone())),

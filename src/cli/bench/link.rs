@@ -220,6 +220,7 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
                 // The bridges forward one loop's services.
                 loops: Default::default(),
                 record: true,
+                record_run: false,
             };
             let dir = root.join(rate.to_string()).join(&label);
             // A policy that cannot fly a rate is a result, not the end of the bench.

@@ -297,6 +297,7 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
                     exe: exe.clone(),
                     faults: Vec::new(),
                     record_trajectory: false,
+                    record: false,
                     machine: None,
                     loops: LoopSpec::new(n as u64, Some(a.loops_seed)).map_err(|e| CliError::Usage(e.to_string()))?,
                     link: None,

@@ -203,6 +203,7 @@ impl Bench<'_> {
             exe: self.exe.clone(),
             faults: Vec::new(),
             record_trajectory: true,
+            record: false,
             machine: Some(machine),
             loops: Default::default(),
             link: None,

@@ -1,0 +1,238 @@
+//! The recorder: a thread of the launcher, one more subscriber on every
+//! message service of every loop, that writes each message it takes into
+//! that service's iceoryx2 record file. The nodes do nothing for it (a
+//! publisher delivers to one more subscriber, in shared memory), so the
+//! file I/O stays out of every node's tick.
+
+use super::files::{header_bytes, Plain, RecordWriter};
+use super::{RecordError, RECORD_DIR};
+use crate::ipc::{pubsub, ServiceNames};
+use crate::loops::LoopSpec;
+use crate::messages::{Command, Sample, Schedule};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2_userland_record_and_replay::prelude::ServiceTypes;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How many messages the recorder's subscriber holds per service: at one
+/// message per 2 ms tick, 256 ms of slack before the oldest is overwritten
+/// (the publisher never waits for the recorder).
+pub const RECORDER_BUFFER: usize = 128;
+
+/// How long the recorder sleeps when every subscriber is empty.
+const POLL: Duration = Duration::from_millis(1);
+
+/// What the recorder wrote (`record/recording.json`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RecordingStats {
+    /// Records written per file (`loop0/sample.iox2`, ... or `sample.iox2`).
+    pub records: BTreeMap<String, u64>,
+    /// Bytes written, every file.
+    pub bytes: u64,
+    /// Wall time recorded, s.
+    pub wall_s: f64,
+    /// CPU time of the recorder thread, s.
+    pub cpu_s: f64,
+}
+
+/// One recorded service.
+/// (Created, used and dropped in the recorder thread: iceoryx2 ports stay on one thread.)
+trait Stream {
+    /// Write every message waiting; how many.
+    fn drain(&mut self, start: Instant) -> Result<usize, RecordError>;
+    fn name(&self) -> &str;
+    fn records(&self) -> (u64, u64);
+}
+
+struct Typed<T: std::fmt::Debug + ZeroCopySend + Plain> {
+    label: String,
+    sub: Subscriber<ipc::Service, T, ()>,
+    _service: PortFactory<ipc::Service, T, ()>,
+    writer: RecordWriter,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Plain> Stream for Typed<T> {
+    fn drain(&mut self, start: Instant) -> Result<usize, RecordError> {
+        let mut n = 0;
+        loop {
+            let sample = self.sub.receive().map_err(|e| RecordError::Write {
+                path: self.label.clone().into(),
+                what: format!("receive: {e:?}"),
+            })?;
+            let Some(s) = sample else { return Ok(n) };
+            self.writer.write(
+                start.elapsed(),
+                header_bytes(s.header()),
+                super::files::bytes_of(s.payload()),
+            )?;
+            n += 1;
+        }
+    }
+
+    fn name(&self) -> &str {
+        &self.label
+    }
+
+    fn records(&self) -> (u64, u64) {
+        (self.writer.records, self.writer.payload_bytes)
+    }
+}
+
+fn open<T: std::fmt::Debug + ZeroCopySend + Plain>(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    service: &str,
+    dir: &Path,
+    label: String,
+) -> Result<Box<dyn Stream>, RecordError> {
+    let factory = pubsub::<T>(node, names, service).map_err(|e| RecordError::Open(e.to_string()))?;
+    let sub = factory
+        .subscriber_builder()
+        .buffer_size(RECORDER_BUFFER)
+        .create()
+        .map_err(|e| RecordError::Open(format!("subscriber on {service}: {e:?}")))?;
+    let details = factory.static_config().message_type_details();
+    let types = ServiceTypes {
+        payload: details.payload,
+        user_header: details.user_header,
+        system_header: details.header,
+    };
+    let record = dir.join(RECORD_DIR);
+    std::fs::create_dir_all(&record).map_err(|e| RecordError::Read {
+        path: record.clone(),
+        source: e,
+    })?;
+    let path = record.join(format!("{service}.iox2"));
+    // A run directory is reused by a rerun: its old record goes.
+    let _ = std::fs::remove_file(&path);
+    let name = names.name(service).map_err(|e| RecordError::Open(e.to_string()))?;
+    let writer = RecordWriter::create(&path, name.as_str(), &types)?;
+    Ok(Box::new(Typed {
+        label,
+        sub,
+        _service: factory,
+        writer,
+    }))
+}
+
+/// The recorder thread of one run.
+pub struct MessageRecorder {
+    done: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<Result<RecordingStats, RecordError>>,
+    run_dir: PathBuf,
+}
+
+/// The message services recorded, in each loop's directory.
+pub const SERVICES: [&str; 3] = ["sample", "command", "schedule"];
+
+impl MessageRecorder {
+    /// Subscribe to every loop's services of run `run_id` (before any node
+    /// publishes: nothing is missed) and start writing under each loop's
+    /// `record/`.
+    pub fn start(run_id: &str, loops: &LoopSpec, run_dir: &Path) -> Result<Self, RecordError> {
+        let done = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (d, run_id, loops, dir) = (done.clone(), run_id.to_string(), *loops, run_dir.to_path_buf());
+        let handle = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                let opened = (|| {
+                    let node = crate::ipc::create_node(&format!("selftrig-recorder-{run_id}"))
+                        .map_err(|e| RecordError::Open(e.to_string()))?;
+                    let mut streams: Vec<Box<dyn Stream>> = Vec::new();
+                    for i in 0..loops.count() {
+                        let names = ServiceNames::of_loop(&run_id, &loops, i);
+                        let ldir = loops.dir(&dir, i);
+                        let prefix = if loops.is_single() {
+                            String::new()
+                        } else {
+                            format!("loop{i}/")
+                        };
+                        let l = |s: &str| format!("{prefix}{s}.iox2");
+                        streams.push(open::<Sample>(&node, &names, "sample", &ldir, l("sample"))?);
+                        streams.push(open::<Command>(&node, &names, "command", &ldir, l("command"))?);
+                        streams.push(open::<Schedule>(&node, &names, "schedule", &ldir, l("schedule"))?);
+                    }
+                    Ok((node, streams))
+                })();
+                let (_node, mut streams) = match opened {
+                    Ok(v) => {
+                        let _ = ready_tx.send(Ok(()));
+                        v
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return Ok(RecordingStats::default());
+                    }
+                };
+                let start = Instant::now();
+                let cpu0 = thread_cpu_s();
+                loop {
+                    let finishing = d.load(Ordering::Acquire);
+                    let mut got = 0;
+                    for s in streams.iter_mut() {
+                        got += s.drain(start)?;
+                    }
+                    if finishing {
+                        break;
+                    }
+                    if got == 0 {
+                        std::thread::sleep(POLL);
+                    }
+                }
+                let mut stats = RecordingStats {
+                    wall_s: start.elapsed().as_secs_f64(),
+                    cpu_s: thread_cpu_s() - cpu0,
+                    ..Default::default()
+                };
+                for s in &streams {
+                    let (n, bytes) = s.records();
+                    stats.records.insert(s.name().to_string(), n);
+                    stats.bytes += bytes;
+                }
+                Ok(stats)
+            })
+            .map_err(|e| RecordError::Open(format!("recorder thread: {e}")))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self {
+                done,
+                handle,
+                run_dir: run_dir.to_path_buf(),
+            }),
+            Ok(Err(e)) => Err(e),
+            Err(_) => Err(RecordError::Open("the recorder thread died".into())),
+        }
+    }
+
+    /// Take what is still waiting, close the files and write
+    /// `record/recording.json` (call after the nodes have ended).
+    pub fn finish(self) -> Result<RecordingStats, RecordError> {
+        self.done.store(true, Ordering::Release);
+        let stats = self
+            .handle
+            .join()
+            .map_err(|_| RecordError::Open("the recorder thread panicked".into()))??;
+        let path = self.run_dir.join(RECORD_DIR).join(super::STATS_FILE);
+        if let Some(parent) = path.parent() {
+            let _ = std::fs::create_dir_all(parent);
+        }
+        let text = serde_json::to_string_pretty(&stats).expect("stats serialise");
+        crate::record::write_atomic(&path, text.as_bytes()).map_err(|e| RecordError::Read { path, source: e })?;
+        Ok(stats)
+    }
+}
+
+/// CPU time of the calling thread, s.
+pub fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
