@@ -35,6 +35,12 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode, CliError> {
                 "{} loop(s), {} generation(s): {} commands, {} schedules, {} receipts, {} trajectory rows compared in {took:.2} s",
                 report.loops, report.generations, report.commands, report.schedules, report.receipts, report.ticks
             );
+            if report.trajectory_not_kept > 0 {
+                eprintln!(
+                    "{} loop(s) kept no trajectory.csv (a soak keeps statistics only): their plant decisions and failsafe changes were compared, not the state",
+                    report.trajectory_not_kept
+                );
+            }
             Ok(ExitCode::SUCCESS)
         }
         Some(d) => {

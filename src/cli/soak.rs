@@ -68,6 +68,11 @@ pub struct SoakArgs {
     /// Soak directory [default: runs/soak-<unix time>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Do not record the soak (by default its messages and the plant's
+    /// receipts go to DIR/record/, kept when the soak fails, for `selftrig
+    /// replay DIR`; about 1.7 MB per loop and second).
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 /// The random fault schedule: one fault every 8-20 s, none in the first and
@@ -282,7 +287,7 @@ pub fn run(a: SoakArgs) -> Result<ExitCode, CliError> {
         exe: std::env::current_exe().map_err(CliError::io("locating the selftrig binary"))?,
         faults: faults.clone(),
         record_trajectory: false,
-        record: false,
+        record: !a.no_record,
         machine,
         loops: a.loops.spec()?,
         link: None,

@@ -21,7 +21,8 @@
 //! one thread woken by one iceoryx2 `WaitSet` (`multiplex.rs`).
 //!
 //! Every pub-sub service leaves room for two more subscribers (introspection
-//! such as `iox2 service hz`). Registers are the vehicle's sensor hardware and
+//! such as `iox2 service hz`, and the launcher's recorder, `crate::replay`,
+//! whose subscriber buffers `RECORDER_BUFFER` messages; the nodes' own keep 4). Registers are the vehicle's sensor hardware and
 //! are not counted as messaging; Sample, Command and Schedule are.
 //!
 //! Control plane (not the control loop): the launcher talks to each node over

@@ -91,18 +91,14 @@ pub struct ReplayReport {
     pub receipts: u64,
     /// Trajectory rows compared (byte for byte).
     pub ticks: u64,
+    /// Loops whose trajectory.csv was not kept (a soak keeps statistics
+    /// only): there the plant's decisions and failsafe changes are compared,
+    /// not the state.
+    pub trajectory_not_kept: usize,
     /// Controller generations rebuilt.
     pub generations: u64,
     /// The first divergence, if any.
     pub divergence: Option<Divergence>,
-}
-
-/// What-if options: fly the recorded run with another policy (the
-/// comparison is then a report, not a check).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct ReplayOptions {
-    /// Replace the recorded policy.
-    pub policy: Option<PolicySpec>,
 }
 
 fn read_text(path: &Path) -> Result<String, ReplayError> {
@@ -130,7 +126,7 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
     for i in 0..cfg.loops.count() {
         let scenario = cfg.loops.scenario_of(&base, i);
         let ldir = cfg.loops.dir(dir, i);
-        if let Err(d) = replay_loop(&ldir, i, &scenario, &cfg.policy, &mut report)? {
+        if let Err(d) = replay_loop(&ldir, i, &scenario, &cfg.policy, cfg.record_trajectory, &mut report)? {
             report.divergence = Some(d);
             return Ok(report);
         }
@@ -327,6 +323,7 @@ fn replay_loop(
     i: usize,
     scenario: &Scenario,
     policy: &PolicySpec,
+    trajectory_kept: bool,
     report: &mut ReplayReport,
 ) -> Checked<()> {
     let r = load(dir)?;
@@ -410,6 +407,10 @@ fn replay_loop(
         if let Err(d) = receive(&mut plant, e, report) {
             return Ok(Err(d));
         }
+    }
+    if !trajectory_kept {
+        report.trajectory_not_kept += 1;
+        return Ok(Ok(()));
     }
     // The trajectory, byte for byte.
     let path = dir.join(TRAJECTORY_FILE);
