@@ -26,8 +26,11 @@ use std::time::{Duration, Instant};
 /// (the publisher never waits for the recorder).
 pub const RECORDER_BUFFER: usize = 128;
 
-/// How long the recorder sleeps when every subscriber is empty.
-const POLL: Duration = Duration::from_millis(1);
+/// How long the recorder sleeps between rounds: 10 ms is 5 messages per
+/// service at one per tick, far inside [`RECORDER_BUFFER`]. It polls rather
+/// than waits on the services' events so that publishers notify no extra
+/// listener (their cost stays the nodes' own).
+const POLL: Duration = Duration::from_millis(10);
 
 /// What the recorder wrote (`record/recording.json`).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -176,16 +179,13 @@ impl MessageRecorder {
                 let cpu0 = thread_cpu_s();
                 loop {
                     let finishing = d.load(Ordering::Acquire);
-                    let mut got = 0;
                     for s in streams.iter_mut() {
-                        got += s.drain(start)?;
+                        s.drain(start)?;
                     }
                     if finishing {
                         break;
                     }
-                    if got == 0 {
-                        std::thread::sleep(POLL);
-                    }
+                    std::thread::sleep(POLL);
                 }
                 let mut stats = RecordingStats {
                     wall_s: start.elapsed().as_secs_f64(),

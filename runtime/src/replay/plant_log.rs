@@ -20,6 +20,7 @@ pub const ARRIVAL_NOW: u64 = u64::MAX;
 pub struct PlantRecord {
     events: Log<PlantEvent>,
     dt_ns: u64,
+    enabled: bool,
 }
 
 /// Outcome codes of [`PlantEvent::outcome`].
@@ -52,6 +53,7 @@ impl PlantRecord {
         Self {
             events: Log::with_capacity(capacity),
             dt_ns: (dt_s * 1e9).round() as u64,
+            enabled,
         }
     }
 
@@ -89,7 +91,7 @@ impl PlantRecord {
 
     /// Write `dir/record/plant.iox2` (after the run: off the hot path).
     pub fn write(&self, dir: &Path, service: &str) -> Result<(), RecordError> {
-        if self.events.rows().is_empty() && self.events.dropped() == 0 {
+        if !self.enabled {
             return Ok(());
         }
         if self.events.dropped() > 0 {
