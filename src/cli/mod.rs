@@ -8,6 +8,7 @@ mod eval;
 mod link;
 mod node;
 mod policy_choice;
+mod replay;
 mod report;
 mod run;
 mod scenario_cmd;
@@ -73,6 +74,9 @@ pub enum Command {
     Bench(bench::BenchCommand),
     /// Compare finished runs: one table (savings vs both baselines) and plots.
     Report(report::ReportArgs),
+    /// Fly a recorded run again in process and compare it with its record:
+    /// `identical`, or the first divergence.
+    Replay(replay::ReplayArgs),
     /// Run the graph for a long time (optionally under random faults) and check its health.
     Soak(soak::SoakArgs),
     /// The two-site link's tools (`link keygen FILE`).
@@ -95,6 +99,7 @@ fn quiet_on_broken_pipe(command: &Option<Command>) {
                 | Command::Decide(_)
                 | Command::Scenario(_)
                 | Command::Report(_)
+                | Command::Replay(_)
                 | Command::Sweep(_)
                 | Command::Eval(_)
         )
@@ -120,6 +125,7 @@ pub fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Some(Command::Bench(c)) => bench::run(c),
         Some(Command::Report(a)) => report::run(a),
         Some(Command::Link(c)) => link::run_link_command(c),
+        Some(Command::Replay(a)) => replay::run(a),
         None => run::run(run::RunArgs::main_job()),
     }
 }

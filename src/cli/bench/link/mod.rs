@@ -154,6 +154,8 @@ impl Bench<'_> {
             // The bridges forward one loop's services.
             loops: Default::default(),
             record: true,
+            // The recorder sees one machine's shared memory: link runs are not recorded.
+            record_run: false,
         };
         let mut dir = self.root.clone();
         if let Some(s) = seed {
