@@ -7,7 +7,7 @@
 //! serves N sensor streams and the controller process runs N control laws,
 //! each event-driven over all its inputs. So all loops share the scenario's
 //! tick and duration; with a seed ([`LoopSpec::seed`]) each loop gets its own
-//! gust schedule, drawn from the scenario's.
+//! phase of the scenario's gust schedule and its own start.
 //!
 //! ```
 //! use selftrig_runtime::loops::LoopSpec;
@@ -19,6 +19,7 @@
 //! let b = spec.scenario_of(&base, 2);
 //! assert_ne!(a.gusts[0].start_s, b.gusts[0].start_s);
 //! assert_eq!(spec.scenario_of(&base, 1).gusts[0].start_s, a.gusts[0].start_s);
+//! assert_ne!(a.plant.initial_position, b.plant.initial_position);
 //! assert_eq!(spec.dir(std::path::Path::new("runs/x"), 3), std::path::Path::new("runs/x/loop3"));
 //! ```
 
@@ -31,8 +32,11 @@ use std::path::{Path, PathBuf};
 /// the services' names are sized for it; capacity runs stop far below).
 pub const MAX_LOOPS: u32 = 256;
 
-/// How far a seeded loop's gust may move from the scenario's, s.
-pub const GUST_SHIFT_S: f64 = 0.5;
+/// How far from the reference's start a seeded loop's vehicle may start, m
+/// per axis: enough to give each loop its own initial transient, hence its
+/// own sampling phase; gone within the settle time (the gains' time
+/// constant is about 0.4 s).
+pub const START_OFFSET_M: f64 = 0.002;
 /// A seeded loop's gust strength, as a factor of the scenario's: uniform in this range.
 pub const GUST_SCALE: (f64, f64) = (0.8, 1.2);
 
@@ -40,9 +44,10 @@ pub const GUST_SCALE: (f64, f64) = (0.8, 1.2);
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LoopSpec {
     count: u32,
-    /// With a seed, loop i's gusts are the scenario's, each moved by up to
-    /// [`GUST_SHIFT_S`] and scaled within [`GUST_SCALE`], drawn from seed
-    /// `seed + i`; without one every loop flies the scenario as it is.
+    /// With a seed, loop i flies its own phase of the scenario's gust
+    /// schedule and starts slightly off the reference
+    /// ([`LoopSpec::scenario_of`]), drawn from seed `seed + i`; without one
+    /// every loop flies the scenario as it is.
     pub seed: Option<u64>,
 }
 
@@ -81,18 +86,51 @@ impl LoopSpec {
         self.count == 1
     }
 
-    /// The scenario loop `i` flies.
+    /// The scenario loop `i` flies. With a seed (drawn from `seed + i`):
+    /// - its own gust schedule: the scenario's gusts after the onset, read
+    ///   as one cycle from the onset to the last gust's end (or the end of
+    ///   the scenario's own duration) and shifted round it by a phase drawn
+    ///   per loop; a gust that no longer fits before the end of this run is
+    ///   left out, never moved, so none is stacked on another (a shortened
+    ///   run keeps a different stretch of the schedule in each loop); each
+    ///   gust scaled within [`GUST_SCALE`];
+    /// - its own start: the vehicle starts up to [`START_OFFSET_M`] per axis
+    ///   away from the reference's start, so loops do not sample in phase.
     pub fn scenario_of(&self, base: &Scenario, i: usize) -> Scenario {
         let mut s = base.clone();
         let Some(seed) = self.seed else { return s };
         let mut rng = SplitMix(seed.wrapping_add(i as u64));
-        for g in &mut s.gusts {
-            let latest = (base.duration_s - g.duration_s).max(0.0);
-            g.start_s = (g.start_s + rng.uniform(-GUST_SHIFT_S, GUST_SHIFT_S)).clamp(0.0, latest);
+        let from = base.perturbation.onset_s.clamp(0.0, base.duration_s);
+        let cycle_end = base
+            .gusts
+            .iter()
+            .map(|g| g.start_s + g.duration_s)
+            .fold(base.duration_s, f64::max);
+        let period = cycle_end - from;
+        let phase = rng.uniform(0.0, period.max(0.0));
+        s.gusts.clear();
+        for g in &base.gusts {
             let k = rng.uniform(GUST_SCALE.0, GUST_SCALE.1);
-            g.angular = g.angular.map(|a| a * k);
-            g.linear = g.linear.map(|a| a * k);
+            if period <= 0.0 {
+                continue;
+            }
+            let at = round4(from + (g.start_s - from + phase).rem_euclid(period));
+            if at + g.duration_s > base.duration_s {
+                continue;
+            }
+            let mut moved = g.clone();
+            moved.start_s = at;
+            moved.angular = g.angular.map(|a| a * k);
+            moved.linear = g.linear.map(|a| a * k);
+            s.gusts.push(moved);
         }
+        s.gusts.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        let start = base.plant.initial_position.unwrap_or_else(|| {
+            let y = base.trajectory().eval(0.0).y;
+            [y[3], y[4], y[5]]
+        });
+        s.plant.initial_position =
+            Some([0, 1, 2].map(|j| round4(start[j] + rng.uniform(-START_OFFSET_M, START_OFFSET_M))));
         if self.count > 1 {
             s.description = format!(
                 "{} (loop {i} of {}, seed {})",
@@ -112,5 +150,61 @@ impl LoopSpec {
         } else {
             run_dir.join(format!("loop{i}"))
         }
+    }
+}
+
+/// Round to 4 decimals, so a loop's scenario.toml stays readable.
+fn round4(x: f64) -> f64 {
+    (x * 1e4).round() / 1e4
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each loop's gusts stay inside a shortened run, never overlap (none
+    /// stacked on another, as clamping late gusts into the run once did),
+    /// and the loops' schedules differ.
+    #[test]
+    fn every_loop_flies_its_own_unstacked_gusts_inside_the_run() {
+        let mut base = Scenario::load("gusty-hover").unwrap();
+        base.duration_s = 4.0;
+        let spec = LoopSpec::new(32, Some(1)).unwrap();
+        let mut firsts = Vec::new();
+        let mut total = 0;
+        for i in 0..32 {
+            let s = spec.scenario_of(&base, i);
+            for g in &s.gusts {
+                assert!(
+                    g.start_s >= base.perturbation.onset_s,
+                    "loop {i}: gust before the onset"
+                );
+                assert!(g.start_s + g.duration_s <= s.duration_s, "loop {i}: gust past the end");
+            }
+            for w in s.gusts.windows(2) {
+                assert!(
+                    w[0].start_s + w[0].duration_s <= w[1].start_s,
+                    "loop {i}: gusts stacked: {:?}",
+                    s.gusts
+                );
+            }
+            total += s.gusts.len();
+            firsts.push(s.gusts.first().map(|g| (g.start_s * 1e3) as i64));
+        }
+        // Six gusts over ~18.5 s of schedule: about 0.8 per 2.5 s window, on average.
+        assert!((10..=60).contains(&total), "{total} gusts in 32 loops");
+        firsts.sort();
+        firsts.dedup();
+        assert!(firsts.len() > 16, "the loops' schedules differ: {firsts:?}");
+    }
+
+    /// Without a seed every loop flies the scenario as it is.
+    #[test]
+    fn without_a_seed_every_loop_flies_the_scenario() {
+        let base = Scenario::load("gusty-hover").unwrap();
+        let spec = LoopSpec::new(4, None).unwrap();
+        let s = spec.scenario_of(&base, 3);
+        assert_eq!(s.gusts.len(), base.gusts.len());
+        assert_eq!(s.plant.initial_position, base.plant.initial_position);
     }
 }
