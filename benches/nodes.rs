@@ -10,7 +10,7 @@ use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughpu
 use selftrig_controller::{Actuation, IndiController};
 use selftrig_plant::{Forces, Plant, SensorReading};
 use selftrig_runtime::inproc::{self, Lockstep};
-use selftrig_runtime::messages::{Command, Schedule};
+use selftrig_runtime::messages::Command;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use selftrig_scheduler::{DecisionInput, LinearDesign, Reference, Rule, SelfTriggered, TriggerPolicy, TriggerTable};
@@ -80,14 +80,14 @@ fn controller(c: &mut Criterion) {
     let spec = policy_spec_st(&sc);
     let (pn, mut sn, mut cn) = lockstep_at(&sc, &spec, WARM_TICKS).into_nodes();
     let mut sample = sn.read(&pn.registers(), 0, 0);
-    let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+    let mut cmd = Command::default();
     let mut g = c.benchmark_group("node");
     g.measurement_time(Duration::from_secs(3));
     g.bench_function("controller-on-sample/self-triggered-m10", |b| {
         b.iter(|| {
             // A fresh sequence number each time: the node refuses duplicates.
             sample.seq += 1;
-            cn.on_sample(black_box(&sample), 0, None, &mut cmd, &mut sched).unwrap()
+            cn.on_sample(black_box(&sample), 0, None, &mut cmd).unwrap()
         })
     });
     g.bench_function("sampler-read", |b| b.iter(|| sn.read(black_box(&pn.registers()), 0, 0)));
@@ -187,14 +187,13 @@ fn loops(c: &mut Criterion) {
                 (cn, sample, pn)
             })
             .collect();
-        let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+        let mut cmd = Command::default();
         g.throughput(Throughput::Elements(n as u64));
         g.bench_function(format!("controller-activation/n{n}"), |b| {
             b.iter(|| {
                 for (cn, sample, _) in lanes.iter_mut() {
                     sample.seq += 1;
-                    cn.on_sample(black_box(&*sample), 0, None, &mut cmd, &mut sched)
-                        .unwrap();
+                    cn.on_sample(black_box(&*sample), 0, None, &mut cmd).unwrap();
                 }
             })
         });

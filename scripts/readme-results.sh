@@ -91,8 +91,11 @@ run sweep "$OUT/sweep.txt" sweep --quiet --out "$OUT/sweep"
 run eval "$OUT/eval.txt" eval --seeds test --out "$OUT/eval"
 
 # Loops per graph: capacity per policy, ratio to periodic (its figure is
-# copied to docs/img/ for the README).
-run capacity "$OUT/capacity.txt" bench capacity --out "$OUT/capacity"
+# copied to docs/img/ for the README). Three interleaved ramps (the median
+# and the spread are printed) of periodic sampling and the recommended
+# policy, about 7 minutes on the development VM; add `--policy
+# self-triggered` for the paper's policy too (about 3 more).
+run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --policy adaptive --out "$OUT/capacity"
 mkdir -p docs/img
 cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 

@@ -25,6 +25,8 @@ fn capacity_is_the_largest_ramp_step_that_held_and_its_ratio_is_to_periodic() {
         "0.2",
         "--refine",
         "0",
+        "--ramps",
+        "2",
         "--json",
         "--out",
         out.to_str().unwrap(),
@@ -38,38 +40,98 @@ fn capacity_is_the_largest_ramp_step_that_held_and_its_ratio_is_to_periodic() {
     let policies = r["policies"].as_array().unwrap();
     let names: Vec<&str> = policies.iter().map(|p| p["policy"].as_str().unwrap()).collect();
     assert_eq!(names, ["periodic-1", "adaptive"], "periodic first: the baseline");
+    assert_eq!(r["ramps"].as_u64(), Some(2));
+    let median = |caps: &[u64]| {
+        let mut v = caps.to_vec();
+        v.sort_unstable();
+        v[(v.len() - 1) / 2]
+    };
     let periodic = policies[0]["capacity"].as_u64().unwrap();
+    let periodic_ramps: Vec<u64> = policies[0]["ramp_capacities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect();
+    // One periodic loop on a 2-core machine is far below any capacity: a
+    // bench whose every step fails measures nothing.
+    assert!(periodic >= 1, "periodic held no loop: {}", policies[0]);
     for p in policies {
         let steps = p["steps"].as_array().unwrap();
         assert!(!steps.is_empty());
-        // The ramp doubles while steps hold and stops at the first that breaks.
-        let mut expect = 1;
-        let mut capacity = 0;
-        for s in steps {
-            assert_eq!(s["loops"].as_u64().unwrap(), expect, "{p}");
-            let held = s["held"].as_bool().unwrap();
-            let broke = s["broke"].as_array().unwrap();
-            assert_eq!(
-                held,
-                broke.is_empty(),
-                "a step holds exactly when it broke nothing: {s}"
-            );
-            assert!((1..=3).contains(&s["attempts"].as_u64().unwrap()));
-            if !held {
-                break;
+        let caps: Vec<u64> = p["ramp_capacities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_u64().unwrap())
+            .collect();
+        assert_eq!(caps.len(), 2, "{p}");
+        for (ramp, &ramp_cap) in caps.iter().enumerate() {
+            // The ramp doubles while steps hold and stops at the first that breaks.
+            let mut expect = 1;
+            let mut capacity = 0;
+            for s in steps.iter().filter(|s| s["ramp"].as_u64() == Some(ramp as u64)) {
+                assert_eq!(s["loops"].as_u64().unwrap(), expect, "{p}");
+                let held = s["held"].as_bool().unwrap();
+                let broke = s["broke"].as_array().unwrap();
+                assert_eq!(
+                    held,
+                    broke.is_empty(),
+                    "a step holds exactly when it broke nothing: {s}"
+                );
+                assert!((1..=3).contains(&s["attempts"].as_u64().unwrap()));
+                if !held {
+                    break;
+                }
+                let samples = s["samples"].as_u64().unwrap();
+                assert!(samples > 0, "{s}");
+                assert!(
+                    s["e2e_p99_us"].as_f64().unwrap() < 2000.0,
+                    "held with e2e p99 over a tick: {s}"
+                );
+                // CPU over the flight, per sample, and the per-tick load
+                // agree with the sample count.
+                let per_sample = s["control_us_per_sample"].as_f64().unwrap();
+                assert!(per_sample.is_finite() && per_sample > 0.0, "{s}");
+                let load = &s["samples_per_tick"];
+                let ticks = load["ticks"].as_u64().unwrap();
+                assert_eq!(ticks, 500, "1 s of 2 ms ticks: {s}");
+                assert_eq!(
+                    (load["mean"].as_f64().unwrap() * ticks as f64).round() as u64,
+                    samples,
+                    "{s}"
+                );
+                let (p50, p99, max) = (
+                    load["p50"].as_u64().unwrap(),
+                    load["p99"].as_u64().unwrap(),
+                    load["max"].as_u64().unwrap(),
+                );
+                assert!(p50 <= p99 && p99 <= max && max >= 1, "{s}");
+                capacity = expect;
+                expect *= 2;
             }
-            assert!(s["samples"].as_u64().unwrap() > 0, "{s}");
-            assert!(
-                s["e2e_p99_us"].as_f64().unwrap() < 2000.0,
-                "held with e2e p99 over a tick: {s}"
-            );
-            capacity = expect;
-            expect *= 2;
+            assert_eq!(ramp_cap, capacity, "ramp {ramp}: {p}");
         }
-        assert_eq!(p["capacity"].as_u64().unwrap(), capacity, "{p}");
+        assert_eq!(p["capacity"].as_u64().unwrap(), median(&caps), "{p}");
         match p["ratio_to_periodic"].as_f64() {
-            Some(x) => assert!((x - capacity as f64 / periodic as f64).abs() < 1e-12),
+            Some(x) => assert!((x - median(&caps) as f64 / periodic as f64).abs() < 1e-12),
             None => assert_eq!(periodic, 0),
         }
+        for (ratio, (&c, &base)) in p["ramp_ratios"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(caps.iter().zip(&periodic_ramps))
+        {
+            match ratio.as_f64() {
+                Some(x) => assert!((x - c as f64 / base as f64).abs() < 1e-12, "{p}"),
+                None => assert_eq!(base, 0),
+            }
+        }
     }
+    assert_eq!(
+        r["cost_model"].as_array().unwrap().len(),
+        3,
+        "plant, sampler, controller"
+    );
 }

@@ -40,7 +40,8 @@ fn sim_clock_graph_is_byte_identical_to_in_process_run() {
         let samples = s["samples"].as_u64().unwrap();
         assert_eq!(s["messages"]["sample"].as_u64().unwrap(), samples);
         assert_eq!(s["messages"]["command"].as_u64().unwrap(), samples);
-        assert_eq!(s["messages"]["schedule"].as_u64().unwrap(), samples);
+        // One message per activation: the command names the next read.
+        assert_eq!(s["messages"]["schedule"].as_u64().unwrap(), 0);
         let lines = std::fs::read_to_string(graph.join("samples.csv"))
             .unwrap()
             .lines()

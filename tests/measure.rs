@@ -123,7 +123,10 @@ fn check_summary(dir: &Path, s: &Value, policy: &str) {
     assert_eq!(sample, samples, "{policy}: messages.sample vs samples");
     assert_eq!(u(s, &["activations"]), samples, "{policy}: activations vs samples");
     assert_eq!(command, samples, "{policy}: one command per sample");
-    assert_eq!(schedule, samples, "{policy}: one schedule per sample");
+    assert_eq!(
+        schedule, 0,
+        "{policy}: one message per activation (the command names the next read)"
+    );
     assert_eq!(
         u(s, &["latency_ns", "controller_compute", "count"]),
         samples,

@@ -1,7 +1,7 @@
 //! The in-process driver: the three nodes called in lockstep in one thread.
 //! It is the reference the multi-process sim clock must match bit for bit.
 
-use crate::messages::{Command, Schedule};
+use crate::messages::Command;
 use crate::nodes::{ControllerNode, PlantNode, SamplerNode, StepEvents};
 use crate::policy::PolicySpec;
 use crate::record::{SampleRow, TrajectoryRow};
@@ -26,7 +26,6 @@ pub struct Lockstep {
     sampler: SamplerNode,
     controller: ControllerNode,
     cmd: Command,
-    sched: Schedule,
 }
 
 impl Lockstep {
@@ -38,7 +37,6 @@ impl Lockstep {
             sampler: SamplerNode::new(),
             controller: ControllerNode::new(scenario, policy, log_rows)?,
             cmd: Command::default(),
-            sched: Schedule::default(),
         })
     }
 
@@ -56,12 +54,12 @@ impl Lockstep {
             // says where. The graph instead skips it, as a flying vehicle
             // must (ipc/controller.rs), and the failsafe covers.
             self.controller
-                .on_sample(&sample, 0, None, &mut self.cmd, &mut self.sched)
+                .on_sample(&sample, 0, None, &mut self.cmd)
                 .map_err(|e| NodeError::Control { t: sample.t, source: e })?;
             // A fresh, valid command from our own controller: a rejection
             // here is counted under integrity like any other.
             let _ = self.plant.receive_command_now(&self.cmd);
-            self.sampler.apply_schedule(&self.sched);
+            self.sampler.apply_command(&self.cmd);
         }
         Ok(self.plant.step())
     }

@@ -12,7 +12,7 @@ use selftrig_plant::{Forces, Output6, SensorReading, State};
 pub const MAX_HORIZON: usize = selftrig_scheduler::MAX_HORIZON;
 
 /// Bumped whenever a payload layout changes; nodes refuse a peer with another.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// The sensor registers the plant exposes (the vehicle's own hardware: not
 /// counted as messaging).
@@ -66,7 +66,15 @@ pub struct Sample {
     pub applied: [f64; 6],
 }
 
-/// The force schedule for the coming open-loop interval, controller to plant.
+/// The controller's one message per activation, read by the plant (the
+/// force schedule for the coming open-loop interval) and by the sampler
+/// (when to read next): one publish and one notification wake both.
+///
+/// A sample the controller refuses (stale, non-finite, outside the control
+/// law's domain) is answered too, by a command with `ticks == 0` that
+/// carries only `next_tick`: the sampler reads again at once instead of
+/// waiting out a timeout, and the plant ignores its forces and keeps its
+/// current horizon.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct Command {
@@ -84,6 +92,9 @@ pub struct Command {
     pub sample_seq: u64,
     /// Tick of `forces[0]` (the sampled tick).
     pub first_tick: u64,
+    /// The tick of the next sensor read (`first_tick + ticks` for a command
+    /// with forces; the next tick after a refused sample).
+    pub next_tick: u64,
     /// Wall time of the sensor read this answers, ns (end-to-end latency start).
     pub sample_read_ns: u64,
     /// Wall time the command was published, ns.
@@ -92,7 +103,9 @@ pub struct Command {
     pub forces: [[f64; 6]; MAX_HORIZON],
 }
 
-/// When the sampler reads next, controller to sampler.
+/// When the sampler reads next: the graph no longer sends it (the
+/// [`Command`] carries `next_tick`); kept for the link's wire version 1 and
+/// the raw ping-pong baseline, which still frame one.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct Schedule {
@@ -111,6 +124,24 @@ pub struct Schedule {
     /// Wall time the schedule was published, ns.
     pub sent_ns: u64,
 }
+
+/// A payload for which every bit pattern is a valid value (`#[repr(C)]`,
+/// only integers and floats): a loaned shared-memory chunk can be used as it
+/// is, without initialising it first, and written only where it matters (a
+/// one-tick command writes its header and 48 bytes of forces, not 3 KB).
+///
+/// # Safety
+/// Implement only for `#[repr(C)]` types made of integers, floats and arrays of them.
+pub unsafe trait Plain: Copy {}
+
+// SAFETY: each is #[repr(C)] of u32/u64/f64 fields and arrays of them.
+unsafe impl Plain for Registers {}
+// SAFETY: as above.
+unsafe impl Plain for Sample {}
+// SAFETY: as above.
+unsafe impl Plain for Command {}
+// SAFETY: as above.
+unsafe impl Plain for Schedule {}
 
 impl Registers {
     /// The registers of `reading` at `tick`, with the current layout version.
@@ -161,6 +192,7 @@ impl Default for Command {
             seq: 0,
             sample_seq: 0,
             first_tick: 0,
+            next_tick: 0,
             sample_read_ns: 0,
             sent_ns: 0,
             forces: [[0.0; 6]; MAX_HORIZON],
@@ -205,6 +237,7 @@ impl Command {
             seq,
             sample_seq,
             first_tick,
+            next_tick,
             sample_read_ns,
             sent_ns,
             forces,
@@ -218,9 +251,15 @@ impl Command {
         self.seq = *seq;
         self.sample_seq = *sample_seq;
         self.first_tick = *first_tick;
+        self.next_tick = *next_tick;
         self.sample_read_ns = *sample_read_ns;
         self.sent_ns = *sent_ns;
         self.forces[..n].copy_from_slice(&forces[..n]);
+    }
+
+    /// It answers a refused sample: no forces, only the next read.
+    pub fn is_read_only(&self) -> bool {
+        self.ticks == 0
     }
 
     /// Every force finite and the horizon within the message's capacity.

@@ -107,9 +107,9 @@ proptest! {
         let plant = PlantNode::new(&sc, sc.ticks());
         let mut sampler = SamplerNode::new();
         let mut ctrl = ControllerNode::new(&sc, &spec, 16).unwrap();
-        let (mut cmd, mut sched) = (Command::default(), Default::default());
+        let mut cmd = Command::default();
         let good = sampler.read(&plant.registers(), 0, 0);
-        prop_assert!(ctrl.on_sample(&good, 0, None, &mut cmd, &mut sched).is_ok());
+        prop_assert!(ctrl.on_sample(&good, 0, None, &mut cmd).is_ok());
         let mut s = sampler.read(&plant.registers(), 0, 0);
         s.seq -= seq_back;
         match field {
@@ -118,7 +118,7 @@ proptest! {
             14..=19 => s.y_ddot[field - 14] = value,
             _ => s.applied[field - 20] = value,
         }
-        let r = ctrl.on_sample(&s, 0, None, &mut cmd, &mut sched);
+        let r = ctrl.on_sample(&s, 0, None, &mut cmd);
         if seq_back > 0 {
             prop_assert!(r.is_err(), "duplicate accepted");
         } else if !value.is_finite() {
@@ -126,6 +126,15 @@ proptest! {
         }
         if r.is_ok() {
             prop_assert!(cmd.is_valid());
+        }
+        // A refused sample (but a duplicate) is answered by a command that
+        // carries only the next read.
+        if let Err(e) = &r {
+            if e.answered() {
+                prop_assert!(cmd.is_read_only());
+                prop_assert_eq!(cmd.next_tick, s.tick + 1);
+                prop_assert_eq!(cmd.sample_seq, s.seq);
+            }
         }
     }
 }

@@ -1,8 +1,8 @@
 //! The sampler's rules live in `SamplerNode`, so both drivers apply the same:
 //! which registers serve a due read, how many ticks a late read skipped, and
-//! when to read again after a schedule never came.
+//! when to read again after no command answered.
 
-use selftrig_runtime::messages::{Registers, Schedule};
+use selftrig_runtime::messages::{Command, Registers};
 use selftrig_runtime::nodes::SamplerNode;
 
 fn regs(tick: u64) -> Registers {
@@ -16,11 +16,11 @@ fn regs(tick: u64) -> Registers {
 fn due_at(tick: u64) -> SamplerNode {
     let mut s = SamplerNode::new();
     let _ = s.read(&regs(0), 0, 0);
-    let answered = s.apply_schedule(&Schedule {
+    let answered = s.apply_command(&Command {
         seq: 1,
         sample_seq: 1,
         next_tick: tick,
-        ..Schedule::default()
+        ..Command::default()
     });
     assert!(answered);
     s
@@ -45,4 +45,45 @@ fn a_missing_schedule_rereads_in_lockstep_and_moves_on_in_real_time() {
     let mut early = due_at(10);
     early.on_schedule_timeout(Some(10));
     assert_eq!(early.next_tick(), 11, "never the tick just read again");
+}
+
+/// A sample the controller refuses as stale is answered at once by a
+/// command without forces: the sampler reads the next tick (no timeout to
+/// wait out, so no failsafe from one late sample) and the plant keeps its
+/// horizon, counting the answer neither stale nor invalid.
+#[test]
+fn a_refused_sample_is_answered_with_the_next_read_only() {
+    use selftrig_runtime::nodes::{CommandRejection, ControllerNode, PlantNode, Rejection};
+    use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+    use selftrig_runtime::scenario::Scenario;
+    let sc = Scenario::load("gusty-hover").unwrap();
+    let spec = PolicySpec::resolve(&sc, &PolicyOverrides::default()).unwrap();
+    let mut plant = PlantNode::new(&sc, sc.ticks());
+    let mut sampler = SamplerNode::new();
+    let mut ctrl = ControllerNode::new(&sc, &spec, 16).unwrap();
+    let mut cmd = Command::default();
+    // A good first activation: its horizon is in effect.
+    let first = sampler.read(&plant.registers(), 0, 0);
+    let m = ctrl.on_sample(&first, 0, None, &mut cmd).unwrap().m;
+    plant.receive_command_now(&cmd).outcome.unwrap();
+    assert!(sampler.apply_command(&cmd));
+    for _ in 0..m {
+        plant.step();
+    }
+    // The next sample reaches the controller 1 s after its read: stale.
+    let late = sampler.read(&plant.registers(), 1, 1);
+    let r = ctrl.on_sample(&late, 1_000_000_001, None, &mut cmd);
+    assert!(matches!(r, Err(Rejection::Stale { .. })), "{r:?}");
+    assert!(cmd.is_read_only() && cmd.sample_seq == late.seq);
+    assert!(sampler.apply_command(&cmd), "the answer is the sampler's");
+    assert_eq!(sampler.next_tick(), late.tick + 1);
+    let before = *plant.command_integrity();
+    assert_eq!(plant.receive_command_now(&cmd).outcome, Err(CommandRejection::NoForces));
+    let after = *plant.command_integrity();
+    assert_eq!(
+        (after.stale, after.non_finite, after.gaps),
+        (before.stale, before.non_finite, before.gaps)
+    );
+    assert_eq!(plant.next_read(), late.tick + 1);
+    assert_eq!(plant.horizon_end(), u64::from(m), "the horizon in effect is kept");
 }

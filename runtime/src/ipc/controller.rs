@@ -1,10 +1,11 @@
-//! The controller process: answers each loop's samples with a command and a
-//! schedule, all loops served by one thread woken by one `WaitSet`.
+//! The controller process: answers each loop's samples with one command (the
+//! hold's forces for the plant, the next read for the sampler), all loops
+//! served by one thread woken by one `WaitSet`.
 
 use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
 use crate::latency::LatencyHist;
-use crate::messages::{Command, Sample, Schedule};
+use crate::messages::{Command, Sample};
 use crate::nodes::{ControllerNode, Rejection};
 use crate::rt::RtApplied;
 use crate::rundir;
@@ -12,26 +13,23 @@ use crate::scenario::Scenario;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
-use std::time::Duration;
 
 use super::multiplex::{attach_loops, waitset};
 use super::{
     await_readers, await_start, check_layout, percentiles, serve_injected_stall, stopped, take_flag, totals,
-    write_loop_reports, Clock, EventLog, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames,
-    Subscription, Svc, WaitMode, DROP_NEXT_COMMAND, EPOCH,
+    write_loop_reports, Clock, EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, Role,
+    ServiceNames, Subscription, Svc, TickLoad, WaitMode, DROP_NEXT_COMMAND, EPOCH, WAIT_SLICE,
 };
 
 /// One control loop: its ports, its control law and what it measured.
 struct Lane {
     samples: Subscription<Sample>,
     commands: Outbox<Command>,
-    schedules: Outbox<Schedule>,
     controller: ControllerNode,
     scenario: Scenario,
     /// The tick, ns, and the run's last tick: fixed for the run.
     dt_ns: u64,
     end_tick: u64,
-    sched: Schedule,
     hop: LatencyHist,
     compute: LatencyHist,
     decision: LatencyHist,
@@ -43,8 +41,10 @@ struct Lane {
 }
 
 impl Lane {
-    /// Answer one sample: command, then schedule, in place in shared memory.
-    fn on_sample(&mut self, s: Sample, t0: u64, wall: bool) -> Result<(), IpcError> {
+    /// Answer one sample with one command, written in place in shared
+    /// memory; a refused sample (but a duplicate) with a command that
+    /// carries only the next read.
+    fn on_sample(&mut self, s: Sample, t0: u64, wall: bool, per_tick: &mut [u32]) -> Result<(), IpcError> {
         if serve_injected_stall() {
             self.events.note(EventKind::InjectedStall);
         }
@@ -53,20 +53,37 @@ impl Lane {
         self.hop.record_between(s.sent_ns, t_in);
         let arrival = if wall { t_in } else { 0 };
         let drop_command = take_flag(&DROP_NEXT_COMMAND);
-        let (controller, sched) = (&mut self.controller, &mut self.sched);
+        let controller = &mut self.controller;
+        let mut next_tick = 0;
         let outcome = if drop_command {
             // Fault injection: compute as usual but do not publish the command.
             let mut scratch = Command::default();
-            controller.on_sample(&s, arrival, Some(now_ns), &mut scratch, sched)
+            let o = controller.on_sample(&s, arrival, Some(now_ns), &mut scratch);
+            next_tick = scratch.next_tick;
+            o
         } else {
-            self.commands.try_send(|c| {
-                let o = controller.on_sample(&s, arrival, Some(now_ns), c, sched)?;
-                c.sent_ns = now_ns();
-                Ok::<_, Rejection>(o)
-            })?
+            // A duplicate is not answered (nothing waits for it): nothing sent.
+            self.commands
+                .try_send(|c| {
+                    let o = controller.on_sample(&s, arrival, Some(now_ns), c);
+                    if o.as_ref().is_err_and(|r| !r.answered()) {
+                        return Err(o);
+                    }
+                    c.sent_ns = now_ns();
+                    next_tick = c.next_tick;
+                    Ok(o)
+                })?
+                .unwrap_or_else(|o| o)
         };
+        // (a duplicate leaves next_tick 0: it answers nothing)
+        if next_tick >= self.end_tick {
+            self.finished = true;
+        }
         match outcome {
             Ok(o) => {
+                if let Some(c) = per_tick.get_mut(s.tick as usize) {
+                    *c += 1;
+                }
                 if drop_command {
                     self.events.note(EventKind::InjectedCommandDrop);
                 }
@@ -81,7 +98,8 @@ impl Lane {
                 return Ok(());
             }
             Err(Rejection::Stale { .. }) => {
-                // Too old to act on: its answer will never be in time.
+                // Too old to act on: answered with the next read only, so
+                // the sampler reads a fresh one at once.
                 self.events.note(EventKind::StaleSample);
                 if wall {
                     self.deadline_misses += 1;
@@ -90,19 +108,15 @@ impl Lane {
                 return Ok(());
             }
             Err(Rejection::Control(e)) => {
-                // A running vehicle must not stop: skip the sample (no
-                // command; the plant holds, then the failsafe), count it.
+                // A running vehicle must not stop: skip the sample (a
+                // command without forces; the plant holds, then the
+                // failsafe), count it.
                 // An in-process run aborts here instead (inproc.rs).
                 self.events.note(EventKind::ControlRefused);
                 eprintln!("warning: controller refused the sample at t = {:.3} s: {e}", s.t);
                 return Ok(());
             }
         }
-        let sched = self.sched;
-        self.schedules.send(|m| {
-            *m = sched;
-            m.sent_ns = now_ns();
-        })?;
         let done = now_ns();
         self.compute.record_between(t_in, done);
         self.activations += 1;
@@ -112,9 +126,6 @@ impl Lane {
             self.deadline_misses += 1;
             self.events.note(EventKind::ControllerDeadlineMiss);
         }
-        if sched.next_tick >= self.end_tick {
-            self.finished = true;
-        }
         Ok(())
     }
 
@@ -123,7 +134,6 @@ impl Lane {
             traffic: BTreeMap::from([
                 ("sample".into(), self.samples.traffic),
                 ("command".into(), self.commands.traffic),
-                ("schedule".into(), self.schedules.traffic),
             ]),
             latency_ns: percentiles(&[&self.hop, &self.compute, &self.decision]),
             activations: self.activations,
@@ -150,23 +160,23 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         let (samples, wake) = super::Inbox::<Sample>::open(node, &names, "sample", cfg.wait)?.split();
         // The plant's command receiver always blocks on the event (it never
         // busy-polls), so commands are notified even with `--wait busy`.
+        // (the sampler reads its next read off the same message)
         let commands = Outbox::<Command>::open(node, &names, "command", WaitMode::Block)?;
-        let schedules = Outbox::<Schedule>::open(node, &names, "schedule", cfg.wait)?;
         wakes.push(wake);
-        lanes.push((samples, commands, schedules, cfg.loops.scenario_of(&base, i)));
+        lanes.push((samples, commands, cfg.loops.scenario_of(&base, i)));
     }
-    await_readers(&["plant on command", "sampler on schedule"], || {
-        lanes
-            .iter()
-            .flat_map(|(_, c, s, _)| [c.readers(), s.readers()])
-            .collect()
+    await_readers(&["plant and sampler on command"], || {
+        lanes.iter().map(|(_, c, _)| c.readers()).collect()
     })?;
     say(&FromNode::Ready);
     let t0 = await_start()?;
+    let mut flight = FlightCpu::start();
+    // Samples answered per tick, over every loop (the load's burstiness).
+    let mut per_tick = vec![0u32; base.ticks() as usize];
     let epoch = EPOCH.load(Ordering::Acquire);
     let mut lanes = lanes
         .into_iter()
-        .map(|(samples, commands, schedules, scenario)| {
+        .map(|(samples, commands, scenario)| {
             let log_rows = if cfg.record_trajectory {
                 scenario.ticks() as usize
             } else {
@@ -176,11 +186,9 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 controller: ControllerNode::with_epoch(&scenario, &cfg.policy, log_rows, epoch as u32)?,
                 samples,
                 commands,
-                schedules,
                 dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
                 end_tick: scenario.ticks(),
                 scenario,
-                sched: Schedule::default(),
                 hop: LatencyHist::new("sampler_to_controller"),
                 compute: LatencyHist::new("controller_compute"),
                 decision: LatencyHist::new("scheduler_decision"),
@@ -201,10 +209,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         if heartbeat.due() {
             let mut sum = Totals::default();
             for l in &lanes {
-                sum += totals(
-                    [None, Some(&l.commands.traffic), Some(&l.schedules.traffic)],
-                    l.activations,
-                );
+                sum += totals([None, Some(&l.commands.traffic), None], l.activations);
             }
             say(&FromNode::Heartbeat(HeartbeatLine {
                 progress: sum.activations,
@@ -214,7 +219,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         }
         match cfg.wait {
             WaitMode::Block => {
-                index.wait(&ws, Duration::from_millis(100), None, &mut ready)?;
+                index.wait(&ws, WAIT_SLICE, &[], &mut ready)?;
                 for &i in &ready {
                     wakes[i].drain()?;
                 }
@@ -229,13 +234,14 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
             let lane = &mut lanes[i];
             while let Some(s) = lane.samples.try_next()? {
                 let was_finished = lane.finished;
-                lane.on_sample(s, t0, wall)?;
+                lane.on_sample(s, t0, wall, &mut per_tick)?;
                 if lane.finished && !was_finished {
                     unfinished -= 1;
                 }
             }
         }
     }
+    flight.stop();
     let dir = &cfg.out_dir;
     let mut reports = Vec::with_capacity(n);
     for (i, lane) in lanes.into_iter().enumerate() {
@@ -244,7 +250,11 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         rundir::write_samples(&cfg.loops.dir(dir, i), &rows)?;
         reports.push((report, hists));
     }
-    write_loop_reports(cfg, reports)?;
+    let load = TickLoad::of(&per_tick);
+    write_loop_reports(cfg, reports, |r| {
+        r.flight_cpu_s = flight.seconds();
+        r.samples_per_tick = Some(load);
+    })?;
     say(&FromNode::Done);
     Ok(())
 }

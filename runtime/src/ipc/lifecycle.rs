@@ -45,6 +45,11 @@ pub(super) struct Heartbeat {
 }
 
 pub(super) const HEARTBEAT_NS: u64 = 250_000_000;
+
+/// The longest single wait in a node's loops: well inside the heartbeat
+/// period, so a node that waits (for the plant, a command, a sample) still
+/// turns its loop and proves it is alive.
+pub(super) const WAIT_SLICE: Duration = Duration::from_millis(50);
 pub(super) const LATENCY_INTERVAL_NS: u64 = 5_000_000_000;
 
 impl Heartbeat {

@@ -9,20 +9,26 @@
 //! |----------------------|---------|------------|--------------------|
 //! | `registers`          | pub-sub | plant      | sampler            |
 //! | `sample`             | pub-sub | sampler    | controller         |
-//! | `command`            | pub-sub | controller | plant              |
-//! | `schedule`           | pub-sub | controller | sampler            |
-//! | `registers.ready`    | event   | plant      | sampler            |
+//! | `command`            | pub-sub | controller | plant, sampler     |
 //! | `sample.ready`       | event   | sampler    | controller         |
-//! | `command.ready`      | event   | controller | plant              |
-//! | `schedule.ready`     | event   | controller | sampler            |
+//! | `command.ready`      | event   | controller | plant, sampler     |
+//! | `registers.ready`    | event   | plant      | sampler (one per run) |
 //!
-//! A graph of several loops (`--loops N`) has one such set per loop, under
-//! `selftrig/<run-id>/loop<i>/`; each node process serves all its loops from
+//! One message per activation: the `command` carries the hold's forces for
+//! the plant and the tick of the next read for the sampler
+//! ([`Command::next_tick`](crate::messages::Command::next_tick)); one
+//! publish and one notification reach both.
+//!
+//! A graph of several loops (`--loops N`) has one set of the pub-sub
+//! services and their `.ready` events per loop, under
+//! `selftrig/<run-id>/loop<i>/`, so `iox2` sees every loop's streams; the
+//! plant's `registers.ready` doorbell stays one per run, rung once a tick
+//! for every loop's registers. Each node process serves all its loops from
 //! one thread woken by one iceoryx2 `WaitSet` (`multiplex.rs`).
 //!
 //! Every pub-sub service leaves room for two more subscribers (introspection
 //! such as `iox2 service hz`). Registers are the vehicle's sensor hardware and
-//! are not counted as messaging; Sample, Command and Schedule are.
+//! are not counted as messaging; Sample and Command are.
 //!
 //! Control plane (not the control loop): the launcher talks to each node over
 //! its stdin/stdout: the node prints `READY` once all its ports are connected,
@@ -59,8 +65,8 @@ use plant::run_plant;
 use ports::*;
 pub(crate) use ports::{create_node, Inbox, Outbox};
 pub use ports::{pubsub, ServiceNames, Traffic};
-pub use report::NodeReport;
 use report::*;
+pub use report::{NodeReport, TickLoad};
 pub use resources::{cleanup_dead_nodes, run_resources, Cleanup, ResourceError};
 use sampler::run_sampler;
 

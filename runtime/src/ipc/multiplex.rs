@@ -50,28 +50,28 @@ pub(super) fn attach_loops<'w, 'a>(
 impl LoopIndex {
     /// Wait at most `timeout` for input; push the loops that woke onto
     /// `ready` (it keeps its capacity: no allocation of ours) and return
-    /// whether `other` (e.g. a timer) fired too.
+    /// which of `others` (a timer, a doorbell) fired, bit j for `others[j]`.
     pub(super) fn wait(
         &self,
         ws: &WaitSet<Svc>,
         timeout: Duration,
-        other: Option<&WaitSetGuard<Svc>>,
+        others: &[&WaitSetGuard<Svc>],
         ready: &mut Vec<usize>,
-    ) -> Result<bool, WaitError> {
+    ) -> Result<u32, WaitError> {
         ready.clear();
-        let mut other_fired = false;
+        let mut fired = 0u32;
         ws.wait_and_process_once_with_timeout(
             |id| {
                 if let Some(&i) = self.by_id.get(&id) {
                     ready.push(i);
-                } else if other.is_some_and(|g| id.has_event_from(g)) {
-                    other_fired = true;
+                } else if let Some(j) = others.iter().position(|g| id.has_event_from(g)) {
+                    fired |= 1 << j;
                 }
                 CallbackProgression::Continue
             },
             timeout,
         )
         .map_err(WaitError::WaitSet)?;
-        Ok(other_fired)
+        Ok(fired)
     }
 }

@@ -15,9 +15,9 @@ use std::time::Duration;
 
 use super::multiplex::{attach_loops, waitset};
 use super::{
-    await_readers, await_start, check_layout, create_node, percentiles, stopped, write_loop_reports, Clock, EventLog,
-    HandshakeError, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role, ServiceNames, Svc,
-    Traffic, WaitError, WaitMode, EPOCH, LATENCY_INTERVAL_NS,
+    await_readers, await_start, check_layout, create_node, percentiles, stopped, write_loop_reports, Clock, Doorbell,
+    EventLog, FlightCpu, HandshakeError, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role,
+    ServiceNames, Svc, Traffic, WaitError, WaitMode, EPOCH, LATENCY_INTERVAL_NS, WAIT_SLICE,
 };
 
 /// Latencies and counts the plant's command receiver measured.
@@ -136,7 +136,7 @@ impl CommandReceiver {
                     Ok::<usize, IpcError>(got)
                 };
                 while !d.load(Ordering::Relaxed) && !stopped() {
-                    index.wait(&ws, Duration::from_millis(50), None, &mut ready)?;
+                    index.wait(&ws, WAIT_SLICE, &[], &mut ready)?;
                     take(&ready, &mut stats, &mut interval)?;
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
@@ -158,7 +158,7 @@ impl CommandReceiver {
                 let all: Vec<usize> = (0..n).collect();
                 take(&all, &mut stats, &mut interval)?;
                 loop {
-                    index.wait(&ws, END_DRAIN, None, &mut ready)?;
+                    index.wait(&ws, END_DRAIN, &[], &mut ready)?;
                     if take(&ready, &mut stats, &mut interval)? == 0 && take(&all, &mut stats, &mut interval)? == 0 {
                         break;
                     }
@@ -190,11 +190,13 @@ impl CommandReceiver {
 }
 
 /// The event a refused command leaves in the plant's report.
-pub(super) fn rejection_event(r: CommandRejection) -> EventKind {
+pub(super) fn rejection_event(r: CommandRejection) -> Option<EventKind> {
     match r {
-        CommandRejection::Duplicate => EventKind::DuplicateCommand,
-        CommandRejection::NonFinite => EventKind::NonFiniteCommand,
-        CommandRejection::Stale => EventKind::StaleCommand,
+        CommandRejection::Duplicate => Some(EventKind::DuplicateCommand),
+        CommandRejection::NonFinite => Some(EventKind::NonFiniteCommand),
+        CommandRejection::Stale => Some(EventKind::StaleCommand),
+        // The answer to a refused sample: the controller noted the refusal.
+        CommandRejection::NoForces => None,
     }
 }
 
@@ -208,8 +210,8 @@ pub(super) fn receive_and_note(plant: &mut PlantNode, c: &Command, arrival_ns: O
     if receipt.missed_before > 0 {
         events.note(EventKind::CommandGap);
     }
-    if let Err(r) = receipt.outcome {
-        events.note(rejection_event(r));
+    if let Some(e) = receipt.outcome.err().and_then(rejection_event) {
+        events.note(e);
     }
 }
 
@@ -243,8 +245,9 @@ pub(super) fn plant_heartbeat(lanes: &mut [Lane]) {
     }));
 }
 
-/// One vehicle: its physics and actuators, its sensor registers, its
-/// command stream (lockstep) and what happened to it.
+/// One vehicle: its physics and actuators, its sensor registers (woken by
+/// the process's one doorbell), its command stream (lockstep) and what
+/// happened to it.
 pub(super) struct Lane {
     plant: PlantNode,
     registers: Outbox<Registers>,
@@ -264,27 +267,27 @@ impl Lane {
         Ok(())
     }
 
-    /// Lockstep: wait for the command answering this loop's registers
-    /// (which takes effect the scenario's modelled command latency later).
-    fn await_command(&mut self) -> Result<(), IpcError> {
+    /// Lockstep: wait up to `slice` for the command answering this loop's
+    /// registers (which takes effect the scenario's modelled command
+    /// latency later); whether it came.
+    fn poll_command(&mut self, slice: Duration) -> Result<bool, IpcError> {
         let Some(inbox) = self.commands.as_mut() else {
-            return Ok(());
+            return Ok(true);
         };
-        loop {
-            let c = match inbox.next(Duration::from_secs(30))? {
-                Some(c) => c,
-                None if stopped() => return Err(HandshakeError::Stopped.into()),
-                None => return Err(WaitError::NothingFor(Duration::from_secs(30), "a command").into()),
-            };
+        while let Some(c) = inbox.next(slice)? {
             check_layout(c.layout)?;
             self.stats.record_arrival(&c, now_ns());
             receive_and_note(&mut self.plant, &c, None, &mut self.events);
             if c.first_tick == self.plant.tick() {
-                return Ok(());
+                return Ok(true);
             }
         }
+        Ok(false)
     }
 }
+
+/// How long a lockstep plant waits for a command before the run fails.
+const PATIENCE: Duration = Duration::from_secs(30);
 
 pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
     let base = cfg.scenario()?;
@@ -292,7 +295,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     let mut ports = Vec::with_capacity(n);
     for i in 0..n {
         let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
-        let registers = Outbox::<Registers>::open(node, &names, "registers", cfg.wait)?;
+        let registers = Outbox::<Registers>::open_unnotified(node, &names, "registers")?;
         // The plant is the physical world: it never busy-polls.
         let commands = match cfg.clock {
             Clock::Sim => Some(Inbox::<Command>::open(node, &names, "command", WaitMode::Block)?),
@@ -304,11 +307,18 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         Clock::Sim => None,
         Clock::Wall => Some(CommandReceiver::spawn(cfg, rt.fifo_priority)?),
     };
+    // One notification a tick for every loop's registers.
+    let doorbell = Doorbell::open(node, &ServiceNames::new(&cfg.run_id), "registers.ready")?;
     await_readers(&["sampler on registers"], || {
-        ports.iter().map(|p| p.0.readers()).collect()
+        ports
+            .iter()
+            .map(|p| p.0.readers())
+            .chain([doorbell.readers()])
+            .collect()
     })?;
     say(&FromNode::Ready);
     let t0 = await_start()?;
+    let mut flight = FlightCpu::start();
     let ticks = base.ticks();
     let dt_ns = (base.control.dt_s * 1e9).round() as u64;
     let log_rows = if cfg.record_trajectory { ticks as usize } else { 0 };
@@ -337,16 +347,33 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     if receiver.is_none() {
         // Lockstep: integrate every vehicle exactly to its next scheduled
         // sample, expose it, and wait for the command that answers it.
+        let mut due = Vec::with_capacity(n);
         for tick in 0..ticks {
-            let mut any = false;
-            for l in lanes.iter_mut().filter(|l| l.plant.horizon_end() == tick) {
-                l.publish()?;
-                any = true;
+            due.clear();
+            for (i, l) in lanes.iter_mut().enumerate() {
+                if l.plant.next_read() == tick {
+                    l.publish()?;
+                    due.push(i);
+                }
             }
-            for l in lanes.iter_mut().filter(|l| l.plant.horizon_end() == tick) {
-                l.await_command()?;
+            if !due.is_empty() {
+                doorbell.ring()?;
             }
-            if any {
+            for &i in &due {
+                let since = now_ns();
+                while !lanes[i].poll_command(WAIT_SLICE)? {
+                    if stopped() {
+                        return Err(HandshakeError::Stopped.into());
+                    }
+                    if now_ns() - since > PATIENCE.as_nanos() as u64 {
+                        return Err(WaitError::NothingFor(PATIENCE, "a command").into());
+                    }
+                    if heartbeat.due() {
+                        plant_heartbeat(&mut lanes);
+                    }
+                }
+            }
+            if !due.is_empty() {
                 report_progress(tick);
             }
             for l in lanes.iter_mut() {
@@ -356,6 +383,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 plant_heartbeat(&mut lanes);
             }
         }
+        flight.stop();
         for l in lanes.iter_mut() {
             if let Some(inbox) = &l.commands {
                 l.stats.traffic = inbox.traffic();
@@ -382,9 +410,8 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 let l = &mut lanes[i];
                 receive_and_note(&mut l.plant, &c, Some(arrived.saturating_sub(t0)), &mut l.events);
             }
-            // Each vehicle's registers go out as soon as its tick is
-            // integrated: a sampler due on loop i waits for vehicle i, not
-            // for all N.
+            // Every vehicle's registers, then one notification for all of
+            // them: one wake-up of the sampler serves every loop due at k.
             for l in lanes.iter_mut() {
                 if k > 0 {
                     note_step(l.plant.step(), &mut l.events);
@@ -392,6 +419,9 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 if k < ticks {
                     l.publish()?;
                 }
+            }
+            if k < ticks {
+                doorbell.ring()?;
             }
             if heartbeat.due() {
                 plant_heartbeat(&mut lanes);
@@ -403,6 +433,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 deadline_misses += 1;
             }
         }
+        flight.stop();
         let (received, after_end) = receiver.finish()?;
         for (l, st) in lanes.iter_mut().zip(received) {
             l.stats = st;
@@ -450,7 +481,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         let hists = vec![l.stats.e2e, l.stats.hop, overrun.clone(), l.plant.apply_delay().clone()];
         reports.push((report, hists));
     }
-    write_loop_reports(cfg, reports)?;
+    write_loop_reports(cfg, reports, |r| r.flight_cpu_s = flight.seconds())?;
     say(&FromNode::Done);
     Ok(())
 }

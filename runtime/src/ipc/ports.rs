@@ -5,7 +5,7 @@
 use crate::clock::now_ns;
 use crate::control::Totals;
 use crate::loops::LoopSpec;
-use crate::messages::LAYOUT_VERSION;
+use crate::messages::{Plain, LAYOUT_VERSION};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -157,38 +157,54 @@ pub(super) fn totals(streams: [Option<&Traffic>; 3], activations: u64) -> Totals
     }
 }
 
-/// A publisher and the notifier that wakes its reader.
+/// A publisher and the notifier that wakes its reader (none for a stream
+/// whose readers are woken by a [`Doorbell`] shared by many streams).
 pub(crate) struct Outbox<T: Debug + ZeroCopySend + 'static> {
     publisher: Publisher<Svc, T, ()>,
-    notifier: Notifier<Svc>,
+    notifier: Option<(Notifier<Svc>, event::PortFactory<Svc>)>,
     wait: WaitMode,
     pub(crate) traffic: Traffic,
     _service: publish_subscribe::PortFactory<Svc, T, ()>,
-    _event: event::PortFactory<Svc>,
 }
 
-impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
+impl<T: Debug + ZeroCopySend + Plain + 'static> Outbox<T> {
     pub(crate) fn open(
         node: &Node<Svc>,
         names: &ServiceNames,
         service: &str,
         wait: WaitMode,
     ) -> Result<Self, OpenError> {
-        let s = pubsub::<T>(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
+        let notifier = e.notifier_builder().create().map_err(|source| OpenError::Notifier {
+            service: service.to_string(),
+            source,
+        })?;
+        Self::with_notifier(node, names, service, wait, Some((notifier, e)))
+    }
+
+    /// A publisher that wakes no one itself: its readers are woken by a
+    /// [`Doorbell`] rung once for many streams (the plant's registers).
+    pub(crate) fn open_unnotified(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+        Self::with_notifier(node, names, service, WaitMode::Block, None)
+    }
+
+    fn with_notifier(
+        node: &Node<Svc>,
+        names: &ServiceNames,
+        service: &str,
+        wait: WaitMode,
+        notifier: Option<(Notifier<Svc>, event::PortFactory<Svc>)>,
+    ) -> Result<Self, OpenError> {
+        let s = pubsub::<T>(node, names, service)?;
         Ok(Self {
             publisher: s.publisher_builder().create().map_err(|source| OpenError::Publisher {
                 service: service.to_string(),
                 source,
             })?,
-            notifier: e.notifier_builder().create().map_err(|source| OpenError::Notifier {
-                service: service.to_string(),
-                source,
-            })?,
+            notifier,
             wait,
             traffic: Traffic::default(),
             _service: s,
-            _event: e,
         })
     }
 
@@ -207,7 +223,13 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
         &mut self,
         fill: impl FnOnce(&mut T) -> Result<R, E>,
     ) -> Result<Result<R, E>, SendError> {
-        let mut sample = self.publisher.loan().map_err(SendError::Loan)?;
+        // Loaned uninitialised: no 3 KB default written before `fill`
+        // writes what it sends.
+        let uninit = self.publisher.loan_uninit().map_err(SendError::Loan)?;
+        // SAFETY: T is Plain (every bit pattern is a valid T) and the chunk
+        // is mapped shared memory, zeroed when created or holding an
+        // earlier message: initialised bytes either way.
+        let mut sample = unsafe { uninit.assume_init() };
         let r = match fill(sample.payload_mut()) {
             Ok(r) => r,
             Err(e) => return Ok(Err(e)),
@@ -216,17 +238,53 @@ impl<T: Debug + ZeroCopySend + Default + 'static> Outbox<T> {
         self.traffic.published += 1;
         self.traffic.deliveries += deliveries as u64;
         self.traffic.bytes_published += std::mem::size_of::<T>() as u64;
-        if self.wait == WaitMode::Block {
-            self.notifier.notify().map_err(SendError::Notify)?;
+        if let (WaitMode::Block, Some((notifier, _))) = (self.wait, &self.notifier) {
+            notifier.notify().map_err(SendError::Notify)?;
         }
         Ok(Ok(r))
     }
 
+    /// Its (subscribers, listeners); a stream without a notifier of its
+    /// own counts its subscribers twice (its doorbell is checked apart).
     pub(crate) fn readers(&self) -> (usize, usize) {
-        (
-            self._service.dynamic_config().number_of_subscribers(),
-            self._event.dynamic_config().number_of_listeners(),
-        )
+        let subscribers = self._service.dynamic_config().number_of_subscribers();
+        let listeners = self
+            .notifier
+            .as_ref()
+            .map_or(subscribers, |(_, e)| e.dynamic_config().number_of_listeners());
+        (subscribers, listeners)
+    }
+}
+
+/// One notification for many streams: the plant rings it once a tick,
+/// after publishing every loop's registers ("tick k is out"), instead of
+/// notifying each loop's listener.
+pub(crate) struct Doorbell {
+    notifier: Notifier<Svc>,
+    event: event::PortFactory<Svc>,
+}
+
+impl Doorbell {
+    pub(crate) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+        let event = event_service(node, names, service)?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|source| OpenError::Notifier {
+                service: service.to_string(),
+                source,
+            })?;
+        Ok(Self { notifier, event })
+    }
+
+    pub(crate) fn ring(&self) -> Result<(), SendError> {
+        self.notifier.notify().map(|_| ()).map_err(SendError::Notify)
+    }
+
+    /// (listeners, listeners): the shape [`await_readers`] checks.
+    pub(crate) fn readers(&self) -> (usize, usize) {
+        let l = self.event.dynamic_config().number_of_listeners();
+        (l, l)
     }
 }
 
@@ -326,6 +384,37 @@ pub(super) struct Subscription<T: Debug + ZeroCopySend + 'static> {
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
+    /// A subscriber alone, for a stream whose notifications come from
+    /// elsewhere (a [`Doorbell`]).
+    pub(super) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+        let s = pubsub::<T>(node, names, service)?;
+        Ok(Self {
+            subscriber: s
+                .subscriber_builder()
+                .buffer_size(4)
+                .create()
+                .map_err(|source| OpenError::Subscriber {
+                    service: service.to_string(),
+                    source,
+                })?,
+            traffic: Traffic::default(),
+            _service: s,
+        })
+    }
+
+    /// Look at the next message in place, if one is there now (no copy of
+    /// the parts `look` does not read: a sampler reads a 3 KB command's
+    /// header only).
+    pub(super) fn try_with<R>(&mut self, look: impl FnOnce(&T) -> R) -> Result<Option<R>, WaitError> {
+        match self.subscriber.receive().map_err(WaitError::Receive)? {
+            Some(s) => {
+                self.traffic.received += 1;
+                Ok(Some(look(s.payload())))
+            }
+            None => Ok(None),
+        }
+    }
+
     /// The next message, if one is there now.
     pub(super) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
         match self.subscriber.receive().map_err(WaitError::Receive)? {
@@ -354,6 +443,18 @@ pub(super) struct Wake {
 }
 
 impl Wake {
+    /// The listener of event service `service` alone (a [`Doorbell`]'s).
+    pub(super) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+        let e = event_service(node, names, service)?;
+        Ok(Self {
+            listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
+                service: service.to_string(),
+                source,
+            })?,
+            _event: e,
+        })
+    }
+
     /// What a `WaitSet` attaches.
     pub(super) fn listener(&self) -> &Listener<Svc> {
         &self.listener

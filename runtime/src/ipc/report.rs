@@ -61,6 +61,82 @@ pub struct NodeReport {
     pub command_queue_overflows: u64,
     /// What it noticed on its fault paths.
     pub events: Vec<NodeEvent>,
+    /// The process's CPU time over the flight alone, s: CLOCK_PROCESS_CPUTIME_ID
+    /// (every thread) read at START and at the end of the last tick, so
+    /// start-up (opening ~12 ports a loop) and writing the records are not
+    /// in it. The process's figure once: 0 in a loop's own report.
+    #[serde(default)]
+    pub flight_cpu_s: f64,
+    /// How many samples the controller answered in one tick, over every
+    /// loop and every tick of the flight (controller, the process's report).
+    #[serde(default)]
+    pub samples_per_tick: Option<TickLoad>,
+}
+
+/// The distribution of a count per tick over the ticks of a flight.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TickLoad {
+    /// Ticks counted.
+    pub ticks: u64,
+    /// Mean per tick.
+    pub mean: f64,
+    /// Median per tick.
+    pub p50: u32,
+    /// 99th percentile per tick.
+    pub p99: u32,
+    /// The most in one tick.
+    pub max: u32,
+}
+
+impl TickLoad {
+    /// The distribution of `counts` (one entry per tick).
+    pub fn of(counts: &[u32]) -> Self {
+        if counts.is_empty() {
+            return Self::default();
+        }
+        let mut sorted = counts.to_vec();
+        sorted.sort_unstable();
+        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+        Self {
+            ticks: counts.len() as u64,
+            mean: counts.iter().map(|&c| f64::from(c)).sum::<f64>() / counts.len() as f64,
+            p50: at(0.5),
+            p99: at(0.99),
+            max: *sorted.last().expect("not empty"),
+        }
+    }
+}
+
+/// The CPU time of this process so far (every thread), ns.
+pub(super) fn process_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime fills the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The process's CPU time over the flight: started at START, read at its end.
+pub(super) struct FlightCpu {
+    start_ns: u64,
+    end_ns: Option<u64>,
+}
+
+impl FlightCpu {
+    pub(super) fn start() -> Self {
+        Self {
+            start_ns: process_cpu_ns(),
+            end_ns: None,
+        }
+    }
+
+    /// The flight is over (the first call counts).
+    pub(super) fn stop(&mut self) {
+        self.end_ns.get_or_insert_with(process_cpu_ns);
+    }
+
+    pub(super) fn seconds(&self) -> f64 {
+        self.end_ns.unwrap_or_else(process_cpu_ns).saturating_sub(self.start_ns) as f64 * 1e-9
+    }
 }
 
 impl NodeReport {
@@ -88,6 +164,8 @@ impl NodeReport {
             commands_applied_after_tick: 0,
             command_queue_overflows: 0,
             events: Vec::new(),
+            flight_cpu_s: 0.0,
+            samples_per_tick: None,
         }
     }
 }
@@ -133,15 +211,18 @@ pub(super) fn write_report(dir: &Path, report: &NodeReport, hists: &[&LatencyHis
 /// directory as always; for several, each loop's report in `DIR/loop<i>/`
 /// and the process's, merged over its loops, in `DIR` (traffic, counters and
 /// integrity summed, histograms added, events of every loop in time order,
-/// the process's CPU once).
+/// the process's CPU once). `process` fills in what only the process's
+/// report holds (its flight CPU, the load per tick).
 pub(super) fn write_loop_reports(
     cfg: &super::NodeConfig,
     loops: Vec<(NodeReport, Vec<LatencyHist>)>,
+    process: impl Fn(&mut NodeReport),
 ) -> Result<(), ReportError> {
     let dir = &cfg.out_dir;
     if cfg.loops.is_single() {
-        for (report, hists) in &loops {
-            write_report(dir, report, &hists.iter().collect::<Vec<_>>())?;
+        for (mut report, hists) in loops {
+            process(&mut report);
+            write_report(dir, &report, &hists.iter().collect::<Vec<_>>())?;
         }
         return Ok(());
     }
@@ -168,6 +249,7 @@ pub(super) fn write_loop_reports(
         m.sampling = None;
         m.events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
         m.failsafe.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        process(&mut m);
         write_report(dir, &m, &mh.iter().collect::<Vec<_>>())?;
     }
     Ok(())

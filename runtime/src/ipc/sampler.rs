@@ -1,14 +1,18 @@
-//! The sampler process: reads each loop's sensor registers at the tick its
-//! schedule names. One thread serves every loop, woken by one `WaitSet`: the
-//! loops' schedule listeners and, in real time, a timerfd armed at the
-//! earliest due read (a min-heap of due reads, one entry per waiting loop);
-//! in lockstep the loops' register listeners instead (the plant publishes a
-//! loop's registers when it reaches that loop's due tick).
+//! The sampler process: reads each loop's sensor registers at the tick the
+//! controller's last command names. One thread serves every loop, woken by
+//! one `WaitSet`: the loops' command listeners and, in real time, a timerfd
+//! armed at the earliest due read (a min-heap of due reads, one entry per
+//! waiting loop). The plant rings one doorbell (`registers.ready`) when it
+//! has published a tick's registers for every loop: in lockstep it is in
+//! the WaitSet; in real time the sampler waits on it only when reads are due
+//! whose registers are not out yet, once for all of them, never on one
+//! loop's registers while others are due. Every wait is bounded by
+//! [`WAIT_SLICE`], so the heartbeat keeps coming while the sampler waits.
 
 use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
 use crate::latency::LatencyHist;
-use crate::messages::{Registers, Sample, Schedule};
+use crate::messages::{Command, Registers, Sample};
 use crate::nodes::SamplerNode;
 use crate::rt::RtApplied;
 use iceoryx2::prelude::*;
@@ -21,22 +25,23 @@ use super::multiplex::{attach_loops, waitset};
 use super::timer::WakeTimer;
 use super::{
     await_readers, await_start, check_layout, percentiles, stopped, take_flag, totals, write_loop_reports, Clock,
-    EventLog, Heartbeat, IpcError, NodeConfig, NodeReport, OpenError, Outbox, Role, ServiceNames, Subscription, Svc,
-    WaitError, WaitMode, Wake, EPOCH, NAN_NEXT_SAMPLE,
+    EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, OpenError, Outbox, Role, ServiceNames,
+    Subscription, Svc, WaitError, WaitMode, Wake, EPOCH, NAN_NEXT_SAMPLE, WAIT_SLICE,
 };
 
 /// What a loop waits for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Waiting {
-    /// Its next read (due at `sampler.next_tick()`).
+    /// Its next read (due at `sampler.next_tick()`); in the due heap (real
+    /// time) or the list of reads awaiting registers.
     Read,
-    /// The schedule answering the sample it sent, until this instant (ns)
+    /// The command answering the sample it sent, until this instant (ns)
     /// after which it reads again (a dead or restarted controller is
     /// resynchronised by a fresh sample).
-    Schedule { until_ns: u64 },
+    Answer { until_ns: u64 },
 }
 
-/// How often lanes waiting for a schedule are checked for a timeout.
+/// How often lanes waiting for an answer are checked for a timeout.
 const RESYNC_SCAN_NS: u64 = 10_000_000;
 
 /// How long a due read waits for the plant's registers before the run fails.
@@ -45,11 +50,13 @@ const PATIENCE: Duration = Duration::from_secs(30);
 /// One sensor stream: its ports, its sampler state and what it measured.
 struct Lane {
     registers: Subscription<Registers>,
-    schedules: Subscription<Schedule>,
+    commands: Subscription<Command>,
     samples: Outbox<Sample>,
     sampler: SamplerNode,
     end_tick: u64,
     waiting: Waiting,
+    /// When its due read started waiting for registers (patience), ns.
+    due_since_ns: u64,
     last_regs: Option<Registers>,
     hop: LatencyHist,
     lateness: LatencyHist,
@@ -65,7 +72,6 @@ struct Lane {
 /// Timing shared by every lane (they fly one tick grid).
 struct Timing {
     wall: bool,
-    wait: WaitMode,
     t0: u64,
     dt_ns: u64,
     resync_ns: u64,
@@ -90,27 +96,15 @@ impl Lane {
         Ok(self.last_regs.filter(|r| self.sampler.is_ready(r)))
     }
 
-    /// Read the registers for the due tick and send the sample. In real
-    /// time the plant may not have published the due tick yet (both woke at
-    /// its boundary): wait for this loop's registers alone, which the plant
-    /// publishes for every loop in the same tick.
-    fn read_and_send(&mut self, wake: &Wake, time: &Timing) -> Result<bool, IpcError> {
-        let waited_since = now_ns();
-        let regs = loop {
-            if let Some(r) = self.registers_ready()? {
-                break r;
-            }
-            if stopped() {
-                return Ok(false);
-            }
-            if now_ns() - waited_since > PATIENCE.as_nanos() as u64 {
+    /// Read the registers for the due tick and send the sample, if the
+    /// plant has published them (in real time both wake at the tick's
+    /// boundary, and the plant may not be done yet); whether it read.
+    fn try_read(&mut self, time: &Timing) -> Result<bool, IpcError> {
+        let Some(regs) = self.registers_ready()? else {
+            if now_ns().saturating_sub(self.due_since_ns) > PATIENCE.as_nanos() as u64 {
                 return Err(WaitError::NothingFor(PATIENCE, "sensor registers").into());
             }
-            match time.wait {
-                WaitMode::Block => wake.timed_wait(Duration::from_millis(50))?,
-                // Busy: nothing notifies, so poll.
-                WaitMode::Busy => std::hint::spin_loop(),
-            }
+            return Ok(false);
         };
         check_layout(regs.layout)?;
         let due = self.sampler.next_tick();
@@ -137,24 +131,33 @@ impl Lane {
             *m = s;
             m.sent_ns = now_ns();
         })?;
-        self.waiting = Waiting::Schedule {
+        self.waiting = Waiting::Answer {
             until_ns: now_ns() + time.resync_ns,
         };
         Ok(true)
     }
 
-    /// Take the schedules that arrived while waiting for one; whether the
-    /// answer came (then the loop waits for its next read). Schedules that
-    /// arrive while it waits to read stay queued until it has sent again,
-    /// and are then counted as stale answers.
-    fn take_schedules(&mut self) -> Result<bool, IpcError> {
+    /// Take the commands that arrived while waiting for an answer (their
+    /// headers only, read in place); whether the answer came (then the loop
+    /// waits for its next read). Commands that arrive while it waits to
+    /// read stay queued until it has sent again, and are then counted as
+    /// stale answers.
+    fn take_commands(&mut self) -> Result<bool, IpcError> {
         if self.waiting == Waiting::Read {
             return Ok(false);
         }
-        while let Some(sc) = self.schedules.try_next()? {
-            check_layout(sc.layout)?;
-            if self.sampler.apply_schedule(&sc) {
-                self.hop.record_between(sc.sent_ns, now_ns());
+        let Lane {
+            commands, sampler, hop, ..
+        } = self;
+        while let Some(answered) = commands.try_with(|c| {
+            check_layout(c.layout)?;
+            let answered = sampler.apply_command(c);
+            if answered {
+                hop.record_between(c.sent_ns, now_ns());
+            }
+            Ok::<bool, IpcError>(answered)
+        })? {
+            if answered? {
                 self.waiting = Waiting::Read;
                 return Ok(true);
             }
@@ -162,7 +165,7 @@ impl Lane {
         Ok(false)
     }
 
-    /// No schedule came in time: read again now (real time) or re-send this
+    /// No answer came in time: read again now (real time) or re-send this
     /// reading (lockstep).
     fn resync(&mut self, time: &Timing) {
         self.resyncs += 1;
@@ -176,7 +179,7 @@ impl Lane {
         let report = NodeReport {
             traffic: BTreeMap::from([
                 ("registers".into(), self.registers.traffic),
-                ("schedule".into(), self.schedules.traffic),
+                ("command".into(), self.commands.traffic),
                 ("sample".into(), self.samples.traffic),
             ]),
             latency_ns: percentiles(&[&self.hop, &self.lateness]),
@@ -193,34 +196,49 @@ impl Lane {
     }
 }
 
+/// Reads due now whose registers may be out: each is tried once; those
+/// still waiting stay in the list (no allocation: it keeps its capacity).
+fn serve_due(lanes: &mut [Lane], awaiting: &mut Vec<usize>, time: &Timing) -> Result<bool, IpcError> {
+    let mut read_any = false;
+    let mut j = 0;
+    while j < awaiting.len() {
+        let lane = &mut lanes[awaiting[j]];
+        if lane.done || lane.waiting != Waiting::Read || lane.try_read(time)? {
+            read_any = true;
+            awaiting.swap_remove(j);
+        } else {
+            j += 1;
+        }
+    }
+    Ok(read_any)
+}
+
 pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
     let scenario = cfg.scenario()?;
     let n = cfg.loops.count();
-    // Wakes: every loop's schedule listener, then every loop's register listener.
-    let mut schedule_wakes = Vec::with_capacity(n);
-    let mut register_wakes = Vec::with_capacity(n);
+    // Wakes: every loop's command listener (the controller's one message
+    // per activation also names the next read).
+    let mut wakes = Vec::with_capacity(n);
     let mut ports = Vec::with_capacity(n);
     for i in 0..n {
         let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
-        let (registers, rw) = super::Inbox::<Registers>::open(node, &names, "registers", cfg.wait)?.split();
-        let (schedules, sw) = super::Inbox::<Schedule>::open(node, &names, "schedule", cfg.wait)?.split();
+        let registers = Subscription::<Registers>::open(node, &names, "registers")?;
+        let (commands, cw) = super::Inbox::<Command>::open(node, &names, "command", cfg.wait)?.split();
         let samples = Outbox::<Sample>::open(node, &names, "sample", cfg.wait)?;
-        schedule_wakes.push(sw);
-        register_wakes.push(rw);
-        ports.push((registers, schedules, samples));
+        wakes.push(cw);
+        ports.push((registers, commands, samples));
     }
-    let mut wakes = schedule_wakes;
-    wakes.append(&mut register_wakes);
+    let doorbell = Wake::open(node, &ServiceNames::new(&cfg.run_id), "registers.ready")?;
     await_readers(&["controller on sample"], || {
         ports.iter().map(|p| p.2.readers()).collect()
     })?;
     say(&FromNode::Ready);
     let t0 = await_start()?;
+    let mut flight = FlightCpu::start();
     let epoch = EPOCH.load(Ordering::Acquire);
     let wall = cfg.clock == Clock::Wall;
     let time = Timing {
         wall,
-        wait: cfg.wait,
         t0,
         dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
         resync_ns: match cfg.clock {
@@ -233,13 +251,14 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
     };
     let mut lanes: Vec<Lane> = ports
         .into_iter()
-        .map(|(registers, schedules, samples)| Lane {
+        .map(|(registers, commands, samples)| Lane {
             registers,
-            schedules,
+            commands,
             samples,
             sampler: SamplerNode::with_epoch(epoch as u32),
             end_tick: scenario.ticks(),
             waiting: Waiting::Read,
+            due_since_ns: now_ns(),
             last_regs: None,
             hop: LatencyHist::new("controller_to_sampler"),
             lateness: LatencyHist::new("sampler_wakeup_lateness"),
@@ -252,30 +271,63 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         })
         .collect();
     let ws = waitset()?;
-    // Real time reads by the clock, lockstep when the plant has published.
-    let attached = if wall { &wakes[..n] } else { &wakes[..] };
-    let (_guards, index) = attach_loops(&ws, attached, "a sampler listener")?;
+    let (_guards, index) = attach_loops(&ws, &wakes, "a command listener")?;
     let timer = WakeTimer::new().map_err(OpenError::Timer)?;
     let timer_guard = ws.attach_notification(&timer).map_err(|source| OpenError::Attach {
         what: "the wake-up timer",
         source,
     })?;
+    // Lockstep reads when the plant has published, so its doorbell wakes
+    // the WaitSet; real time reads by the clock, and waits on the doorbell
+    // only for due reads whose registers are not out yet.
+    let doorbell_guard = if wall {
+        None
+    } else {
+        Some(
+            ws.attach_notification(doorbell.listener())
+                .map_err(|source| OpenError::Attach {
+                    what: "the registers doorbell",
+                    source,
+                })?,
+        )
+    };
+    let others: [&_; 2] = [&timer_guard, doorbell_guard.as_ref().unwrap_or(&timer_guard)];
     // Due reads, earliest first: one entry per loop waiting to read.
     let mut due: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::with_capacity(n);
-    for (i, lane) in lanes.iter().enumerate() {
-        due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
+    // Reads due now, waiting for their registers.
+    let mut awaiting: Vec<usize> = Vec::with_capacity(n);
+    if wall {
+        for (i, lane) in lanes.iter().enumerate() {
+            due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
+        }
+    } else {
+        // Lockstep: the plant may have published tick 0 before the WaitSet
+        // was attached; every loop's first read is due.
+        awaiting.extend(0..n);
     }
     let mut armed = None;
     let mut heartbeat = Heartbeat::new();
-    let mut ready = Vec::with_capacity(2 * n);
+    let mut ready: Vec<usize> = Vec::with_capacity(n);
     let mut next_scan = now_ns() + RESYNC_SCAN_NS;
     let mut unfinished = n;
-    // Lockstep: the plant may have published tick 0 before the WaitSet was
-    // attached; look at every loop's registers once.
-    if !wall {
-        ready.extend(n..2 * n);
-    }
-    'run: while unfinished > 0 && !stopped() {
+    // A loop's read is scheduled: into the heap (real time) or due now (lockstep).
+    let schedule = |i: usize,
+                    lanes: &mut [Lane],
+                    due: &mut BinaryHeap<Reverse<(u64, usize)>>,
+                    awaiting: &mut Vec<usize>,
+                    unfinished: &mut usize| {
+        let lane = &mut lanes[i];
+        if lane.finished() {
+            lane.done = true;
+            *unfinished -= 1;
+        } else if wall {
+            due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
+        } else {
+            lane.due_since_ns = now_ns();
+            awaiting.push(i);
+        }
+    };
+    while unfinished > 0 && !stopped() {
         if heartbeat.due() {
             let mut sum = Totals::default();
             let mut progress = u64::MAX;
@@ -289,95 +341,92 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 plant: None,
             }));
         }
-        // Loops whose schedule never came read again (scanned every
+        // Loops whose answer never came read again (scanned every
         // RESYNC_SCAN_NS, not on every wake).
         let now = now_ns();
         if now >= next_scan {
-            for (i, lane) in lanes.iter_mut().enumerate() {
-                if let Waiting::Schedule { until_ns } = lane.waiting {
-                    if now >= until_ns && !lane.take_schedules()? {
-                        lane.resync(&time);
-                    }
-                    if lane.waiting == Waiting::Read {
-                        ready.push(n + i);
+            for i in 0..n {
+                let lane = &mut lanes[i];
+                if let (Waiting::Answer { until_ns }, false) = (lane.waiting, lane.done) {
+                    if lane.take_commands()? || now >= until_ns {
+                        if lane.waiting != Waiting::Read {
+                            lane.resync(&time);
+                        }
+                        schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
                     }
                 }
             }
             next_scan = now + RESYNC_SCAN_NS;
         }
-        // Serve what woke: the schedule listener (index i) or, in lockstep,
-        // the register listener (n + i) of loop i.
-        for &woke in &ready {
-            let i = woke % n;
+        // Serve the loops whose command listener woke.
+        for &i in &ready {
             let lane = &mut lanes[i];
-            if lane.done {
-                continue;
-            }
-            let answered = lane.take_schedules()?;
-            // (in real time only a resync puts a register index here)
-            let was_reading = woke >= n && lane.waiting == Waiting::Read;
-            if lane.finished() {
-                lane.done = true;
-                unfinished -= 1;
-                continue;
-            }
-            if wall {
-                if answered || was_reading {
-                    due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
-                }
-            } else if (answered || was_reading)
-                && lane.registers_ready()?.is_some()
-                && !lane.read_and_send(&wakes[n + i], &time)?
-            {
-                break 'run;
+            if !lane.done && lane.take_commands()? {
+                schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
             }
         }
         // Real time: every read now due, earliest first.
-        if wall {
-            while let Some(&Reverse((at, i))) = due.peek() {
-                if at > now_ns() {
-                    break;
-                }
-                due.pop();
-                let lane = &mut lanes[i];
-                if lane.waiting == Waiting::Read && !lane.done && !lane.read_and_send(&wakes[n + i], &time)? {
-                    break 'run;
-                }
+        while let Some(&Reverse((at, i))) = due.peek() {
+            if at > now_ns() {
+                break;
+            }
+            due.pop();
+            let lane = &mut lanes[i];
+            if lane.waiting == Waiting::Read && !lane.done {
+                lane.due_since_ns = now_ns();
+                awaiting.push(i);
             }
         }
+        serve_due(&mut lanes, &mut awaiting, &time)?;
+        if cfg.wait == WaitMode::Busy {
+            // Spin while an answer or registers are awaited; with none
+            // awaited, sleep to the next due read as the blocking sampler
+            // does (a spinner at SCHED_OTHER would be descheduled at random).
+            let next_due = due.peek().map(|r| r.0 .0);
+            if awaiting.is_empty() && !lanes.iter().any(|l| matches!(l.waiting, Waiting::Answer { .. })) {
+                let until = next_due.unwrap_or(next_scan).min(next_scan);
+                crate::clock::sleep_until(until.min(now_ns() + WAIT_SLICE.as_nanos() as u64));
+            }
+            ready.clear();
+            ready.extend(0..n);
+            std::hint::spin_loop();
+            continue;
+        }
+        if wall && !awaiting.is_empty() {
+            // Reads are due whose registers are not out: wait once for the
+            // plant's doorbell for all of them (drained first, then looked
+            // again, so a ring between the two is not lost).
+            doorbell.drain()?;
+            if !serve_due(&mut lanes, &mut awaiting, &time)? && !awaiting.is_empty() {
+                doorbell.timed_wait(WAIT_SLICE)?;
+            }
+            // Commands that came meanwhile keep their listeners signalled:
+            // the next WaitSet wait returns at once.
+            ready.clear();
+            continue;
+        }
         // Sleep until input, the next due read or the next resync scan.
-        let next_due = if wall { due.peek().map(|r| r.0 .0) } else { None };
+        let next_due = due.peek().map(|r| r.0 .0);
         if next_due != armed {
             timer.arm_at(next_due).map_err(WaitError::Timer)?;
             armed = next_due;
         }
-        let timeout = Duration::from_nanos(next_scan.saturating_sub(now_ns()).max(1));
-        match cfg.wait {
-            WaitMode::Block => {
-                if index.wait(&ws, timeout, Some(&timer_guard), &mut ready)? {
-                    timer.drain();
-                    armed = None;
-                }
-                for &k in &ready {
-                    attached[k].drain()?;
-                }
-            }
-            WaitMode::Busy => {
-                // Spin while a schedule is awaited; with none awaited, sleep
-                // to the next due read as the blocking sampler does (a
-                // spinner at SCHED_OTHER would be descheduled at random).
-                if !lanes.iter().any(|l| matches!(l.waiting, Waiting::Schedule { .. })) {
-                    let until = next_due.unwrap_or(next_scan).min(next_scan);
-                    crate::clock::sleep_until(until);
-                }
-                ready.clear();
-                ready.extend(0..attached.len());
-                std::hint::spin_loop();
-            }
+        let timeout = Duration::from_nanos(next_scan.saturating_sub(now_ns()).max(1)).min(WAIT_SLICE);
+        let fired = index.wait(&ws, timeout, &others, &mut ready)?;
+        if fired & 1 != 0 {
+            timer.drain();
+            armed = None;
+        }
+        if fired & 2 != 0 && doorbell_guard.is_some() {
+            doorbell.drain()?;
+        }
+        for &k in &ready {
+            wakes[k].drain()?;
         }
     }
+    flight.stop();
     let reports = lanes.into_iter().map(|l| l.report(&rt, epoch)).collect();
-    write_loop_reports(cfg, reports)?;
+    write_loop_reports(cfg, reports, |r| r.flight_cpu_s = flight.seconds())?;
     say(&FromNode::Done);
     Ok(())
 }

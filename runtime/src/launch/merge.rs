@@ -227,7 +227,8 @@ fn merge_dir(
         messages,
         bytes,
         activations: controller.activations + earlier.controller.activations,
-        cpu_s: PerNode::from_fn(|n| reports.get(n).usage.cpu_s + earlier_cpu.get(n)),
+        cpu_s: PerNode::from_fn(|n| reports.get(n).flight_cpu_s + earlier_cpu.get(n)),
+        cpu_life_s: PerNode::from_fn(|n| reports.get(n).usage.cpu_s + earlier_cpu.get(n)),
         generations_counted: GENERATIONS_COUNTED.into(),
         ended_generations: sup.ended.clone(),
         context_switches: PerNode::from_fn(|n| ContextSwitches {

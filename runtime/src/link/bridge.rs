@@ -34,7 +34,7 @@ use crate::control::{say, FromNode, Heartbeat, ToNode};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::ipc::{create_node, request_stop, stop_requested, Inbox, Outbox, ServiceNames, SERVICE_ROOT};
 use crate::latency::LatencyHist;
-use crate::messages::{Command, Sample, Schedule};
+use crate::messages::{Command, Sample};
 use crate::summary::{BridgeReport, BridgeStream};
 use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Debug;
@@ -86,7 +86,7 @@ const RING: usize = 4;
 const POLL: Duration = Duration::from_millis(50);
 
 /// A message the bridge forwards.
-trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
+trait Forwarded: Debug + ZeroCopySend + crate::messages::Plain + Default + Send + 'static {
     /// Its service (and Zenoh key) name.
     const STREAM: &'static str;
     /// Its `network` latency histogram's name.
@@ -99,6 +99,10 @@ trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
     /// Copy into a loaned message.
     fn copy_to(&self, out: &mut Self) {
         *out = *self;
+    }
+    /// Whether wire version 1 can frame it.
+    fn framed(&self) -> bool {
+        true
     }
 }
 
@@ -135,21 +139,11 @@ impl Forwarded for Command {
     fn copy_to(&self, out: &mut Self) {
         out.copy_valid_from(self);
     }
-}
-
-impl Forwarded for Schedule {
-    const STREAM: &'static str = "schedule";
-    const HOP: &'static str = "network_schedule";
-    fn encode(&self, t: u64, buf: &mut [u8; MAX_FRAME]) -> usize {
-        wire::encode_schedule(self, t, buf)
-    }
-    fn decode(frame: &Frame, into: &mut Self) -> Result<(), WireError> {
-        *into = frame.schedule()?;
-        Ok(())
-    }
-    fn shift_clock(&mut self, by: impl Fn(u64) -> u64) {
-        self.sample_read_ns = by(self.sample_read_ns);
-        self.sent_ns = by(self.sent_ns);
+    /// Wire version 1 frames no command without forces (the answer to a
+    /// refused sample): the vehicle's sampler reads again when its wait
+    /// for an answer times out, as before.
+    fn framed(&self) -> bool {
+        !self.is_read_only()
     }
 }
 
@@ -188,6 +182,9 @@ fn uplink<T: Forwarded>(
         let Some(mut m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
             continue;
         };
+        if !m.framed() {
+            continue;
+        }
         let n = if clock == ClockOffset::SAME_CLOCK {
             m.encode(now_ns(), &mut buf)
         } else {
@@ -351,10 +348,8 @@ fn forward(
     let (cfg, opened) = (cfg.clone(), opened.clone());
     std::thread::spawn(move || match (up, down, stream) {
         (Some(p), _, "command") => uplink::<Command>(p, &cfg, &opened, clock),
-        (Some(p), _, "schedule") => uplink::<Schedule>(p, &cfg, &opened, clock),
         (Some(p), _, _) => uplink::<Sample>(p, &cfg, &opened, clock),
         (None, Some(sub), "command") => downlink::<Command>(sub, &cfg, &opened, clock),
-        (None, Some(sub), "schedule") => downlink::<Schedule>(sub, &cfg, &opened, clock),
         (None, Some(sub), _) => downlink::<Sample>(sub, &cfg, &opened, clock),
         (None, None, _) => unreachable!("a stream is forwarded one way"),
     })
@@ -415,9 +410,10 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     // vehicle's bridge is ready, and its run starts, when that subscriber
     // appears.
     let (ups, downs, later): (&[&'static str], &[&'static str], &[&'static str]) = match (cfg.site, &peer) {
-        (Site::Vehicle, _) => (&["sample"], &["command", "schedule"], &[]),
-        (Site::Ground, Peer::Ground(_)) => (&["command", "schedule"], &[], &["sample"]),
-        (Site::Ground, _) => (&["command", "schedule"], &["sample"], &[]),
+        // (the command carries the sampler's next read: no schedule stream)
+        (Site::Vehicle, _) => (&["sample"], &["command"], &[]),
+        (Site::Ground, Peer::Ground(_)) => (&["command"], &[], &["sample"]),
+        (Site::Ground, _) => (&["command"], &["sample"], &[]),
     };
     let mut subs = Vec::new();
     for s in downs {

@@ -345,6 +345,9 @@ impl Frame<'_> {
         out.epoch = self.epoch;
         out._pad = 0;
         out.seq = self.seq;
+        // Wire version 1 frames no next read: a command with forces is
+        // answered at the end of its horizon (the version 2 wire carries it).
+        out.next_tick = out.first_tick + n as u64;
         Ok(())
     }
 

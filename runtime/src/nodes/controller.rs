@@ -2,7 +2,7 @@
 
 use super::{ActivationOutcome, Rejection};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
-use crate::messages::{Command, Sample, Schedule, LAYOUT_VERSION, MAX_HORIZON};
+use crate::messages::{Command, Sample, LAYOUT_VERSION, MAX_HORIZON};
 use crate::policy::PolicySpec;
 use crate::record::{Log, SampleRow};
 use crate::scenario::Scenario;
@@ -12,7 +12,7 @@ use selftrig_plant::Forces;
 use selftrig_scheduler::{DecisionInput, TriggerPolicy};
 
 /// The controller: INDI plus the self-trigger; wakes on a Sample, answers with
-/// a Command and a Schedule.
+/// one Command (the forces of the hold and the tick of the next read).
 pub struct ControllerNode {
     indi: IndiController,
     policy: Box<dyn TriggerPolicy>,
@@ -54,30 +54,52 @@ impl ControllerNode {
         })
     }
 
-    /// Compute the command and schedule answering `s`, written in place
-    /// (into loaned shared memory in the iceoryx2 driver). `now_ns` is the
-    /// wall time of arrival, 0 in sim clock (no age check). `clock` times the
-    /// policy's decision (pass `None` for none).
+    /// Compute the command answering `s`, written in place (into loaned
+    /// shared memory in the iceoryx2 driver). `now_ns` is the wall time of
+    /// arrival, 0 in sim clock (no age check). `clock` times the policy's
+    /// decision (pass `None` for none).
+    ///
+    /// A refused sample is answered too, unless it is a duplicate
+    /// ([`Rejection::answered`]): `cmd` then carries no forces and only the
+    /// next read, the tick after the sample's, so the sampler reads again
+    /// at once.
     pub fn on_sample(
         &mut self,
         s: &Sample,
         now_ns: u64,
         clock: Option<fn() -> u64>,
         cmd: &mut Command,
-        sched: &mut Schedule,
     ) -> Result<ActivationOutcome, Rejection> {
         if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
             return Err(Rejection::Duplicate);
         }
-        let verdict = self.activate(s, now_ns, clock, cmd, sched);
+        let verdict = self.activate(s, now_ns, clock, cmd);
         match &verdict {
             Err(Rejection::NonFinite) => self.integrity.non_finite += 1,
             Err(Rejection::Stale { .. }) => self.integrity.stale += 1,
             Err(Rejection::Control(_)) => self.control_refusals += 1,
             _ => {}
         }
+        if verdict.is_err() {
+            self.seq += 1;
+            self.header(s, cmd);
+            cmd.ticks = 0;
+            cmd.next_tick = s.tick + 1;
+        }
         self.integrity.consume(s.epoch, s.seq, verdict.is_ok());
         verdict
+    }
+
+    /// The header of the command answering `s` (its sequence number taken).
+    fn header(&self, s: &Sample, cmd: &mut Command) {
+        cmd.layout = LAYOUT_VERSION;
+        cmd._pad = 0;
+        cmd.epoch = self.epoch;
+        cmd.seq = self.seq;
+        cmd.sample_seq = s.seq;
+        cmd.first_tick = s.tick;
+        cmd.sample_read_ns = s.read_ns;
+        cmd.sent_ns = 0;
     }
 
     fn activate(
@@ -86,7 +108,6 @@ impl ControllerNode {
         now_ns: u64,
         clock: Option<fn() -> u64>,
         cmd: &mut Command,
-        sched: &mut Schedule,
     ) -> Result<ActivationOutcome, Rejection> {
         if !s.is_finite() {
             return Err(Rejection::NonFinite);
@@ -109,28 +130,17 @@ impl ControllerNode {
         let m = d.m.clamp(1, MAX_HORIZON as u32);
         self.indi.activate(&reading, &xi, m as usize, &mut self.horizon)?;
         self.seq += 1;
-        cmd.layout = LAYOUT_VERSION;
-        cmd.epoch = self.epoch;
-        cmd.seq = self.seq;
-        cmd.sample_seq = s.seq;
-        cmd.first_tick = s.tick;
+        self.header(s, cmd);
         cmd.ticks = m;
-        cmd.sample_read_ns = s.read_ns;
+        cmd.next_tick = s.tick + m as u64;
+        // Only the m ticks of the hold: the rest of the 3 KB stays as it was.
         for (dst, src) in cmd.forces.iter_mut().zip(&self.horizon[..m as usize]) {
             *dst = (*src).into();
         }
-        *sched = Schedule {
-            layout: LAYOUT_VERSION,
-            epoch: self.epoch,
-            seq: self.seq,
-            sample_seq: s.seq,
-            next_tick: s.tick + m as u64,
-            sample_read_ns: s.read_ns,
-            sent_ns: 0,
-        };
         self.sampling.add(s.t, m);
         self.log.push(SampleRow {
-            k: self.seq - 1,
+            // (the accepted activations before this one)
+            k: self.integrity.accepted,
             tick: s.tick,
             t: s.t,
             m,

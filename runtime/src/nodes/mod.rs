@@ -10,13 +10,13 @@
 //!
 //! The three nodes driven by hand in lockstep, as the in-process driver
 //! (`inproc::simulate`) does: the sampler reads when it is due, the
-//! controller answers the sample with a command (for the plant) and a
-//! schedule (for the sampler), and the plant steps one tick at a time. In the
-//! process graph each `&cmd` / `&sched` / `&sample` below is a zero-copy
+//! controller answers the sample with one command (forces for the plant,
+//! the next read for the sampler), and the plant steps one tick at a time.
+//! In the process graph each `&cmd` / `&sample` below is a zero-copy
 //! message instead; the calls are the same.
 //!
 //! ```
-//! use selftrig_runtime::messages::{Command, Schedule};
+//! use selftrig_runtime::messages::Command;
 //! use selftrig_runtime::nodes::{CommandRejection, ControllerNode, PlantNode, SamplerNode};
 //! use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 //! use selftrig_runtime::scenario::Scenario;
@@ -27,15 +27,15 @@
 //! let mut plant = PlantNode::new(&scenario, ticks);
 //! let mut sampler = SamplerNode::new();
 //! let mut controller = ControllerNode::new(&scenario, &policy, ticks as usize).unwrap();
-//! let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+//! let mut cmd = Command::default();
 //!
 //! while !plant.finished() {
 //!     if sampler.due(plant.tick()) {
 //!         let sample = sampler.read(&plant.registers(), 0, 0); // sim clock: no timestamps
-//!         let out = controller.on_sample(&sample, 0, None, &mut cmd, &mut sched).unwrap();
+//!         let out = controller.on_sample(&sample, 0, None, &mut cmd).unwrap();
 //!         assert!((1..=scenario.trigger.m_max as u32).contains(&out.m));
 //!         plant.receive_command_now(&cmd).outcome.unwrap(); // takes effect at once: no modelled latency
-//!         let _ = sampler.apply_schedule(&sched);
+//!         let _ = sampler.apply_command(&cmd);
 //!         assert_eq!(sampler.next_tick(), plant.tick() + u64::from(out.m));
 //!     }
 //!     plant.step();
@@ -94,6 +94,10 @@ pub enum CommandRejection {
     /// replay old forces.
     #[error("command arrived after its whole horizon")]
     Stale,
+    /// It answers a refused sample: no forces, only the sampler's next read.
+    /// Neither stale nor invalid; the current horizon plays on.
+    #[error("command carries no forces (it answers a refused sample)")]
+    NoForces,
 }
 
 /// What the plant did with one received command: the gap before it (so a
@@ -143,6 +147,14 @@ pub enum Rejection {
     #[error(transparent)]
     /// The controller refused to invert B(x) (or another INDI check).
     Control(#[from] ControlError),
+}
+
+impl Rejection {
+    /// Whether the command written for the refused sample answers it (all
+    /// but a duplicate, which the sampler is not waiting for): send it.
+    pub fn answered(&self) -> bool {
+        !matches!(self, Rejection::Duplicate)
+    }
 }
 
 /// What one activation decided, for the node's own bookkeeping.

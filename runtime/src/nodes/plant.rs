@@ -93,6 +93,8 @@ pub struct PlantNode {
     pending: PendingCommands,
     /// End of the newest accepted command's horizon (pending or in effect).
     latest_end: u64,
+    /// The sampler's next read, as the newest command said.
+    next_read: u64,
     command_latency_ns: u64,
     reference: Trajectory,
     nominal: BodyParams,
@@ -129,6 +131,7 @@ impl PlantNode {
             },
             pending: PendingCommands::new(),
             latest_end: 0,
+            next_read: 0,
             command_latency_ns: (scenario.graph.command_latency_us * 1e3).round() as u64,
             reference: scenario.trajectory(),
             nominal: scenario.nominal_body(),
@@ -184,7 +187,10 @@ impl PlantNode {
             }
             SeqVerdict::Fresh { missed } => missed,
         };
-        let verdict = if !c.is_valid() {
+        self.next_read = c.next_tick;
+        let verdict = if c.is_read_only() {
+            Err(CommandRejection::NoForces)
+        } else if !c.is_valid() {
             self.integrity.non_finite += 1;
             Err(CommandRejection::NonFinite)
         } else if c.end_tick() * self.dt_ns <= arrival_ns.max(self.tick_start_ns()) {
@@ -256,6 +262,12 @@ impl PlantNode {
     /// the tick of the next scheduled sample.
     pub fn horizon_end(&self) -> u64 {
         self.latest_end
+    }
+
+    /// The tick the sampler reads next, as the newest command (with forces
+    /// or without) said: in lockstep, when to expose the registers.
+    pub fn next_read(&self) -> u64 {
+        self.next_read
     }
 
     /// What the actuators do during the current tick.

@@ -1,7 +1,7 @@
 //! [`SamplerNode`]: the sensor driver.
 
 use crate::integrity::{SeqVerdict, StreamIntegrity};
-use crate::messages::{Registers, Sample, Schedule, LAYOUT_VERSION};
+use crate::messages::{Command, Registers, Sample, LAYOUT_VERSION};
 
 /// The sensor driver: reads the registers only at the tick it was told.
 #[derive(Debug, Default)]
@@ -41,18 +41,19 @@ impl SamplerNode {
         self.seq
     }
 
-    /// Take a schedule if it answers the last sample; returns whether it did.
-    pub fn apply_schedule(&mut self, s: &Schedule) -> bool {
-        if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
+    /// Take the next read from a command if it answers the last sample
+    /// (with forces or, for a refused sample, without); returns whether it did.
+    pub fn apply_command(&mut self, c: &Command) -> bool {
+        if self.integrity.check(c.epoch, c.seq) == SeqVerdict::Duplicate {
             return false;
         }
-        let answers_last = s.sample_seq == self.seq;
+        let answers_last = c.sample_seq == self.seq;
         if !answers_last {
             self.integrity.stale += 1;
         }
-        self.integrity.consume(s.epoch, s.seq, answers_last);
+        self.integrity.consume(c.epoch, c.seq, answers_last);
         if answers_last {
-            self.next_tick = s.next_tick;
+            self.next_tick = c.next_tick;
         }
         answers_last
     }
@@ -69,7 +70,7 @@ impl SamplerNode {
         regs.tick.saturating_sub(self.next_tick)
     }
 
-    /// No schedule answered the last sample in time (a dead or restarted
+    /// No command answered the last sample in time (a dead or restarted
     /// controller): decide when to read again, which resynchronises it. In
     /// lockstep (`current_tick` None) the plant waits on the same tick, so
     /// read it again; in real time read at the current tick, never again the
@@ -80,7 +81,7 @@ impl SamplerNode {
         }
     }
 
-    /// Counters of the schedule stream.
+    /// Counters of the schedule (the next reads the commands carry).
     pub fn schedule_integrity(&self) -> &StreamIntegrity {
         &self.integrity
     }

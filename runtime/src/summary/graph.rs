@@ -170,8 +170,13 @@ pub struct GraphFacts {
     pub bytes: Bytes,
     /// Controller activations over every generation.
     pub activations: u64,
-    /// User + system CPU time of each node, over every generation.
+    /// CPU time of each node over the flight (its process's clock read at
+    /// START and at the end of the last tick: start-up and writing records
+    /// left out), plus the whole life of earlier generations.
     pub cpu_s: PerNode<f64>,
+    /// User + system CPU time of each node over its whole life, every generation.
+    #[serde(default)]
+    pub cpu_life_s: PerNode<f64>,
     /// What was summed over node generations, in words.
     pub generations_counted: String,
     /// Node generations that ended before the run did, with their counts.

@@ -8,7 +8,7 @@ use super::super::common::CliError;
 use super::super::run::{probe_machine, rt_requests_for, RtArgs};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use selftrig_runtime::ipc::{Clock, WaitMode};
+use selftrig_runtime::ipc::{Clock, NodeReport, TickLoad, WaitMode};
 use selftrig_runtime::launch::{launch, LaunchSpec};
 use selftrig_runtime::loops::{LoopSpec, MAX_LOOPS};
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
@@ -51,10 +51,22 @@ A step during which a watch probe saw a stall (the VM's host froze the CPU)
 says little about the loops; it is run again, at most 3 runs in all, and
 the last run is the one judged.
 
-Each step also records the watch probe's floor, sampler wake-up lateness, CPU per
-process and per loop, and tracking per loop. Every loop flies its own
-variant of the scenario (--loops-seed, default 1: gusts moved and scaled per
-loop), so that loops do not all sample at the same ticks. The plant process
+The whole ramp is run --ramps times (default 3), the policies interleaved
+(ramp 1 of every policy, then ramp 2, ...): each ramp's capacity is
+printed, the capacity is their median, and the ratio is of medians, with
+each ramp's own ratio beside it.
+
+Each step also records the watch probe's floor, sampler wake-up lateness,
+CPU per process over the flight alone (each node reads its process's CPU
+clock at START and at the end of its last tick: start-up and writing the
+records are left out), per loop and per sample, and the samples answered
+per tick (p50 / p99 / max over the flight's ticks: how bursty the load is).
+Every loop flies its own variant of the scenario (--loops-seed, default 1:
+its own phase of the gust schedule, gusts scaled, and its own start a few
+mm off the reference), so that loops do not all sample at the same ticks.
+From every step, a cost model is fitted per process (least squares):
+CPU per tick = fixed + per loop-tick x N + per sample x samples per tick;
+and per policy, fixed + per loop x N. The plant process
 simulates every vehicle every tick whatever the policy (the physical world,
 on its own CPU), so it bounds every policy's capacity alike; the report says
 which condition broke each step. Writes capacity.json and capacity.{png,svg}
@@ -144,6 +156,9 @@ pub struct CapacityArgs {
     /// Seed of the loops' gust variants (loop i: seed + i).
     #[arg(long, value_name = "S", default_value_t = 1)]
     pub loops_seed: u64,
+    /// Ramps per policy, interleaved; the capacity is their median.
+    #[arg(long, value_name = "R", default_value_t = 3)]
+    pub ramps: u32,
     #[command(flatten)]
     pub rt: RtArgs,
     /// Output directory (capacity.json, the plots, each step's run) [default: runs/capacity-<unix time>].
@@ -157,6 +172,8 @@ pub struct CapacityArgs {
 /// What one step measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct Step {
+    /// Which ramp it belongs to, from 0.
+    pub ramp: u32,
     pub loops: usize,
     pub held: bool,
     /// Runs it took: a run during which the machine stalled is run again
@@ -175,8 +192,14 @@ pub struct Step {
     pub e2e_max_us: f64,
     pub sampler_wakeup_p50_us: f64,
     pub sampler_wakeup_p99_us: f64,
-    /// CPU time over the step per process, s.
+    /// CPU time over the flight per process, s.
     pub cpu_s: selftrig_runtime::summary::PerNode<f64>,
+    /// Sampler + controller CPU over the flight per sample answered, us.
+    pub control_us_per_sample: f64,
+    /// Plant CPU over the flight per loop-tick (one vehicle, one tick), us.
+    pub plant_us_per_loop_tick: f64,
+    /// Samples the controller answered per tick, over the flight's ticks.
+    pub samples_per_tick: TickLoad,
     /// Sampler + controller CPU as a share of one core.
     pub control_core_share: f64,
     /// Sampler + controller CPU per loop, ms per second of flight.
@@ -194,15 +217,48 @@ pub struct Step {
     pub bounded: bool,
 }
 
-/// One policy's ramp.
+/// One policy's ramps.
 #[derive(Debug, Clone, Serialize)]
 pub struct PolicyCapacity {
     pub policy: String,
-    /// Largest N that held (0: not even one loop).
+    /// The median of the ramps' capacities (the lower middle one for an
+    /// even count; 0: not even one loop).
     pub capacity: usize,
-    /// capacity / periodic's capacity (None when periodic held none).
+    /// Each ramp's capacity: the largest N that held in it.
+    pub ramp_capacities: Vec<usize>,
+    /// capacity / periodic's capacity, medians both (None when periodic held none).
     pub ratio_to_periodic: Option<f64>,
+    /// Each ramp's capacity / periodic's in the same ramp.
+    pub ramp_ratios: Vec<Option<f64>>,
+    /// The cost model of each process fitted to this policy's steps alone:
+    /// fixed us per tick + us per loop-tick x N (samples folded in).
+    pub cost: Vec<LineFit>,
+    /// Every ramp's steps, by ramp then loops.
     pub steps: Vec<Step>,
+}
+
+/// CPU us per tick = fixed + per_loop x N, for one process and policy.
+#[derive(Debug, Clone, Serialize)]
+pub struct LineFit {
+    pub process: String,
+    pub fixed_us_per_tick: f64,
+    pub us_per_loop_tick: f64,
+    /// Steps fitted.
+    pub steps: usize,
+}
+
+/// CPU us per tick = fixed + per_loop_tick x N + per_sample x samples per
+/// tick, for one process, fitted to every policy's steps together (the
+/// policies' different samples per loop-tick separate the last two terms).
+#[derive(Debug, Clone, Serialize)]
+pub struct CostModel {
+    pub process: String,
+    pub fixed_us_per_tick: f64,
+    pub us_per_loop_tick: f64,
+    pub us_per_sample: f64,
+    /// Root mean square residual, us per tick.
+    pub rms_us_per_tick: f64,
+    pub steps: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -212,7 +268,11 @@ pub struct Capacity {
     pub scenario: String,
     pub step_s: f64,
     pub criterion: String,
+    /// Ramps per policy.
+    pub ramps: u32,
     pub policies: Vec<PolicyCapacity>,
+    /// Per process, over every policy's steps (None: too few steps to fit).
+    pub cost_model: Vec<Option<CostModel>>,
 }
 
 fn check(a: &CapacityArgs) -> Result<(), CliError> {
@@ -228,6 +288,9 @@ fn check(a: &CapacityArgs) -> Result<(), CliError> {
     }
     if a.refine > 8 {
         return bad(format!("invalid --refine {}: at most 8", a.refine));
+    }
+    if !(1..=9).contains(&a.ramps) {
+        return bad(format!("invalid --ramps {}: 1 to 9", a.ramps));
     }
     Ok(())
 }
@@ -260,8 +323,8 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
     bar.set_style(ProgressStyle::with_template("{spinner} {elapsed_precise} {msg}").expect("static template"));
     bar.enable_steady_tick(Duration::from_millis(200));
     let started = Instant::now();
-    let mut policies = Vec::new();
-    for kind in kinds {
+    let mut specs = Vec::new();
+    for &kind in &kinds {
         let base = PolicySpec::resolve(
             &scenario,
             &PolicyOverrides {
@@ -269,108 +332,152 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
                 ..Default::default()
             },
         )?;
-        let policy = if kind == PolicyKind::Periodic {
+        specs.push(if kind == PolicyKind::Periodic {
             base.periodic(1)
         } else {
             base
-        };
-        let mut steps: Vec<Step> = Vec::new();
-        let measure = |n: usize, steps: &mut Vec<Step>| -> Result<bool, CliError> {
-            let mut attempts = 0;
-            let step = loop {
-                attempts += 1;
-                bar.set_message(format!("{}: {n} loops (attempt {attempts})", policy.label()));
-                // The machine's own behaviour during the step: a probe one
-                // priority level above the plant on the plant's CPU (a few
-                // us every tick), for the whole run.
-                let watches: Vec<_> = watch_specs(&rt, scenario.control.dt_s, a.step_s)
-                    .into_iter()
-                    .map(|w| std::thread::spawn(move || selftrig_runtime::probe::run(&w)))
-                    .collect();
-                let spec = LaunchSpec {
-                    scenario: scenario.clone(),
-                    policy,
-                    clock: Clock::Wall,
-                    wait: WaitMode::Block,
-                    rt: rt.clone(),
-                    out_dir: out.join(policy.label()).join(format!("loops{n}")),
-                    exe: exe.clone(),
-                    faults: Vec::new(),
-                    record_trajectory: false,
-                    machine: None,
-                    loops: LoopSpec::new(n as u64, Some(a.loops_seed)).map_err(|e| CliError::Usage(e.to_string()))?,
-                    link: None,
-                };
-                let outcome = launch(&spec, &mut |_| {});
-                let mut floors = Vec::new();
-                for w in watches {
-                    floors.push(
-                        w.join()
-                            .map_err(|_| CliError::Run("a machine watch thread died".into()))?
-                            .map_err(|e| CliError::Run(e.to_string()))?,
-                    );
-                }
-                let floor = combine(&floors);
-                let mut step = match outcome {
-                    Ok(o) => step_of(n, &o.summary, floor, &scenario),
-                    // A graph that could not even finish did not hold.
-                    Err(e) => failed_step(n, floor, e.to_string()),
-                };
-                step.attempts = attempts;
-                // A step the machine itself stalled in says nothing about the
-                // loops: run it again, at most MAX_ATTEMPTS times in all.
-                if floor.stalls == 0 || attempts >= MAX_ATTEMPTS {
-                    break step;
-                }
-            };
-            let held = step.held;
-            steps.push(step);
-            Ok(held)
-        };
-        // Ramp by doubling, then bisect between the last that held and the first that broke.
-        let (mut good, mut bad) = (0usize, None);
-        let mut n = 1usize;
-        while n as u64 <= a.max_loops {
-            if measure(n, &mut steps)? {
-                good = n;
-                n *= 2;
-            } else {
-                bad = Some(n);
-                break;
-            }
-        }
-        if let Some(mut hi) = bad {
-            for _ in 0..a.refine {
-                let mid = (good + hi) / 2;
-                if mid <= good || mid >= hi {
-                    break;
-                }
-                if measure(mid, &mut steps)? {
-                    good = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-        }
-        steps.sort_by_key(|s| s.loops);
-        policies.push(PolicyCapacity {
-            policy: policy.label(),
-            capacity: good,
-            ratio_to_periodic: None,
-            steps,
         });
     }
+    // ramp_caps[policy][ramp], steps[policy]
+    let mut ramp_caps = vec![Vec::new(); specs.len()];
+    let mut all_steps: Vec<Vec<Step>> = vec![Vec::new(); specs.len()];
+    // Ramps interleaved: a slow spell of the machine lands on every policy alike.
+    for ramp in 0..a.ramps {
+        for (pi, policy) in specs.iter().enumerate() {
+            let policy = *policy;
+            let measure = |n: usize, steps: &mut Vec<Step>| -> Result<bool, CliError> {
+                let mut attempts = 0;
+                let step = loop {
+                    attempts += 1;
+                    bar.set_message(format!(
+                        "ramp {}/{}: {}: {n} loops (attempt {attempts})",
+                        ramp + 1,
+                        a.ramps,
+                        policy.label()
+                    ));
+                    // The machine's own behaviour during the step: a probe one
+                    // priority level above the plant on the plant's CPU (a few
+                    // us every tick), for the whole run.
+                    let watches: Vec<_> = watch_specs(&rt, scenario.control.dt_s, a.step_s)
+                        .into_iter()
+                        .map(|w| std::thread::spawn(move || selftrig_runtime::probe::run(&w)))
+                        .collect();
+                    let out_dir = out
+                        .join(policy.label())
+                        .join(format!("ramp{ramp}"))
+                        .join(format!("loops{n}"));
+                    let spec = LaunchSpec {
+                        scenario: scenario.clone(),
+                        policy,
+                        clock: Clock::Wall,
+                        wait: WaitMode::Block,
+                        rt: rt.clone(),
+                        out_dir: out_dir.clone(),
+                        exe: exe.clone(),
+                        faults: Vec::new(),
+                        record_trajectory: false,
+                        machine: None,
+                        loops: LoopSpec::new(n as u64, Some(a.loops_seed))
+                            .map_err(|e| CliError::Usage(e.to_string()))?,
+                        link: None,
+                    };
+                    let outcome = launch(&spec, &mut |_| {});
+                    let mut floors = Vec::new();
+                    for w in watches {
+                        floors.push(
+                            w.join()
+                                .map_err(|_| CliError::Run("a machine watch thread died".into()))?
+                                .map_err(|e| CliError::Run(e.to_string()))?,
+                        );
+                    }
+                    let floor = combine(&floors);
+                    let mut step = match outcome {
+                        Ok(o) => step_of(n, &o.summary, floor, &scenario, tick_load(&out_dir)),
+                        // A graph that could not even finish did not hold.
+                        Err(e) => failed_step(n, floor, e.to_string()),
+                    };
+                    step.attempts = attempts;
+                    step.ramp = ramp;
+                    // A step the machine itself stalled in says nothing about the
+                    // loops: run it again, at most MAX_ATTEMPTS times in all.
+                    if floor.stalls == 0 || attempts >= MAX_ATTEMPTS {
+                        break step;
+                    }
+                };
+                let held = step.held;
+                steps.push(step);
+                Ok(held)
+            };
+            let mut steps = Vec::new();
+            // Ramp by doubling, then bisect between the last that held and the first that broke.
+            let (mut good, mut bad) = (0usize, None);
+            let mut n = 1usize;
+            while n as u64 <= a.max_loops {
+                if measure(n, &mut steps)? {
+                    good = n;
+                    n *= 2;
+                } else {
+                    bad = Some(n);
+                    break;
+                }
+            }
+            if let Some(mut hi) = bad {
+                for _ in 0..a.refine {
+                    let mid = (good + hi) / 2;
+                    if mid <= good || mid >= hi {
+                        break;
+                    }
+                    if measure(mid, &mut steps)? {
+                        good = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+            }
+            steps.sort_by_key(|s| s.loops);
+            ramp_caps[pi].push(good);
+            all_steps[pi].extend(steps);
+        }
+    }
     bar.finish_and_clear();
+    let mut policies: Vec<PolicyCapacity> = specs
+        .iter()
+        .zip(ramp_caps)
+        .zip(all_steps)
+        .map(|((policy, caps), steps)| PolicyCapacity {
+            policy: policy.label(),
+            capacity: median(&caps),
+            cost: line_fits(&steps, &scenario),
+            ramp_capacities: caps,
+            ratio_to_periodic: None,
+            ramp_ratios: Vec::new(),
+            steps,
+        })
+        .collect();
     let periodic = policies[0].capacity;
+    let periodic_ramps = policies[0].ramp_capacities.clone();
     for p in &mut policies {
         p.ratio_to_periodic = (periodic > 0).then(|| p.capacity as f64 / periodic as f64);
+        p.ramp_ratios = p
+            .ramp_capacities
+            .iter()
+            .zip(&periodic_ramps)
+            .map(|(&c, &base)| (base > 0).then(|| c as f64 / base as f64))
+            .collect();
     }
+    let every_step: Vec<&Step> = policies.iter().flat_map(|p| &p.steps).collect();
+    let cost_model = PROCESSES
+        .iter()
+        .map(|&(name, pick)| cost_model(name, pick, &every_step, &scenario))
+        .collect();
     let result = Capacity {
         machine,
         scenario: scenario.name.clone(),
         step_s: a.step_s,
         criterion: criterion(scenario.control.dt_s),
+        ramps: a.ramps,
         policies,
+        cost_model,
     };
     selftrig_runtime::rundir::write_json(&out.join("capacity.json"), &result)
         .map_err(CliError::io(format!("writing {}", out.display())))?;
@@ -411,6 +518,7 @@ fn floor_share(f: &MachineFloor) -> f64 {
 
 fn failed_step(n: usize, floor: MachineFloor, why: String) -> Step {
     Step {
+        ramp: 0,
         loops: n,
         held: false,
         attempts: 1,
@@ -424,6 +532,9 @@ fn failed_step(n: usize, floor: MachineFloor, why: String) -> Step {
         sampler_wakeup_p50_us: f64::NAN,
         sampler_wakeup_p99_us: f64::NAN,
         cpu_s: Default::default(),
+        control_us_per_sample: f64::NAN,
+        plant_us_per_loop_tick: f64::NAN,
+        samples_per_tick: TickLoad::default(),
         control_core_share: f64::NAN,
         control_ms_per_loop_s: f64::NAN,
         plant_ms_per_loop_s: f64::NAN,
@@ -438,8 +549,18 @@ fn failed_step(n: usize, floor: MachineFloor, why: String) -> Step {
     }
 }
 
+/// The samples answered per tick, from the controller process's report in
+/// the step's directory (the summary does not carry it).
+fn tick_load(dir: &std::path::Path) -> TickLoad {
+    std::fs::read_to_string(dir.join("controller.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<NodeReport>(&t).ok())
+        .and_then(|r| r.samples_per_tick)
+        .unwrap_or_default()
+}
+
 /// Judge one step by the criterion.
-pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scenario) -> Step {
+pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scenario, load: TickLoad) -> Step {
     let f = &s.facts;
     let us = |key: &str, pick: fn(&selftrig_runtime::latency::Percentiles) -> u64| {
         f.latency_ns
@@ -496,6 +617,7 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
     let flight_s = scenario.duration_s;
     let control_cpu = f.cpu_s.sampler + f.cpu_s.controller;
     Step {
+        ramp: 0,
         loops: n,
         held: broke.is_empty(),
         attempts: 1,
@@ -509,6 +631,9 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
         sampler_wakeup_p50_us: us("sampler_wakeup_lateness", |p| p.p50),
         sampler_wakeup_p99_us: us("sampler_wakeup_lateness", |p| p.p99),
         cpu_s: f.cpu_s,
+        control_us_per_sample: control_cpu * 1e6 / s.core.samples.max(1) as f64,
+        plant_us_per_loop_tick: f.cpu_s.plant * 1e6 / (n as f64 * ticks),
+        samples_per_tick: load,
         control_core_share: control_cpu / flight_s,
         control_ms_per_loop_s: control_cpu * 1e3 / (n as f64 * flight_s),
         plant_ms_per_loop_s: f.cpu_s.plant * 1e3 / (n as f64 * flight_s),
@@ -523,17 +648,122 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
     }
 }
 
+/// The median of `xs` (the lower middle one for an even count; 0 for none).
+fn median(xs: &[usize]) -> usize {
+    let mut v = xs.to_vec();
+    v.sort_unstable();
+    v.get(v.len().saturating_sub(1) / 2).copied().unwrap_or(0)
+}
+
+type Pick = fn(&selftrig_runtime::summary::PerNode<f64>) -> f64;
+
+/// The processes the cost model is fitted for, and their CPU in a step.
+const PROCESSES: [(&str, Pick); 3] = [
+    ("plant", |c| c.plant),
+    ("sampler", |c| c.sampler),
+    ("controller", |c| c.controller),
+];
+
+/// A step's (N, samples per tick, CPU us per tick of `pick`), if it ran.
+fn point(s: &Step, pick: Pick, scenario: &Scenario) -> Option<(f64, f64, f64)> {
+    let ticks = scenario.ticks() as f64;
+    let cpu = pick(&s.cpu_s);
+    (s.samples > 0 && cpu > 0.0).then(|| (s.loops as f64, s.samples as f64 / ticks, cpu * 1e6 / ticks))
+}
+
+/// Least squares of y = X b for up to 3 columns (normal equations, solved
+/// by elimination); None when they do not determine b.
+fn least_squares<const K: usize>(rows: &[([f64; K], f64)]) -> Option<[f64; K]> {
+    if rows.len() < K + 1 {
+        return None;
+    }
+    let mut m = [[0.0; K]; K];
+    let mut v = [0.0; K];
+    for (x, y) in rows {
+        for i in 0..K {
+            v[i] += x[i] * y;
+            for j in 0..K {
+                m[i][j] += x[i] * x[j];
+            }
+        }
+    }
+    for c in 0..K {
+        let p = (c..K).max_by(|&a, &b| m[a][c].abs().total_cmp(&m[b][c].abs()))?;
+        if m[p][c].abs() < 1e-9 * m[c][c].abs().max(1.0) {
+            return None;
+        }
+        m.swap(c, p);
+        v.swap(c, p);
+        for r in 0..K {
+            if r != c {
+                let f = m[r][c] / m[c][c];
+                for k in 0..K {
+                    m[r][k] -= f * m[c][k];
+                }
+                v[r] -= f * v[c];
+            }
+        }
+    }
+    Some(std::array::from_fn(|i| v[i] / m[i][i]))
+}
+
+/// Each process's fixed + per loop-tick fit over one policy's steps.
+fn line_fits(steps: &[Step], scenario: &Scenario) -> Vec<LineFit> {
+    PROCESSES
+        .iter()
+        .filter_map(|&(name, pick)| {
+            let rows: Vec<([f64; 2], f64)> = steps
+                .iter()
+                .filter_map(|s| point(s, pick, scenario))
+                .map(|(n, _, y)| ([1.0, n], y))
+                .collect();
+            least_squares(&rows).map(|[fixed, per_loop]| LineFit {
+                process: name.into(),
+                fixed_us_per_tick: fixed,
+                us_per_loop_tick: per_loop,
+                steps: rows.len(),
+            })
+        })
+        .collect()
+}
+
+/// One process's fixed + per loop-tick + per sample fit over every step.
+fn cost_model(name: &str, pick: Pick, steps: &[&Step], scenario: &Scenario) -> Option<CostModel> {
+    let rows: Vec<([f64; 3], f64)> = steps
+        .iter()
+        .filter_map(|s| point(s, pick, scenario))
+        .map(|(n, smp, y)| ([1.0, n, smp], y))
+        .collect();
+    let [fixed, per_loop, per_sample] = least_squares(&rows)?;
+    let rms = (rows
+        .iter()
+        .map(|(x, y)| (y - fixed - per_loop * x[1] - per_sample * x[2]).powi(2))
+        .sum::<f64>()
+        / rows.len() as f64)
+        .sqrt();
+    Some(CostModel {
+        process: name.into(),
+        fixed_us_per_tick: fixed,
+        us_per_loop_tick: per_loop,
+        us_per_sample: per_sample,
+        rms_us_per_tick: rms,
+        steps: rows.len(),
+    })
+}
+
 fn print_table(r: &Capacity) {
     println!("{}", r.machine.describe());
     println!(
-        "scenario {} (loop i: gusts of seed S+i), steps of {:.0} s in real time",
-        r.scenario, r.step_s
+        "scenario {} (loop i: its own gust phase and start, seed S+i), steps of {:.0} s in real time, {} ramps \
+         per policy, interleaved",
+        r.scenario, r.step_s, r.ramps
     );
     println!("criterion: {}", r.criterion);
     println!();
     println!(
-        "{:<16} {:>5} {:>5} {:>4} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>8} {:>8}  broke",
+        "{:<16} {:>4} {:>5} {:>5} {:>4} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>10} {:>11} {:>7} {:>7}  broke",
         "policy",
+        "ramp",
         "loops",
         "held",
         "runs",
@@ -542,15 +772,20 @@ fn print_table(r: &Capacity) {
         "wake p99",
         "ctl core",
         "ctl ms/lp",
-        "plt ms/lp",
+        "ctl us/smp",
+        "plt us/lptk",
+        "smp/tick",
         "late %",
         "stall %",
     );
     for p in &r.policies {
         for s in &p.steps {
+            let load = s.samples_per_tick;
             println!(
-                "{:<16} {:>5} {:>5} {:>4} {:>9.0} {:>9.0} {:>9.0} {:>7.0}% {:>9.2} {:>9.2} {:>8.3} {:>8.3}  {}",
+                "{:<16} {:>4} {:>5} {:>5} {:>4} {:>8.0} {:>8.0} {:>8.0} {:>7.0}% {:>9.2} {:>10.1} {:>11.2} {:>11} {:>7.3} \
+                 {:>7.3}  {}",
                 p.policy,
+                s.ramp + 1,
                 s.loops,
                 if s.held { "yes" } else { "no" },
                 s.attempts,
@@ -559,7 +794,9 @@ fn print_table(r: &Capacity) {
                 s.sampler_wakeup_p99_us,
                 s.control_core_share * 100.0,
                 s.control_ms_per_loop_s,
-                s.plant_ms_per_loop_s,
+                s.control_us_per_sample,
+                s.plant_us_per_loop_tick,
+                format!("{}/{}/{}", load.p50, load.p99, load.max),
                 s.late_share * 100.0,
                 s.floor_late_share * 100.0,
                 s.broke.join("; ")
@@ -568,15 +805,57 @@ fn print_table(r: &Capacity) {
     }
     println!();
     println!(
-        "(latencies in us; ctl = sampler + controller processes, plt = plant; ms/lp = CPU ms per loop per second; \
-         runs: a run the machine stalled in is repeated; stall % = the watch probes' wake-ups more than half a tick late during the step)"
+        "(latencies in us; ctl = sampler + controller processes, plt = plant; CPU over the flight only; ms/lp = CPU \
+         ms per loop per second; us/smp = CPU us per sample answered; us/lptk = CPU us per loop-tick; smp/tick = \
+         samples answered in one tick, p50/p99/max over the flight's ticks; runs: a run the machine stalled in is \
+         repeated; stall % = the watch probes' wake-ups more than half a tick late during the step)"
     );
+    println!();
+    println!("cost model, CPU us per tick = fixed + per loop-tick x N + per sample x samples per tick (least squares over every step of every policy):");
+    println!(
+        "  {:<11} {:>13} {:>13} {:>11} {:>13} {:>6}",
+        "process", "fixed us/tick", "us/loop-tick", "us/sample", "rms us/tick", "steps"
+    );
+    for (m, (name, _)) in r.cost_model.iter().zip(PROCESSES) {
+        match m {
+            Some(m) => println!(
+                "  {:<11} {:>13.1} {:>13.2} {:>11.2} {:>13.1} {:>6}",
+                m.process, m.fixed_us_per_tick, m.us_per_loop_tick, m.us_per_sample, m.rms_us_per_tick, m.steps
+            ),
+            None => println!("  {name:<11} (too few steps to fit)"),
+        }
+    }
+    println!(
+        "  (fixed: N^0, the process's own tick; per loop-tick: grows as N; per sample: as N x samples per loop-tick)"
+    );
+    println!("per policy, CPU us per tick = fixed + per loop x N (samples folded in):");
     for p in &r.policies {
+        let fits: Vec<String> = p
+            .cost
+            .iter()
+            .map(|f| format!("{} {:.1} + {:.2} N", f.process, f.fixed_us_per_tick, f.us_per_loop_tick))
+            .collect();
+        println!("  {:<16} {}", p.policy, fits.join("   "));
+    }
+    println!();
+    for p in &r.policies {
+        let ramps: Vec<String> = p.ramp_capacities.iter().map(|c| c.to_string()).collect();
+        let ratios: Vec<String> = p
+            .ramp_ratios
+            .iter()
+            .map(|x| x.map_or("n/a".into(), |x| format!("{x:.2}x")))
+            .collect();
+        let (lo, hi) = (
+            p.ramp_capacities.iter().min().copied().unwrap_or(0),
+            p.ramp_capacities.iter().max().copied().unwrap_or(0),
+        );
         println!(
-            "capacity {:<16} {:>4} loops   ratio to periodic-1: {}",
+            "capacity {:<16} {:>4} loops (median of ramps {}; spread {lo}-{hi})   ratio to periodic-1: {} (per ramp: {})",
             p.policy,
             p.capacity,
-            p.ratio_to_periodic.map_or("n/a".into(), |x| format!("{x:.2}x"))
+            ramps.join(", "),
+            p.ratio_to_periodic.map_or("n/a".into(), |x| format!("{x:.2}x")),
+            ratios.join(", ")
         );
     }
 }
