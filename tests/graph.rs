@@ -92,10 +92,11 @@ fn wall_clock_run_completes_and_tracks_like_sim() {
         "samples + missed ticks"
     );
     // Every command the controller published is accounted for at the plant:
-    // taken, refused as stale (counted, never applied), or lost (counted).
+    // taken, refused as stale (counted, never applied), lost (counted), or
+    // an answer to a refused sample (its next read only).
     let c = &wall["integrity"]["command"];
     assert_eq!(
-        n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]),
+        n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]) + n(&c["read_only"]),
         n(&wall["messages"]["command"]),
         "{c}"
     );

@@ -110,10 +110,11 @@ fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
     for (i, l) in loops.iter().enumerate() {
         assert!(n(&l["samples"]) > 0, "loop {i} never sampled");
         assert!(l["bounded"].as_bool().unwrap(), "loop {i}: {}", l["all"]);
-        // Every command of the loop is accounted for: taken, stale or a gap.
+        // Every command of the loop is accounted for: taken, stale, a gap
+        // or the answer to a refused sample.
         let c = &l["integrity"]["command"];
         assert_eq!(
-            n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]),
+            n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]) + n(&c["read_only"]),
             n(&l["messages"]["command"]),
             "loop {i}: {c}"
         );

@@ -19,6 +19,10 @@ pub struct StreamIntegrity {
     pub non_finite: u64,
     /// Times the publisher came back with a new generation.
     pub publisher_restarts: u64,
+    /// Commands without forces, answering a refused sample (plant): taken
+    /// for their next read only, neither applied nor an error.
+    #[serde(default)]
+    pub read_only: u64,
     #[serde(skip)]
     last: Option<(u32, u64)>,
 }
@@ -32,6 +36,7 @@ impl std::ops::AddAssign for StreamIntegrity {
         self.stale += o.stale;
         self.non_finite += o.non_finite;
         self.publisher_restarts += o.publisher_restarts;
+        self.read_only += o.read_only;
     }
 }
 

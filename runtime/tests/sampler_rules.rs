@@ -84,6 +84,11 @@ fn a_refused_sample_is_answered_with_the_next_read_only() {
         (after.stale, after.non_finite, after.gaps),
         (before.stale, before.non_finite, before.gaps)
     );
+    assert_eq!(
+        after.read_only,
+        before.read_only + 1,
+        "counted as an answer without forces"
+    );
     assert_eq!(plant.next_read(), late.tick + 1);
     assert_eq!(plant.horizon_end(), u64::from(m), "the horizon in effect is kept");
 }

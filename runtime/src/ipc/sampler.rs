@@ -41,7 +41,8 @@ enum Waiting {
     Answer { until_ns: u64 },
 }
 
-/// How often lanes waiting for an answer are checked for a timeout.
+/// How often lanes waiting for an answer are checked for a timeout at the
+/// least; a scan is also due when the oldest unanswered sample times out.
 const RESYNC_SCAN_NS: u64 = 10_000_000;
 
 /// How long a due read waits for the plant's registers before the run fails.
@@ -241,9 +242,14 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         wall,
         t0,
         dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
+        // Within the failsafe grace: a lost command (which also carried the
+        // next read) is followed by a fresh sample, and its answer, before
+        // the plant's hold runs out (the grace counts from the sampled
+        // tick, where the previous horizon ended). Half the grace leaves
+        // the other half for the answer.
         resync_ns: match cfg.clock {
             Clock::Wall => {
-                Duration::from_secs_f64((scenario.graph.failsafe_grace_s * 2.0).max(4.0 * scenario.control.dt_s))
+                Duration::from_secs_f64((scenario.graph.failsafe_grace_s * 0.5).max(2.0 * scenario.control.dt_s))
             }
             Clock::Sim => Duration::from_secs(1),
         }
@@ -345,6 +351,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         // RESYNC_SCAN_NS, not on every wake).
         let now = now_ns();
         if now >= next_scan {
+            next_scan = now + RESYNC_SCAN_NS;
             for i in 0..n {
                 let lane = &mut lanes[i];
                 if let (Waiting::Answer { until_ns }, false) = (lane.waiting, lane.done) {
@@ -353,10 +360,11 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                             lane.resync(&time);
                         }
                         schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
+                    } else {
+                        next_scan = next_scan.min(until_ns);
                     }
                 }
             }
-            next_scan = now + RESYNC_SCAN_NS;
         }
         // Serve the loops whose command listener woke.
         for &i in &ready {
@@ -377,7 +385,10 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 awaiting.push(i);
             }
         }
-        serve_due(&mut lanes, &mut awaiting, &time)?;
+        if serve_due(&mut lanes, &mut awaiting, &time)? {
+            // (a sample sent now times out resync_ns from now at the earliest)
+            next_scan = next_scan.min(now_ns() + time.resync_ns);
+        }
         if cfg.wait == WaitMode::Busy {
             // Spin while an answer or registers are awaited; with none
             // awaited, sleep to the next due read as the blocking sampler
@@ -397,7 +408,9 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             // plant's doorbell for all of them (drained first, then looked
             // again, so a ring between the two is not lost).
             doorbell.drain()?;
-            if !serve_due(&mut lanes, &mut awaiting, &time)? && !awaiting.is_empty() {
+            if serve_due(&mut lanes, &mut awaiting, &time)? {
+                next_scan = next_scan.min(now_ns() + time.resync_ns);
+            } else if !awaiting.is_empty() {
                 doorbell.timed_wait(WAIT_SLICE)?;
             }
             // Commands that came meanwhile keep their listeners signalled:

@@ -189,6 +189,7 @@ impl PlantNode {
         };
         self.next_read = c.next_tick;
         let verdict = if c.is_read_only() {
+            self.integrity.read_only += 1;
             Err(CommandRejection::NoForces)
         } else if !c.is_valid() {
             self.integrity.non_finite += 1;

@@ -697,8 +697,9 @@ fn least_squares<const K: usize>(rows: &[([f64; K], f64)]) -> Option<[f64; K]> {
         for r in 0..K {
             if r != c {
                 let f = m[r][c] / m[c][c];
-                for k in 0..K {
-                    m[r][k] -= f * m[c][k];
+                let pivot = m[c];
+                for (x, p) in m[r].iter_mut().zip(pivot) {
+                    *x -= f * p;
                 }
                 v[r] -= f * v[c];
             }
