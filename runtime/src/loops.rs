@@ -191,11 +191,15 @@ mod tests {
             total += s.gusts.len();
             firsts.push(s.gusts.first().map(|g| (g.start_s * 1e3) as i64));
         }
-        // Six gusts over ~18.5 s of schedule: about 0.8 per 2.5 s window, on average.
-        assert!((10..=60).contains(&total), "{total} gusts in 32 loops");
-        firsts.sort();
-        firsts.dedup();
-        assert!(firsts.len() > 16, "the loops' schedules differ: {firsts:?}");
+        // Six gusts over an 18.5 s cycle, a 2 s window for a 0.5 s gust to
+        // start in: about 0.65 gusts per loop on average (binomial, 32 loops).
+        assert!((8..=40).contains(&total), "{total} gusts in 32 loops");
+        let mut starts: Vec<i64> = firsts.into_iter().flatten().collect();
+        let with_gusts = starts.len();
+        assert!(with_gusts >= 8, "only {with_gusts} of 32 loops fly a gust");
+        starts.sort();
+        starts.dedup();
+        assert_eq!(starts.len(), with_gusts, "two loops fly the same schedule: {starts:?}");
     }
 
     /// Without a seed every loop flies the scenario as it is.
