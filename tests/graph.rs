@@ -42,7 +42,8 @@ fn sim_clock_graph_is_byte_identical_to_in_process_run() {
         let samples = s["samples"].as_u64().unwrap();
         assert_eq!(s["messages"]["sample"].as_u64().unwrap(), samples);
         assert_eq!(s["messages"]["command"].as_u64().unwrap(), samples);
-        assert_eq!(s["messages"]["schedule"].as_u64().unwrap(), samples);
+        // One message per activation: the command names the next read.
+        assert_eq!(s["messages"]["schedule"].as_u64().unwrap(), 0);
         let lines = std::fs::read_to_string(graph.join("samples.csv"))
             .unwrap()
             .lines()
@@ -94,10 +95,11 @@ fn wall_clock_run_completes_and_tracks_like_sim() {
         "samples + missed ticks"
     );
     // Every command the controller published is accounted for at the plant:
-    // taken, refused as stale (counted, never applied), or lost (counted).
+    // taken, refused as stale (counted, never applied), lost (counted), or
+    // an answer to a refused sample (its next read only).
     let c = &wall["integrity"]["command"];
     assert_eq!(
-        n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]),
+        n(&c["accepted"]) + n(&c["stale"]) + n(&c["gaps"]) + n(&c["read_only"]),
         n(&wall["messages"]["command"]),
         "{c}"
     );

@@ -1,7 +1,7 @@
 //! The in-process driver: the three nodes called in lockstep in one thread.
 //! It is the reference the multi-process sim clock must match bit for bit.
 
-use crate::messages::{Command, Schedule};
+use crate::messages::Command;
 use crate::nodes::{ControllerNode, PlantNode, SamplerNode, StepEvents};
 use crate::policy::PolicySpec;
 use crate::record::{SampleRow, TrajectoryRow};
@@ -26,7 +26,6 @@ pub struct Lockstep {
     sampler: SamplerNode,
     controller: ControllerNode,
     cmd: Command,
-    sched: Schedule,
     /// Every sample and command goes through the link's wire codec and
     /// back ([`Lockstep::through_the_wire`]).
     wire: bool,
@@ -34,9 +33,8 @@ pub struct Lockstep {
 
 impl Lockstep {
     /// Send every sample and command through the link's compact codec
-    /// (f32 states, fixed-point forces) and back, as a `--link` run would,
-    /// with the schedule derived from the command as the vehicle's bridge
-    /// does: the codec's effect on tracking, alone.
+    /// (f32 states, fixed-point forces) and back, as a `--link` run would:
+    /// the codec's effect on tracking, alone.
     pub fn through_the_wire(mut self) -> Self {
         self.wire = true;
         self
@@ -50,7 +48,6 @@ impl Lockstep {
             sampler: SamplerNode::new(),
             controller: ControllerNode::new(scenario, policy, log_rows)?,
             cmd: Command::default(),
-            sched: Schedule::default(),
             wire: false,
         })
     }
@@ -72,16 +69,15 @@ impl Lockstep {
             // says where. The graph instead skips it, as a flying vehicle
             // must (ipc/controller.rs), and the failsafe covers.
             self.controller
-                .on_sample(&sample, 0, None, &mut self.cmd, &mut self.sched)
+                .on_sample(&sample, 0, None, &mut self.cmd)
                 .map_err(|e| NodeError::Control { t: sample.t, source: e })?;
             if self.wire {
                 crate::link::wire::round_trip_command(&mut self.cmd);
-                self.sched = crate::link::wire::schedule_of(&self.cmd);
             }
             // A fresh, valid command from our own controller: a rejection
             // here is counted under integrity like any other.
             let _ = self.plant.receive_command_now(&self.cmd);
-            self.sampler.apply_schedule(&self.sched);
+            self.sampler.apply_command(&self.cmd);
         }
         Ok(self.plant.step())
     }

@@ -91,7 +91,7 @@ pub struct PolicyOpts {
     pub v_floor: Option<f64>,
     /// Command forces for at least this many ticks, however soon the next
     /// sample is (0: the hold). A command delayed past its first tick by a
-    /// network still has ticks to play. Wall clock only [default: 0].
+    /// network still has ticks to play [default: 0].
     #[arg(long, value_name = "TICKS")]
     pub horizon: Option<usize>,
 }

@@ -4,8 +4,8 @@
 //!
 //! | site    | iceoryx2 -> Zenoh | Zenoh -> iceoryx2     |
 //! |---------|-------------------|-----------------------|
-//! | vehicle | `sample`          | `command` (and the `schedule` it implies, [`wire::schedule_of`]) |
-//! | ground  | `command` (its `schedule` is read and dropped) | `sample` |
+//! | vehicle | `sample`          | `command` (it carries the sampler's next read) |
+//! | ground  | `command`         | `sample`              |
 //!
 //! Every frame is authenticated with the pairing's session key
 //! ([`super::auth`]); a frame that fails its tag, or is not fresh, is
@@ -40,7 +40,7 @@ use crate::control::{say, FromNode, Heartbeat, ToNode};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::ipc::{create_node, request_stop, stop_requested, Inbox, Outbox, ServiceNames, SERVICE_ROOT};
 use crate::latency::LatencyHist;
-use crate::messages::{Command, Sample, Schedule};
+use crate::messages::{Command, Sample};
 use crate::summary::{BridgeReport, BridgeStream};
 use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Debug;
@@ -98,7 +98,7 @@ const RING: usize = 4;
 const POLL: Duration = Duration::from_millis(50);
 
 /// A message the bridge forwards.
-trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
+trait Forwarded: Debug + ZeroCopySend + crate::messages::Plain + Default + Send + 'static {
     /// Its service (and Zenoh key) name.
     const STREAM: &'static str;
     /// Its `network` latency histogram's name.
@@ -106,10 +106,6 @@ trait Forwarded: Debug + ZeroCopySend + Default + Copy + Send + 'static {
     fn encode(&self, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_FRAME]) -> Result<usize, WireError>;
     /// `at_ns`: the frame's put in this machine's clock.
     fn decode(frame: &Frame, at_ns: u64, into: &mut Self) -> Result<(), WireError>;
-    /// The vehicle-side schedule it implies (a command's), published next to it.
-    fn implied_schedule(&self) -> Option<Schedule> {
-        None
-    }
     /// Copy into a loaned message.
     fn copy_to(&self, out: &mut Self) {
         *out = *self;
@@ -136,9 +132,6 @@ impl Forwarded for Command {
     }
     fn decode(frame: &Frame, at_ns: u64, into: &mut Self) -> Result<(), WireError> {
         frame.command_into(at_ns, into)
-    }
-    fn implied_schedule(&self) -> Option<Schedule> {
-        Some(wire::schedule_of(self))
     }
     fn copy_to(&self, out: &mut Self) {
         out.copy_valid_from(self);
@@ -207,24 +200,6 @@ fn uplink<T: Forwarded>(
     })
 }
 
-/// Read a local stream that does not cross (the ground controller's
-/// schedule, implied by its command on the vehicle) so its publisher has
-/// its reader, and drop it.
-fn drain_schedules(cfg: &BridgeConfig, opened: &Opened, stream: &'static str) -> Result<StreamResult, BridgeError> {
-    let node = local_node(stream, &cfg.local_run_id)?;
-    let names = ServiceNames::new(&cfg.local_run_id);
-    let mut inbox = Inbox::<Schedule>::open(&node, &names, stream, cfg.wait).map_err(crate::ipc::IpcError::from)?;
-    opened.fetch_add(1, Ordering::AcqRel);
-    while !stop_requested() {
-        inbox.next(POLL).map_err(crate::ipc::IpcError::from)?;
-    }
-    Ok(StreamResult {
-        stream,
-        counts: BridgeStream::default(),
-        network: None,
-    })
-}
-
 /// Say once per stream why frames of another version are refused.
 fn warn_version(e: &WireError, warned: &mut bool, stream: &str) {
     if let (WireError::Version(_), false) = (e, *warned) {
@@ -245,12 +220,6 @@ fn downlink<T: Forwarded>(
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
     let names = ServiceNames::new(&cfg.local_run_id);
     let mut outbox = Outbox::<T>::open(&node, &names, T::STREAM, cfg.wait).map_err(crate::ipc::IpcError::from)?;
-    let mut schedules = match T::default().implied_schedule() {
-        Some(_) => {
-            Some(Outbox::<Schedule>::open(&node, &names, "schedule", cfg.wait).map_err(crate::ipc::IpcError::from)?)
-        }
-        None => None,
-    };
     opened.fetch_add(1, Ordering::AcqRel);
     // Allocated once: a Command is 3 KB.
     let mut scratch = Box::<T>::default();
@@ -296,11 +265,6 @@ fn downlink<T: Forwarded>(
         integrity.consume(frame.epoch, frame.seq, fresh);
         if outbox.send(|m| scratch.copy_to(m)).is_err() {
             counts.send_errors += 1;
-        }
-        if let (Some(out), Some(sched)) = (schedules.as_mut(), scratch.implied_schedule()) {
-            if out.send(|m| *m = sched).is_err() {
-                counts.send_errors += 1;
-            }
         }
     }
     counts.integrity = Some(integrity);
@@ -392,7 +356,6 @@ enum Peer {
 enum Job {
     Up(&'static str),
     Down(&'static str),
-    Drain(&'static str),
 }
 
 /// Spawn the thread of one stream.
@@ -411,7 +374,6 @@ fn forward(
         (Job::Up(_), Some(p), _) => uplink::<Sample>(p, &cfg, &opened, clock, &key),
         (Job::Down("command"), _, Some(sub)) => downlink::<Command>(sub, &cfg, &opened, clock, &key),
         (Job::Down(_), _, Some(sub)) => downlink::<Sample>(sub, &cfg, &opened, clock, &key),
-        (Job::Drain(stream), _, _) => drain_schedules(&cfg, &opened, stream),
         _ => unreachable!("an up job has a publisher, a down job a subscriber"),
     })
 }
@@ -535,9 +497,6 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
                 .map(|(s, sub)| forward(Job::Down(s), None, Some(sub), &cfg, &opened, clock, k)),
         )
         .collect();
-    if cfg.site == Site::Ground {
-        threads.push(forward(Job::Drain("schedule"), None, None, &cfg, &opened, clock, k));
-    }
     let mut n = threads.len();
     if await_opened(&opened, n, &threads) {
         say(&FromNode::Ready);

@@ -39,7 +39,7 @@
 //! | 72 | 24 | f32 × 6 | measured output acceleration y'' |
 //! | 96 | 24 | f32 × 6 | the force applied at the read |
 //!
-//! Command payload (`L` = 41 + 12 n, n = 1..=64 ticks):
+//! Command payload (`L` = 42 + 12 n, n = 0..=64 ticks):
 //!
 //! | offset | size | type | field |
 //! |---:|---:|---|---|
@@ -47,9 +47,10 @@
 //! | 4 | 4 | u32 | tick of the first force (the sampled tick) |
 //! | 8 | 4 | u32 | age of `sample_read_ns` (end-to-end latency's start) |
 //! | 12 | 4 | u32 | age of `sent_ns` (the controller's publish) |
-//! | 16 | 1 | u8 | n, the ticks of forces |
-//! | 17 | 24 | f32 × 6 | per-axis scale `s_a` |
-//! | 41 | 12 n | i16 × 6 × n | forces, tick-major: `f = q * s_a / 32767` |
+//! | 16 | 1 | u8 | n, the ticks of forces (0: the answer to a refused sample, forces none) |
+//! | 17 | 1 | u8 | h, ticks from the first force to the next sensor read, 1..=64 |
+//! | 18 | 24 | f32 × 6 | per-axis scale `s_a` |
+//! | 42 | 12 n | i16 × 6 × n | forces, tick-major: `f = q * s_a / 32767` |
 //!
 //! Forces are fixed point per axis: `s_a` is the largest |force| on axis
 //! `a` over the horizon, so the error is at most `s_a / 65534` (plus f32
@@ -57,8 +58,9 @@
 //! force on that axis. A non-finite force makes its axis' scale non-finite,
 //! so the receiving plant refuses the command as it would the original.
 //! States, outputs and applied forces are f32 (24-bit mantissa: 1 um at
-//! 10 m). The vehicle-side schedule is not sent: it follows from the
-//! command ([`schedule_of`]). The sample's `scheduled_ns` is not sent (no
+//! 10 m). There is no schedule frame: the command carries the next read
+//! (`h`; it may come before the horizon ends, under `--horizon`), and the
+//! vehicle's sampler reads it from the command. The sample's `scheduled_ns` is not sent (no
 //! ground-side figure uses it; it arrives as 0).
 //!
 //! The receiver checks, in order: the version byte (another is refused by
@@ -67,7 +69,7 @@
 //! freshness ([`super::auth::ReplayWindow`], [`super::auth::in_time`]).
 
 use super::auth::{LinkKey, TAG_LEN};
-use crate::messages::{Command, Sample, Schedule, LAYOUT_VERSION, MAX_HORIZON};
+use crate::messages::{Command, Sample, LAYOUT_VERSION, MAX_HORIZON};
 
 /// Version of the frame layout; a receiver refuses any other.
 pub const WIRE_VERSION: u8 = 2;
@@ -80,7 +82,7 @@ pub const TRAILER_LEN: usize = TAG_LEN + 4;
 /// Sample payload bytes.
 pub const SAMPLE_LEN: usize = 4 + 8 + 2 * 4 + 25 * 4;
 /// Command payload bytes before the forces.
-pub const COMMAND_FIXED_LEN: usize = 4 * 4 + 1 + 6 * 4;
+pub const COMMAND_FIXED_LEN: usize = 4 * 4 + 2 + 6 * 4;
 /// Command payload bytes per tick of forces.
 pub const FORCE_LEN: usize = 6 * 2;
 
@@ -160,8 +162,9 @@ pub enum WireError {
         len: usize,
     },
     /// A field does not fit its wire type (a sequence number or tick past
-    /// 2^32 - 1): the message is not sent.
-    #[error("{0} does not fit the wire's u32")]
+    /// 2^32 - 1, a next read outside the horizon's range): the message is
+    /// not sent.
+    #[error("{0} does not fit the wire")]
     Range(&'static str),
 }
 
@@ -316,6 +319,11 @@ pub fn encode_command(c: &Command, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_
         wire_u32(c.sample_seq, "sample sequence number")?,
         wire_u32(c.first_tick, "command tick")?,
     );
+    let hold = c
+        .next_tick
+        .checked_sub(c.first_tick)
+        .filter(|h| (1..=MAX_HORIZON as u64).contains(h))
+        .ok_or(WireError::Range("the next read (1..=64 ticks after the first force)"))? as u8;
     let max: [f64; 6] = std::array::from_fn(|a| forces.iter().map(|f| f[a].abs()).fold(0.0, f64::max));
     let scale = finite_scale(forces, max.map(|m| m as f32));
     let len = COMMAND_FIXED_LEN + n * FORCE_LEN;
@@ -324,7 +332,7 @@ pub fn encode_command(c: &Command, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_
         w.u32(first_tick);
         w.u32(age(c.sample_read_ns, at.local_ns));
         w.u32(age(c.sent_ns, at.local_ns));
-        w.bytes(&[n as u8]);
+        w.bytes(&[n as u8, hold]);
         for s in scale {
             w.bytes(&s.to_le_bytes());
         }
@@ -358,21 +366,6 @@ fn quantise(x: f64, scale: f32) -> i16 {
 
 fn dequantise(q: i16, scale: f32) -> f64 {
     f64::from(q) * f64::from(scale) / Q
-}
-
-/// The vehicle-side schedule that follows from a command: the sampler
-/// reads next where the command's horizon ends. (The controller's own
-/// schedule is exactly this; the downlink sends only the command.)
-pub fn schedule_of(c: &Command) -> Schedule {
-    Schedule {
-        layout: LAYOUT_VERSION,
-        epoch: c.epoch,
-        seq: c.seq,
-        sample_seq: c.sample_seq,
-        next_tick: c.end_tick(),
-        sample_read_ns: c.sample_read_ns,
-        sent_ns: c.sent_ns,
-    }
 }
 
 /// Check a received frame: version, length, checksum, tag, kind.
@@ -472,14 +465,15 @@ impl Frame<'_> {
             .checked_sub(COMMAND_FIXED_LEN)
             .filter(|rest| rest % FORCE_LEN == 0)
             .map(|rest| rest / FORCE_LEN);
-        let shape_ok = matches!(n, Some(n) if (1..=MAX_HORIZON).contains(&n));
+        let shape_ok = matches!(n, Some(n) if n <= MAX_HORIZON);
         let mut r = self.reader(Kind::Command, shape_ok)?;
         let n = n.expect("checked above");
         out.sample_seq = u64::from(r.u32());
         out.first_tick = u64::from(r.u32());
         out.sample_read_ns = stamp(r.u32(), at_ns);
         out.sent_ns = stamp(r.u32(), at_ns);
-        if usize::from(r.take::<1>()[0]) != n {
+        let [ticks, hold] = r.take::<2>();
+        if usize::from(ticks) != n || !(1..=MAX_HORIZON).contains(&usize::from(hold)) {
             return Err(WireError::Payload {
                 kind: Kind::Command,
                 len: self.payload.len(),
@@ -496,6 +490,7 @@ impl Frame<'_> {
         out.epoch = self.epoch;
         out._pad = 0;
         out.seq = self.seq;
+        out.next_tick = out.first_tick + u64::from(hold);
         Ok(())
     }
 }
@@ -561,6 +556,7 @@ mod tests {
             seq: seed,
             sample_seq: seed + 1,
             first_tick: seed * 2,
+            next_tick: seed * 2 + u64::from(ticks.max(1)),
             sample_read_ns: seed + 5,
             sent_ns: seed + 6,
             ..Command::default()
@@ -649,7 +645,7 @@ mod tests {
             ),
             (c.epoch, c.seq, c.sample_seq, c.first_tick, c.sample_read_ns, c.sent_ns)
         );
-        assert_eq!(schedule_of(&out).next_tick, c.first_tick + 3);
+        assert_eq!(out.next_tick, c.next_tick, "the next read crosses with the command");
     }
 
     #[test]
@@ -716,14 +712,31 @@ mod tests {
     }
 
     #[test]
-    fn a_command_of_no_ticks_is_refused() {
+    fn an_answer_without_forces_crosses_with_its_next_read() {
+        // A refused sample's answer: no forces, the next read one tick on.
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_command(&command(1, 0), AT, &key(), &mut buf).unwrap();
-        let f = parse(&buf[..n], &key()).unwrap();
-        assert!(matches!(
-            f.command_into(0, &mut Command::default()),
-            Err(WireError::Payload { .. })
-        ));
+        let c = command(1, 0);
+        let n = encode_command(&c, AT, &key(), &mut buf).unwrap();
+        assert_eq!(n, HEADER_LEN + COMMAND_FIXED_LEN + TRAILER_LEN);
+        let mut out = Command::default();
+        parse(&buf[..n], &key()).unwrap().command_into(0, &mut out).unwrap();
+        assert_eq!((out.ticks, out.next_tick), (0, c.first_tick + 1));
+        assert!(out.is_read_only());
+    }
+
+    #[test]
+    fn a_next_read_outside_the_horizon_range_is_not_sent() {
+        let mut buf = [0u8; MAX_FRAME];
+        for next in [0, 2, 2 + MAX_HORIZON as u64 + 1] {
+            let c = Command {
+                next_tick: next,
+                ..command(1, 3)
+            };
+            assert!(
+                matches!(encode_command(&c, AT, &key(), &mut buf), Err(WireError::Range(_))),
+                "next read {next} of a command at tick 2"
+            );
+        }
     }
 
     proptest! {
