@@ -32,23 +32,23 @@ fn keygen(dir: &Path, name: &str) -> PathBuf {
 fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
     let mut cmd = Command::new(EXE);
     cmd.args([
-            "run",
-            "--site",
-            "vehicle",
-            "--zenoh-listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--zenoh-wait-s",
-            wait_s,
-            "--link-key",
-            key.to_str().unwrap(),
-            "--no-probe",
-            "--duration",
-            "3",
-            "--policy",
-            "self-triggered",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
+        "run",
+        "--site",
+        "vehicle",
+        "--zenoh-listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--zenoh-wait-s",
+        wait_s,
+        "--link-key",
+        key.to_str().unwrap(),
+        "--no-probe",
+        "--duration",
+        "3",
+        "--policy",
+        "self-triggered",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
     Child::spawn(cmd, "the vehicle's launcher")
 }
 
@@ -396,7 +396,9 @@ fn a_second_ground_is_refused_and_the_run_goes_on() {
     let g1 = ground(port, &key, &g1d);
     // The second ground, with the right key, once the first has paired.
     let paired = vd.join("pairing-vehicle.json");
-    wait_until("the first ground's pairing", Duration::from_secs(30), || paired.exists());
+    wait_until("the first ground's pairing", Duration::from_secs(30), || {
+        paired.exists()
+    });
     let g2 = ground(port, &key, &g2d).wait(DEFAULT_LIMIT);
     let err2 = String::from_utf8_lossy(&g2.stderr);
     assert!(!g2.status.success(), "{err2}");

@@ -37,7 +37,11 @@ fn a_longer_horizon_survives_a_delay_that_refuses_every_one_tick_command() {
     sim(a.path(), &[]);
     sim(b.path(), &["--horizon", "5"]);
     let traj = |p: &tempfile::TempDir| std::fs::read(p.path().join("trajectory.csv")).unwrap();
-    assert_eq!(traj(&a), traj(&b), "a horizon beyond the next sample changed a delay-free flight");
+    assert_eq!(
+        traj(&a),
+        traj(&b),
+        "a horizon beyond the next sample changed a delay-free flight"
+    );
     // 2.5 ms of command delay: a 1-tick command has ended when it arrives
     // and is refused; a 5-tick one still has ticks to play.
     let one = sim(c.path(), &["--command-latency-us", "2500"]);

@@ -54,13 +54,7 @@ fn assert_fault_replays(fault: &str, policy: &str) {
 fn plain_wall_run_replays_identical_and_a_changed_record_diverges() {
     let tmp = recorded_run(&["--policy", "self-triggered", "--duration", "3"]);
     let dir = tmp.path();
-    for f in [
-        "sample.iox2",
-        "command.iox2",
-        "schedule.iox2",
-        "plant.iox2",
-        "recording.json",
-    ] {
+    for f in ["sample.iox2", "command.iox2", "plant.iox2", "recording.json"] {
         assert!(dir.join("record").join(f).is_file(), "record/{f} written");
     }
     assert_identical(dir);

@@ -132,7 +132,7 @@ pub struct Schedule {
 ///
 /// # Safety
 /// Implement only for `#[repr(C)]` types made of integers, floats and arrays of them.
-pub unsafe trait Plain: Copy {}
+pub unsafe trait Plain: Copy + Default + 'static {}
 
 // SAFETY: each is #[repr(C)] of u32/u64/f64 fields and arrays of them.
 unsafe impl Plain for Registers {}

@@ -8,8 +8,7 @@ use selftrig_runtime::loops::LoopSpec;
 use selftrig_runtime::policy::{PolicyError, PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{
     ActuationKind, DesignKind, LateCommands, PolicyKind, ReferenceKind, RuleKind, Scenario, ScenarioError,
-    DEFAULT_SCENARIO,
-    MAX_DURATION_S, MAX_RECORDED_TICKS,
+    DEFAULT_SCENARIO, MAX_DURATION_S, MAX_RECORDED_TICKS,
 };
 
 /// Every failure the CLI reports: one line, and an exit code (2 for bad input).

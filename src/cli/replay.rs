@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 #[derive(Debug, Clone, Args)]
 #[command(after_help = "\
-Prints `identical` when every command, schedule and plant decision matches the
+Prints `identical` when every command (forces and next read) and plant decision matches the
 record and the trajectory equals trajectory.csv byte for byte; otherwise the
 first divergence (loop, tick, field, recorded vs replayed) and exits 1.
 
@@ -32,8 +32,8 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode, CliError> {
         None => {
             println!("identical");
             eprintln!(
-                "{} loop(s), {} generation(s): {} commands, {} schedules, {} receipts, {} trajectory rows compared in {took:.2} s",
-                report.loops, report.generations, report.commands, report.schedules, report.receipts, report.ticks
+                "{} loop(s), {} generation(s): {} commands, {} receipts, {} trajectory rows compared in {took:.2} s",
+                report.loops, report.generations, report.commands, report.receipts, report.ticks
             );
             if report.trajectory_not_kept > 0 {
                 eprintln!(

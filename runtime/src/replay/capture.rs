@@ -8,7 +8,7 @@ use super::files::{header_bytes, Plain, RecordWriter};
 use super::{RecordError, RECORD_DIR};
 use crate::ipc::{pubsub, ServiceNames};
 use crate::loops::LoopSpec;
-use crate::messages::{Command, Sample, Schedule};
+use crate::messages::{Command, Sample};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
@@ -133,7 +133,7 @@ pub struct MessageRecorder {
 }
 
 /// The message services recorded, in each loop's directory.
-pub const SERVICES: [&str; 3] = ["sample", "command", "schedule"];
+pub const SERVICES: [&str; 2] = ["sample", "command"];
 
 impl MessageRecorder {
     /// Subscribe to every loop's services of run `run_id` (before any node
@@ -161,7 +161,6 @@ impl MessageRecorder {
                         let l = |s: &str| format!("{prefix}{s}.iox2");
                         streams.push(open::<Sample>(&node, &names, "sample", &ldir, l("sample"))?);
                         streams.push(open::<Command>(&node, &names, "command", &ldir, l("command"))?);
-                        streams.push(open::<Schedule>(&node, &names, "schedule", &ldir, l("schedule"))?);
                     }
                     Ok((node, streams))
                 })();

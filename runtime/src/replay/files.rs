@@ -18,20 +18,11 @@ use std::time::Duration;
 /// readable one writes three characters per payload byte.
 pub const REPRESENTATION: DataRepresentation = DataRepresentation::Iox2Dump;
 
-/// A payload that is plain data: `#[repr(C)]`, no pointers, no implicit
-/// padding, every bit pattern valid, so its bytes are the message.
-///
-/// # Safety
-/// Implement only for such types.
-pub unsafe trait Plain: Copy + Default + 'static {}
+/// Plain data, as the nodes' loans use it ([`crate::messages::Plain`]):
+/// its bytes are the message.
+pub use crate::messages::Plain;
 
 // SAFETY: `#[repr(C)]`, only u32/u64/f64 fields and arrays of them, padding explicit.
-unsafe impl Plain for crate::messages::Sample {}
-// SAFETY: as above.
-unsafe impl Plain for crate::messages::Command {}
-// SAFETY: as above.
-unsafe impl Plain for crate::messages::Schedule {}
-// SAFETY: as above.
 unsafe impl Plain for super::PlantEvent {}
 
 /// The bytes of a plain value.

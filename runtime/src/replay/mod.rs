@@ -3,7 +3,7 @@
 //!
 //! **Record** (during `selftrig run`, `soak`, `--loops`): the launcher's
 //! recorder thread ([`capture::MessageRecorder`]) subscribes to every loop's
-//! `sample`, `command` and `schedule` services and writes each message, as
+//! `sample` and `command` services (a command carries the next read) and writes each message, as
 //! it crossed shared memory, into `record/<service>.iox2` in iceoryx2's own
 //! record format (`iceoryx2-userland-record-and-replay`, the files
 //! `iox2 service record` writes and `iox2 service replay` reads). What only
@@ -14,8 +14,8 @@
 //! summary.json. Nothing is written or allocated inside a node's tick.
 //!
 //! **Replay** ([`rebuild::replay`], `selftrig replay DIR`): each controller
-//! generation is rebuilt and fed the recorded samples; every command and
-//! schedule it produces is compared with the recorded one. The plant is
+//! generation is rebuilt and fed the recorded samples; every command it
+//! produces (forces and next read) is compared with the recorded one. The plant is
 //! integrated with the recorded arrival instants, its decisions compared
 //! with the recorded ones, and its trajectory with `trajectory.csv`, byte
 //! for byte. The first difference is reported with its loop, tick and field.

@@ -30,6 +30,7 @@ pub fn outcome_code(r: &Receipt) -> u32 {
         Err(CommandRejection::Duplicate) => 1,
         Err(CommandRejection::NonFinite) => 2,
         Err(CommandRejection::Stale) => 3,
+        Err(CommandRejection::NoForces) => 4,
     }
 }
 
@@ -40,6 +41,7 @@ pub fn outcome_name(code: u32) -> &'static str {
         1 => "duplicate",
         2 => "non-finite",
         3 => "stale",
+        4 => "no forces (a refused sample's answer)",
         _ => "?",
     }
 }

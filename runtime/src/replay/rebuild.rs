@@ -14,8 +14,8 @@ use super::files::read_all;
 use super::plant_log::{outcome_code, outcome_name, ARRIVAL_NOW};
 use super::{PlantEvent, RecordError, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
 use crate::ipc::NodeConfig;
-use crate::messages::{Command, Sample, Schedule};
-use crate::nodes::{ControllerNode, PlantNode, Rejection};
+use crate::messages::{Command, Sample};
+use crate::nodes::{ControllerNode, PlantNode};
 use crate::policy::PolicySpec;
 use crate::record::{trajectory_csv, TRAJECTORY_HEADER};
 use crate::rundir::TRAJECTORY_FILE;
@@ -85,8 +85,6 @@ pub struct ReplayReport {
     pub loops: usize,
     /// Commands compared with the recorded ones.
     pub commands: u64,
-    /// Schedules compared.
-    pub schedules: u64,
     /// Plant receipts compared.
     pub receipts: u64,
     /// Trajectory rows compared (byte for byte).
@@ -137,7 +135,6 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
 struct Recorded {
     samples: Vec<Sample>,
     commands: Vec<Command>,
-    schedules: HashMap<(u32, u64), Schedule>,
     plant: Vec<PlantEvent>,
 }
 
@@ -153,10 +150,6 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     }
     let samples = messages::<Sample>(&rec.join("sample.iox2"))?;
     let commands = messages::<Command>(&rec.join("command.iox2"))?;
-    let schedules = messages::<Schedule>(&rec.join("schedule.iox2"))?
-        .into_iter()
-        .map(|s| ((s.epoch, s.seq), s))
-        .collect();
     let plant_path = rec.join(PLANT_FILE);
     let plant = if plant_path.exists() {
         messages::<PlantEvent>(&plant_path)?
@@ -166,7 +159,6 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     Ok(Recorded {
         samples,
         commands,
-        schedules,
         plant,
     })
 }
@@ -194,6 +186,7 @@ fn command_diff(a: &Command, b: &Command) -> Option<(String, String, String)> {
         ("seq", a.seq, b.seq),
         ("sample_seq", a.sample_seq, b.sample_seq),
         ("first_tick", a.first_tick, b.first_tick),
+        ("next_tick", a.next_tick, b.next_tick),
         ("sample_read_ns", a.sample_read_ns, b.sample_read_ns),
     ];
     for (name, x, y) in scalar {
@@ -249,61 +242,41 @@ fn replay_controllers(
         report.generations += 1;
         let mut ctl =
             ControllerNode::with_epoch(scenario, policy, 0, g).map_err(|e| ReplayError::Node(e.to_string()))?;
-        let (mut cmd, mut sched) = (Command::default(), Schedule::default());
+        let mut cmd = Command::default();
         let mut next = 0usize;
         let mut seq = 0u64;
         for s in &r.samples[start..] {
             let Some(expected) = cmds.get(next) else { break };
             let answered = s.seq == expected.sample_seq && s.tick == expected.first_tick;
             if answered && expected.seq == seq + 1 {
-                match ctl.on_sample(s, 0, None, &mut cmd, &mut sched) {
-                    Ok(_) => {}
-                    Err(e) => return Ok(Err(diverge(i, s.tick, "controller", "answered", e))),
-                }
+                // Every sample the controller saw is answered: with forces,
+                // or, refused, with the next read only. A finite sample
+                // answered so was refused as too old when it arrived (its
+                // arrival instant is not recorded): fed as too old, so the
+                // policy is not asked, as it was not then.
+                let now = if expected.is_read_only() && s.is_finite() {
+                    u64::MAX
+                } else {
+                    0
+                };
+                let _ = ctl.on_sample(s, now, None, &mut cmd);
                 if let Some((field, a, b)) = command_diff(expected, &cmd) {
                     return Ok(Err(diverge(i, s.tick, field, a, b)));
                 }
                 report.commands += 1;
-                if let Some(rs) = r.schedules.get(&(g, expected.seq)) {
-                    if (rs.next_tick, rs.sample_seq) != (sched.next_tick, sched.sample_seq) {
-                        return Ok(Err(diverge(
-                            i,
-                            s.tick,
-                            "schedule next_tick",
-                            rs.next_tick,
-                            sched.next_tick,
-                        )));
-                    }
-                    report.schedules += 1;
-                }
                 produced.insert((g, cmd.seq), cmd);
                 seq += 1;
                 next += 1;
-            } else if !s.is_finite() {
-                match ctl.on_sample(s, 0, None, &mut cmd, &mut sched) {
-                    Err(Rejection::NonFinite) => {}
-                    other => {
-                        return Ok(Err(diverge(
-                            i,
-                            s.tick,
-                            "controller on a non-finite sample",
-                            "refused",
-                            format!("{:?}", other.map(|o| o.m)),
-                        )))
-                    }
-                }
             } else if expected.seq > seq + 1 {
                 // Computed, never published (`drop:command`): its sequence
                 // number is missing from the record.
-                if let Err(e) = ctl.on_sample(s, 0, None, &mut cmd, &mut sched) {
+                if let Err(e) = ctl.on_sample(s, 0, None, &mut cmd) {
                     return Ok(Err(diverge(i, s.tick, "controller (dropped command)", "answered", e)));
                 }
                 seq += 1;
-            } else {
-                // Not answered, nothing lost: refused as too old when it
-                // arrived (or never seen); either way it only counts.
-                let _ = ctl.on_sample(s, u64::MAX, None, &mut cmd, &mut sched);
             }
+            // Otherwise the controller never acted on it (a duplicate, or a
+            // sample of a generation that died before it read it).
         }
         if let Some(c) = cmds.get(next) {
             return Ok(Err(diverge(
