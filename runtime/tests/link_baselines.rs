@@ -2,7 +2,7 @@
 //! commands a longer horizon than its hold (the delay-tolerant periodic),
 //! and the plant's choice for a command that arrives after its horizon.
 
-use selftrig_runtime::messages::{Command, Schedule};
+use selftrig_runtime::messages::Command;
 use selftrig_runtime::nodes::{ActuatorMode, CommandRejection, ControllerNode, PlantNode, SamplerNode};
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{LateCommands, PolicyKind, Scenario};
@@ -54,7 +54,7 @@ fn a_late_command_is_refused_or_held_within_the_grace_as_configured() {
     assert_eq!(r.outcome, Err(CommandRejection::Stale));
 }
 
-fn activate(horizon: Option<usize>) -> (Command, Schedule) {
+fn activate(horizon: Option<usize>) -> Command {
     let sc = Scenario::load("paper-helix").unwrap();
     let spec = PolicySpec::resolve(
         &sc,
@@ -69,19 +69,19 @@ fn activate(horizon: Option<usize>) -> (Command, Schedule) {
     let mut controller = ControllerNode::new(&sc, &spec, 16).unwrap();
     let plant = PlantNode::new(&sc, sc.ticks());
     let sample = SamplerNode::new().read(&plant.registers(), 0, 0);
-    let (mut cmd, mut sched) = (Command::default(), Schedule::default());
-    controller.on_sample(&sample, 0, None, &mut cmd, &mut sched).unwrap();
-    (cmd, sched)
+    let mut cmd = Command::default();
+    controller.on_sample(&sample, 0, None, &mut cmd).unwrap();
+    cmd
 }
 
 #[test]
 fn a_delay_tolerant_periodic_commands_its_horizon_and_samples_every_tick() {
-    let (plain, plain_sched) = activate(None);
-    let (long, long_sched) = activate(Some(10));
+    let plain = activate(None);
+    let long = activate(Some(10));
     assert_eq!((plain.ticks, long.ticks), (1, 10));
     // It still samples at its interval: the next read is one tick on.
-    assert_eq!(plain_sched.next_tick, long_sched.next_tick);
-    assert_eq!(long_sched.next_tick, long.first_tick + 1);
+    assert_eq!(plain.next_tick, long.next_tick);
+    assert_eq!(long.next_tick, long.first_tick + 1);
     // Its first tick is the plain command's.
     assert_eq!(plain.forces[0], long.forces[0]);
     assert!(long.forces[..10].iter().flatten().all(|f| f.is_finite()));

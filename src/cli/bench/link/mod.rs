@@ -74,7 +74,7 @@ pub struct LinkBenchArgs {
         default_value = "250kbit,500kbit,1mbit,2mbit,5mbit,unlimited"
     )]
     pub rates: Vec<LinkRate>,
-    /// Policy specs, comma-separated: KIND[:TICKS][:KEY=VALUE]..., keys
+    /// Policy specs, comma-separated: `KIND[:TICKS][:KEY=VALUE]...`, keys
     /// interval, horizon, m-max, tol (e.g. periodic:8, periodic:1:horizon=10,
     /// adaptive:tol=0.5mm).
     #[arg(long, value_delimiter = ',', default_value = DEFAULT_POLICIES)]
