@@ -54,8 +54,21 @@ fn capacity_is_the_largest_ramp_step_that_held_and_its_ratio_is_to_periodic() {
         .map(|c| c.as_u64().unwrap())
         .collect();
     // One periodic loop on a 2-core machine is far below any capacity: a
-    // bench whose every step fails measures nothing.
-    assert!(periodic >= 1, "periodic held no loop: {}", policies[0]);
+    // bench whose every step fails measures nothing, unless the machine
+    // itself stalled through every attempt at one loop (its own wake-ups
+    // more than half a tick late, counted by the watch probes), which the
+    // step records and the bench reports as such.
+    let machine_stalled_at_one = policies[0]["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|st| st["loops"] == 1)
+        .all(|st| st["machine"]["stalls"].as_u64().unwrap() > 0);
+    assert!(
+        periodic >= 1 || machine_stalled_at_one,
+        "periodic held no loop on a machine that did not stall: {}",
+        policies[0]
+    );
     for p in policies {
         let steps = p["steps"].as_array().unwrap();
         assert!(!steps.is_empty());

@@ -199,7 +199,9 @@ fn assert_killed_node_recovers(node: &str) {
     assert!(ended[0]["cpu_s"].as_f64().unwrap() > 0.0, "{ended:?}");
     let published = s["messages"][stream].as_u64().unwrap();
     let received = if node == "controller" {
-        s["integrity"]["command"]["accepted"].as_u64().unwrap()
+        // Answers to refused samples carry no forces: taken, not applied.
+        let c = &s["integrity"]["command"];
+        c["accepted"].as_u64().unwrap() + c["read_only"].as_u64().unwrap()
     } else {
         s["integrity"]["sample"]["accepted"].as_u64().unwrap()
     };

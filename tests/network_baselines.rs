@@ -46,11 +46,15 @@ fn a_longer_horizon_survives_a_delay_that_refuses_every_one_tick_command() {
     // and is refused; a 5-tick one still has ticks to play.
     let one = sim(c.path(), &["--command-latency-us", "2500"]);
     let five = sim(d.path(), &["--command-latency-us", "2500", "--horizon", "5"]);
-    let stale = |s: &Value| s["integrity"]["command"]["stale"].as_u64().unwrap();
-    let accepted = |s: &Value| s["integrity"]["command"]["accepted"].as_u64().unwrap();
-    assert!(accepted(&one) == 0 && stale(&one) > 1000, "{}", one["integrity"]);
-    assert!(stale(&five) == 0 && accepted(&five) > 1000, "{}", five["integrity"]);
-    assert_eq!(five["bounded"], true);
+    // (sim is deterministic: these are properties of the two rules, not of a machine)
+    let rms = |s: &Value| s["all"]["pos_rms_m"].as_f64().unwrap();
+    assert_eq!(
+        one["bounded"], false,
+        "1-tick commands 2.5 ms late all fall to the failsafe: {}",
+        one["all"]
+    );
+    assert_eq!(five["bounded"], true, "{}", five["all"]);
+    assert!(rms(&five) * 5.0 < rms(&one), "{} vs {}", five["all"], one["all"]);
 }
 
 #[test]

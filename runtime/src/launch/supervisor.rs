@@ -171,6 +171,23 @@ fn cpu_ticks(pid: u32) -> u64 {
     next() + next()
 }
 
+/// The scheduler state of process `pid`'s main thread (`R` runnable, `S`
+/// sleeping, `D` in the kernel, ...), if it can be read.
+fn proc_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rfind(')')
+        .and_then(|i| stat[i + 1..].split_whitespace().next()?.chars().next())
+}
+
+/// A silent node that is runnable but barely ran since its last line (a
+/// tenth of its silence) is starved, not hung: another node spinning at its
+/// priority on its CPU holds it off, and the spinner is the one to judge.
+/// A hung node spins (its CPU time grows) or blocks (it is not runnable).
+fn starved(pid: u32, cpu_at_beat: u64, silent_ns: u64) -> bool {
+    let ran_ns = cpu_ticks(pid).saturating_sub(cpu_at_beat).saturating_mul(ns_per_tick());
+    ran_ns < silent_ns / 10 && proc_state(pid) == Some('R')
+}
+
 /// How the supervisor names a node it killed for missing heartbeats.
 const HUNG: &str = "hung";
 
@@ -457,7 +474,10 @@ impl<'a> Supervisor<'a> {
                         failed.push((p.role, format!("exited ({status}){}", last_log_line(&dir, p.role))))
                     }
                     Some(_) => {}
-                    None if p.state == NodeState::Running && now.saturating_sub(p.last_heartbeat_ns) > hang_ns => {
+                    None if p.state == NodeState::Running
+                        && now.saturating_sub(p.last_heartbeat_ns) > hang_ns
+                        && !starved(p.child.id(), p.cpu_at_beat, now.saturating_sub(p.last_heartbeat_ns)) =>
+                    {
                         silent.push(i)
                     }
                     None => {}

@@ -91,9 +91,12 @@ pub(super) fn zerr(e: impl std::fmt::Display) -> BridgeError {
 
 /// How long to wait for the other site's Zenoh subscribers.
 const HANDSHAKE_S: u64 = 30;
-/// Received-message buffer per stream: the newest four, as iceoryx2's
-/// subscribers keep (older ones are stale for a 2 ms loop).
-const RING: usize = 4;
+/// Received-frame buffer per stream. Deeper than a node's (4): every frame
+/// that arrives must be seen to be checked and counted, and a burst (an
+/// attacker's copies beside each genuine frame) must not push frames out
+/// unseen; a genuine frame that waited too long is refused by the
+/// receiving node's own staleness rules.
+const RING: usize = 32;
 /// How often a blocked thread looks at the stop flag.
 const POLL: Duration = Duration::from_millis(50);
 
