@@ -166,8 +166,12 @@ fn killed_controller_with_four_loops_restarts_and_every_loop_recovers() {
             "loop {i}: no failsafe after the kill: {}",
             l["failsafe"]
         );
+        // A span that opened in the run's last 50 ms (more than the 20 ms
+        // grace plus the 10 ms resync) may still be open when the plant's
+        // last tick ends, however healthy the loop.
+        let end_s = s["duration_s"].as_f64().unwrap();
         assert!(
-            spans.iter().all(|s| s.1.is_some()),
+            spans.iter().all(|s| s.1.is_some() || s.0 > end_s - 0.05),
             "loop {i}: failsafe never released: {spans:?}"
         );
         // (A failsafe span released after the kill is the restarted
