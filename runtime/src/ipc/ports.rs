@@ -302,21 +302,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         service: &str,
         wait: WaitMode,
     ) -> Result<Self, OpenError> {
-        let s = pubsub::<T>(node, names, service)?;
+        let sub = Subscription::open(node, names, service)?;
         let e = event_service(node, names, &format!("{service}.ready"))?;
         Ok(Self {
-            sub: Subscription {
-                subscriber: s
-                    .subscriber_builder()
-                    .buffer_size(4)
-                    .create()
-                    .map_err(|source| OpenError::Subscriber {
-                        service: service.to_string(),
-                        source,
-                    })?,
-                traffic: Traffic::default(),
-                _service: s,
-            },
+            sub,
             wake: Wake {
                 listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
                     service: service.to_string(),
