@@ -40,6 +40,12 @@ pub const START_OFFSET_M: f64 = 0.002;
 /// A seeded loop's gust strength, as a factor of the scenario's: uniform in this range.
 pub const GUST_SCALE: (f64, f64) = (0.8, 1.2);
 
+/// Ticks left between a loop's latest first read and the end of the
+/// failsafe grace the vehicle holds its hover force for: time for the
+/// first command to arrive. With the 20 ms grace and 2 ms ticks, first
+/// reads fall on ticks 0-7, most of a 10-tick hold's phases.
+pub const FIRST_READ_MARGIN_TICKS: u64 = 2;
+
 /// How many loops a graph hosts and how their scenarios differ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LoopSpec {
@@ -95,7 +101,11 @@ impl LoopSpec {
     ///   run keeps a different stretch of the schedule in each loop); each
     ///   gust scaled within [`GUST_SCALE`];
     /// - its own start: the vehicle starts up to [`START_OFFSET_M`] per axis
-    ///   away from the reference's start, so loops do not sample in phase.
+    ///   away from the reference's start;
+    /// - its own first read (`graph.first_read_s`, whole ticks up to
+    ///   [`FIRST_READ_MARGIN_TICKS`] before the failsafe grace ends), so
+    ///   loops do not sample in phase: vehicles that share a computer were
+    ///   not all switched on in the same tick.
     pub fn scenario_of(&self, base: &Scenario, i: usize) -> Scenario {
         let mut s = base.clone();
         let Some(seed) = self.seed else { return s };
@@ -131,6 +141,11 @@ impl LoopSpec {
         });
         s.plant.initial_position =
             Some([0, 1, 2].map(|j| round4(start[j] + rng.uniform(-START_OFFSET_M, START_OFFSET_M))));
+        // Its own first read: a whole tick in [0, grace - FIRST_READ_MARGIN_TICKS].
+        let dt = base.control.dt_s;
+        let last = ((base.graph.failsafe_grace_s / dt).ceil() as u64).saturating_sub(FIRST_READ_MARGIN_TICKS + 1);
+        let k = (rng.uniform(0.0, (last + 1) as f64) as u64).min(last);
+        s.graph.first_read_s = round4(k as f64 * dt);
         if self.count > 1 {
             s.description = format!(
                 "{} (loop {i} of {}, seed {})",
@@ -202,6 +217,41 @@ mod tests {
         assert_eq!(starts.len(), with_gusts, "two loops fly the same schedule: {starts:?}");
     }
 
+    /// Seeded loops read first at their own ticks, spread over the ticks
+    /// before the failsafe grace ends less the margin; each such loop's
+    /// vehicle holds its hover force until then (it neither falls nor
+    /// goes to the failsafe), and its sampler and plant agree on the tick.
+    #[test]
+    fn seeded_loops_read_first_at_their_own_ticks_hovering_until_then() {
+        let base = Scenario::load("gusty-hover").unwrap();
+        let spec = LoopSpec::new(64, Some(1)).unwrap();
+        let grace_ticks = (base.graph.failsafe_grace_s / base.control.dt_s).ceil() as u64;
+        let last = grace_ticks - FIRST_READ_MARGIN_TICKS - 1;
+        let mut seen = std::collections::BTreeSet::new();
+        for i in 0..64 {
+            let s = spec.scenario_of(&base, i);
+            s.validate().unwrap();
+            let k = s.first_read_tick();
+            assert!(k <= last, "loop {i}: first read at tick {k}, past {last}");
+            seen.insert(k);
+            let sampler = crate::nodes::SamplerNode::first_due_at(k);
+            let mut plant = crate::nodes::PlantNode::with_log_capacity(&s, s.ticks(), 0);
+            assert_eq!(plant.next_read(), k, "loop {i}");
+            let z0 = plant.registers().state[9];
+            while !sampler.due(plant.tick()) {
+                assert_ne!(plant.mode(), crate::nodes::ActuatorMode::Failsafe, "loop {i}");
+                plant.step();
+            }
+            let fell = (plant.registers().state[9] - z0).abs();
+            // Free fall for 14 ms would be 1 mm; the hover hold keeps it to a hair.
+            assert!(fell < 1e-6, "loop {i}: moved {fell} m before its first read");
+        }
+        assert!(
+            seen.len() >= (last as usize + 1) * 3 / 4,
+            "first reads only on ticks {seen:?}"
+        );
+    }
+
     /// Without a seed every loop flies the scenario as it is.
     #[test]
     fn without_a_seed_every_loop_flies_the_scenario() {
@@ -210,5 +260,6 @@ mod tests {
         let s = spec.scenario_of(&base, 3);
         assert_eq!(s.gusts.len(), base.gusts.len());
         assert_eq!(s.plant.initial_position, base.plant.initial_position);
+        assert_eq!(s.first_read_tick(), 0);
     }
 }

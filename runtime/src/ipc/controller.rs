@@ -1,6 +1,6 @@
 //! The controller process: answers each loop's samples with one command (the
 //! hold's forces for the plant, the next read for the sampler), all loops
-//! served by one thread woken by one `WaitSet`.
+//! served by one thread woken by the sampler's `sample.ready` doorbell.
 
 use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
@@ -14,11 +14,11 @@ use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 
-use super::multiplex::{attach_loops, waitset};
+use super::news::News;
 use super::{
     await_readers, await_start, check_layout, percentiles, serve_injected_stall, stopped, take_flag, totals,
-    write_loop_reports, Clock, EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, Role,
-    ServiceNames, Subscription, Svc, TickLoad, WaitMode, DROP_NEXT_COMMAND, EPOCH, WAIT_SLICE,
+    write_loop_reports, Clock, Doorbell, EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox,
+    Role, ServiceNames, Subscription, Svc, TickLoad, WaitMode, Wake, DROP_NEXT_COMMAND, EPOCH, WAIT_SLICE,
 };
 
 /// One control loop: its ports, its control law and what it measured.
@@ -38,13 +38,23 @@ struct Lane {
     events: EventLog,
     /// Its last schedule reached the end of the run.
     finished: bool,
+    /// The tick of the next read its last command named.
+    next_read: u64,
 }
 
 impl Lane {
-    /// Answer one sample with one command, written in place in shared
-    /// memory; a refused sample (but a duplicate) with a command that
-    /// carries only the next read.
-    fn on_sample(&mut self, s: Sample, t0: u64, wall: bool, per_tick: &mut [u32]) -> Result<(), IpcError> {
+    /// Answer sample `s` with one command, written in place in shared
+    /// memory (a refused sample, but a duplicate, with a command that
+    /// carries only the next read), announced on `bell` (rung once for the
+    /// wake-up's commands, see [`Doorbell::published`]).
+    fn on_sample(
+        &mut self,
+        s: Sample,
+        t0: u64,
+        wall: bool,
+        per_tick: &mut [u32],
+        bell: &mut Doorbell,
+    ) -> Result<(), IpcError> {
         if serve_injected_stall() {
             self.events.note(EventKind::InjectedStall);
         }
@@ -63,22 +73,25 @@ impl Lane {
             o
         } else {
             // A duplicate is not answered (nothing waits for it): nothing sent.
-            self.commands
-                .try_send(|c| {
-                    let o = controller.on_sample(&s, arrival, Some(now_ns), c);
-                    if o.as_ref().is_err_and(|r| !r.answered()) {
-                        return Err(o);
-                    }
-                    c.sent_ns = now_ns();
-                    next_tick = c.next_tick;
-                    Ok(o)
-                })?
-                .unwrap_or_else(|o| o)
+            let sent = self.commands.try_send(|c| {
+                let o = controller.on_sample(&s, arrival, Some(now_ns), c);
+                if o.as_ref().is_err_and(|r| !r.answered()) {
+                    return Err(o);
+                }
+                c.sent_ns = now_ns();
+                next_tick = c.next_tick;
+                Ok(o)
+            })?;
+            if sent.is_ok() {
+                bell.published()?;
+            }
+            sent.unwrap_or_else(|o| o)
         };
         // (a duplicate leaves next_tick 0: it answers nothing)
         if next_tick >= self.end_tick {
             self.finished = true;
         }
+        self.next_read = self.next_read.max(next_tick);
         match outcome {
             Ok(o) => {
                 if let Some(c) = per_tick.get_mut(s.tick as usize) {
@@ -154,26 +167,16 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
     let base = cfg.scenario()?;
     let n = cfg.loops.count();
     let mut lanes = Vec::with_capacity(n);
-    let mut wakes = Vec::with_capacity(n);
     for i in 0..n {
         let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
-        let (samples, wake) = super::Inbox::<Sample>::open(node, &names, "sample", cfg.wait)?.split();
-        // The plant's command receiver always blocks on the event (it never
-        // busy-polls), so commands are notified even with `--wait busy`.
+        let samples = Subscription::<Sample>::open(node, &names, "sample")?;
         // (the sampler reads its next read off the same message)
-        let commands = Outbox::<Command>::open(node, &names, "command", WaitMode::Block)?;
-        wakes.push(wake);
+        let commands = Outbox::<Command>::open_unnotified(node, &names, "command")?;
         lanes.push((samples, commands, cfg.loops.scenario_of(&base, i)));
     }
-    await_readers(&["plant and sampler on command"], || {
-        lanes.iter().map(|(_, c, _)| c.readers()).collect()
-    })?;
-    say(&FromNode::Ready);
-    let t0 = await_start()?;
-    let mut flight = FlightCpu::start();
-    // Samples answered per tick, over every loop (the load's burstiness).
-    let mut per_tick = vec![0u32; base.ticks() as usize];
-    let epoch = EPOCH.load(Ordering::Acquire);
+    // Every loop's controller is built before READY (its trigger table
+    // takes a fraction of a millisecond: 100 loops built after the start
+    // would miss the first ticks).
     let mut lanes = lanes
         .into_iter()
         .map(|(samples, commands, scenario)| {
@@ -183,7 +186,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 0
             };
             Ok(Lane {
-                controller: ControllerNode::with_epoch(&scenario, &cfg.policy, log_rows, epoch as u32)?,
+                controller: ControllerNode::with_epoch(&scenario, &cfg.policy, log_rows, 0)?,
                 samples,
                 commands,
                 dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
@@ -194,16 +197,44 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 decision: LatencyHist::new("scheduler_decision"),
                 activations: 0,
                 deadline_misses: 0,
-                events: EventLog::new(t0),
+                events: EventLog::new(0),
                 finished: false,
+                next_read: 0,
             })
         })
         .collect::<Result<Vec<_>, IpcError>>()?;
-    let ws = waitset()?;
-    let (_guards, index) = attach_loops(&ws, &wakes, "a sample listener")?;
+    // Samples answered per tick, over every loop (the load's burstiness).
+    let mut per_tick = vec![0u32; base.ticks() as usize];
+    // One doorbell per stream for every loop: a wake-up serves the samples
+    // of every loop, and its commands are announced with one ring (or one
+    // per COALESCE_NS). The plant's command receiver always blocks on it
+    // (it never busy-polls), so commands ring even with `--wait busy`.
+    let samples_in = Wake::of_stream(node, &cfg.run_id, "sample")?;
+    let mut commands_out = Doorbell::of_stream(node, &cfg.run_id, "command")?;
+    await_readers(&["plant and sampler on command"], || {
+        lanes
+            .iter()
+            .map(|l| l.commands.readers())
+            .chain([commands_out.readers()])
+            .collect()
+    })?;
+    say(&FromNode::Ready);
+    let t0 = await_start()?;
+    let epoch = EPOCH.load(Ordering::Acquire);
+    for lane in lanes.iter_mut() {
+        lane.controller.set_epoch(epoch as u32);
+        lane.events.start(t0);
+        // Every peer's ports exist now (all said READY): connect before t0.
+        lane.samples.connect()?;
+        lane.commands.connect()?;
+    }
+    let mut flight = FlightCpu::start();
     let wall = cfg.clock == Clock::Wall;
+    let mut news = News::new(n);
+    if wall {
+        news.start(t0, (base.control.dt_s * 1e9).round() as u64);
+    }
     let mut heartbeat = Heartbeat::new();
-    let mut ready = Vec::with_capacity(n);
     let mut unfinished = n;
     while unfinished > 0 && !stopped() {
         if heartbeat.due() {
@@ -218,28 +249,30 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
             }));
         }
         match cfg.wait {
+            // Drained before the loops are looked at: a sample published
+            // after the look rings again, and the next wait returns at once.
             WaitMode::Block => {
-                index.wait(&ws, WAIT_SLICE, &[], &mut ready)?;
-                for &i in &ready {
-                    wakes[i].drain()?;
-                }
+                samples_in.timed_wait(WAIT_SLICE)?;
+                samples_in.drain()?;
             }
-            WaitMode::Busy => {
-                ready.clear();
-                ready.extend(0..n);
-                std::hint::spin_loop();
-            }
+            WaitMode::Busy => std::hint::spin_loop(),
         }
-        for &i in &ready {
-            let lane = &mut lanes[i];
+        // The loops whose next read may have come (see `News`).
+        let look = news.look();
+        for (i, lane) in lanes.iter_mut().enumerate() {
+            if !news.includes(look, i) {
+                continue;
+            }
             while let Some(s) = lane.samples.try_next()? {
                 let was_finished = lane.finished;
-                lane.on_sample(s, t0, wall, &mut per_tick)?;
+                lane.on_sample(s, t0, wall, &mut per_tick, &mut commands_out)?;
                 if lane.finished && !was_finished {
                     unfinished -= 1;
                 }
             }
+            news.named(i, lane.next_read);
         }
+        commands_out.flush()?;
     }
     flight.stop();
     let dir = &cfg.out_dir;

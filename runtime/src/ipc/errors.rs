@@ -15,7 +15,6 @@ use iceoryx2::prelude::SemanticStringError;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::service_name::ServiceNameError;
-use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 use std::time::Duration;
 
 /// Creating the node or opening one of its ports.
@@ -96,21 +95,6 @@ pub enum OpenError {
         #[source]
         source: ListenerCreateError,
     },
-    /// The event multiplexer (one per multi-input node) could not be created.
-    #[error("creating the WaitSet")]
-    WaitSet(#[source] WaitSetCreateError),
-    /// An input could not be attached to the event multiplexer.
-    #[error("attaching {what} to the WaitSet")]
-    Attach {
-        /// What was attached.
-        what: &'static str,
-        /// iceoryx2's reason.
-        #[source]
-        source: WaitSetAttachmentError,
-    },
-    /// The sampler's wake-up timer (a timerfd) could not be created or armed.
-    #[error("the wake-up timer")]
-    Timer(#[source] std::io::Error),
 }
 
 /// Loaning, sending or announcing one message.
@@ -136,12 +120,6 @@ pub enum WaitError {
     /// The listener could not wait for a notification.
     #[error("waiting for a notification")]
     Listen(#[source] ListenerWaitError),
-    /// The event multiplexer failed while waiting.
-    #[error("waiting on the WaitSet")]
-    WaitSet(#[source] WaitSetRunError),
-    /// The wake-up timer could not be armed or read.
-    #[error("the wake-up timer")]
-    Timer(#[source] std::io::Error),
     /// Nothing came for this long while the run went on.
     #[error("nothing for {0:?} while waiting for {1}")]
     NothingFor(Duration, &'static str),
@@ -159,6 +137,12 @@ pub enum HandshakeError {
     /// The launcher stopped the node (STOP, closed stdin, SIGTERM) first.
     #[error("stopped before the run finished")]
     Stopped,
+    /// A port could not connect to its peers' ports before the start.
+    #[error("connecting to the peers of {0}")]
+    Connect(
+        &'static str,
+        #[source] iceoryx2::port::update_connections::ConnectionFailure,
+    ),
 }
 
 /// Writing the node's results into the run directory.

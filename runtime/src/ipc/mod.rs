@@ -10,21 +10,28 @@
 //! | `registers`          | pub-sub | plant      | sampler            |
 //! | `sample`             | pub-sub | sampler    | controller         |
 //! | `command`            | pub-sub | controller | plant, sampler     |
+//! | `registers.ready`    | event   | plant      | sampler            |
 //! | `sample.ready`       | event   | sampler    | controller         |
 //! | `command.ready`      | event   | controller | plant, sampler     |
-//! | `registers.ready`    | event   | plant      | sampler (one per run) |
 //!
 //! One message per activation: the `command` carries the hold's forces for
 //! the plant and the tick of the next read for the sampler
 //! ([`Command::next_tick`](crate::messages::Command::next_tick)); one
-//! publish and one notification reach both.
+//! publish reaches both.
 //!
 //! A graph of several loops (`--loops N`) has one set of the pub-sub
-//! services and their `.ready` events per loop, under
-//! `selftrig/<run-id>/loop<i>/`, so `iox2` sees every loop's streams; the
-//! plant's `registers.ready` doorbell stays one per run, rung once a tick
-//! for every loop's registers. Each node process serves all its loops from
-//! one thread woken by one iceoryx2 `WaitSet` (`multiplex.rs`).
+//! services per loop, under `selftrig/<run-id>/loop<i>/`, so `iox2` sees
+//! every loop's streams. The three `.ready` events are doorbells, one per
+//! stream and run (`ports::Doorbell`): a node publishes the messages of one
+//! wake-up for all its loops and rings once (the plant once a tick, the
+//! sampler once per pass over the due reads, the controller once per
+//! wake-up, or every `COALESCE_NS` while it goes on answering), and the
+//! woken node looks at the subscribers of the loops it waits on. A
+//! notification is a `sendto` per listener and a wake-up of each: counted
+//! per wake-up, not per loop, they no longer grow with the loops a wake-up
+//! serves. Each node process serves all its loops from one thread
+//! (`multiplex.rs`). A single-loop run's doorbells are its loop's own
+//! `.ready` events, which a link bridge notifies and waits on.
 //!
 //! Every pub-sub service leaves room for two more subscribers (introspection
 //! such as `iox2 service hz`, and the launcher's recorder, `crate::replay`,
@@ -49,14 +56,14 @@ use std::path::{Path, PathBuf};
 
 mod controller;
 mod errors;
+mod handoff;
 mod lifecycle;
-mod multiplex;
+mod news;
 mod plant;
 mod ports;
 mod report;
 mod resources;
 mod sampler;
-mod timer;
 
 use controller::run_controller;
 pub use errors::{HandshakeError, IpcError, OpenError, ReportError, SendError, WaitError};

@@ -11,14 +11,15 @@ use crate::rt::RtApplied;
 use crate::rundir;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use super::multiplex::{attach_loops, waitset};
+use super::handoff::{Arrival, Handoff};
+use super::news::{Look, News};
 use super::{
     await_readers, await_start, check_layout, create_node, percentiles, stopped, write_loop_reports, Clock, Doorbell,
-    EventLog, FlightCpu, HandshakeError, Heartbeat, Inbox, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role,
-    ServiceNames, Svc, Traffic, WaitError, WaitMode, EPOCH, LATENCY_INTERVAL_NS, WAIT_SLICE,
+    EventLog, FlightCpu, HandshakeError, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role,
+    ServiceNames, Subscription, Svc, Traffic, WaitError, Wake, EPOCH, LATENCY_INTERVAL_NS, WAIT_SLICE,
 };
 
 /// Latencies and counts the plant's command receiver measured.
@@ -47,9 +48,6 @@ impl ReceiverStats {
     }
 }
 
-/// A command, the loop it is for and the wall time it arrived at, ns (CLOCK_MONOTONIC).
-pub(super) type Arrival = (Command, usize, u64);
-
 /// In real time the plant's physics thread keeps its deadlines with
 /// `clock_nanosleep` (iceoryx2's timed waits are only as fine as the kernel
 /// tick), so a second thread blocks on the command event, timestamps each
@@ -59,10 +57,15 @@ pub(super) type Arrival = (Command, usize, u64);
 /// catches up after the machine stalled, it must not starve the receiver
 /// (the subscriber's buffer would overflow and commands would be lost), and
 /// arrivals are stamped when they happen. One receiver serves every loop,
-/// woken by one WaitSet over their command listeners.
+/// woken by the controller's `command.ready` doorbell (one ring for the
+/// commands of one of its wake-ups): it then takes what every loop's
+/// subscriber holds.
 pub(super) struct CommandReceiver {
-    queue: std::sync::Arc<crossbeam_queue::ArrayQueue<Arrival>>,
+    handoff: std::sync::Arc<Handoff>,
     done: std::sync::Arc<AtomicBool>,
+    /// The run's t0, ns, once started (0 before): from then on the receiver
+    /// looks only at the loops whose next read has come (see `News`).
+    t0: std::sync::Arc<AtomicU64>,
     handle: std::thread::JoinHandle<Result<Vec<ReceiverStats>, IpcError>>,
 }
 
@@ -74,12 +77,14 @@ const RECEIVER: &str = "plant command receiver";
 const END_DRAIN: Duration = Duration::from_millis(50);
 
 impl CommandReceiver {
-    pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>) -> Result<Self, IpcError> {
+    pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>, dt_ns: u64) -> Result<Self, IpcError> {
         let n = cfg.loops.count();
-        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(8 * n));
+        let t0 = std::sync::Arc::new(AtomicU64::new(0));
+        let started = t0.clone();
+        let handoff = std::sync::Arc::new(Handoff::new(8 * n));
         let done = std::sync::Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (q, d, run_id, loops) = (queue.clone(), done.clone(), cfg.run_id.clone(), cfg.loops);
+        let (q, d, run_id, loops) = (handoff.clone(), done.clone(), cfg.run_id.clone(), cfg.loops);
         let handle = std::thread::Builder::new()
             .name("plant-commands".into())
             .spawn(move || -> Result<Vec<ReceiverStats>, IpcError> {
@@ -91,16 +96,14 @@ impl CommandReceiver {
                 // iceoryx2 ipc ports cannot cross threads: this thread owns its own node.
                 let opened = create_node(&format!("selftrig-plant-rx-{run_id}")).and_then(|node| {
                     let mut subs = Vec::with_capacity(n);
-                    let mut wakes = Vec::with_capacity(n);
                     for i in 0..n {
                         let names = ServiceNames::of_loop(&run_id, &loops, i);
-                        let (sub, wake) = Inbox::<Command>::open(&node, &names, "command", WaitMode::Block)?.split();
-                        subs.push(sub);
-                        wakes.push(wake);
+                        subs.push(Subscription::<Command>::open(&node, &names, "command")?);
                     }
-                    Ok((node, subs, wakes))
+                    let wake = Wake::of_stream(&node, &run_id, "command")?;
+                    Ok((node, subs, wake))
                 });
-                let (_node, mut subs, wakes) = match opened {
+                let (_node, mut subs, wake) = match opened {
                     Ok(v) => {
                         let _ = ready_tx.send(Ok(()));
                         v
@@ -111,34 +114,47 @@ impl CommandReceiver {
                         return Err(WaitError::ThreadDied(RECEIVER).into());
                     }
                 };
-                let ws = waitset()?;
-                let (_guards, index) = attach_loops(&ws, &wakes, "a command listener")?;
                 let mut stats: Vec<ReceiverStats> = (0..n).map(|_| ReceiverStats::new()).collect();
+                let mut news = News::new(n);
                 // End-to-end latency of the last interval, for soak logs.
                 let mut interval = LatencyHist::new("e2e_interval");
                 let mut next_report = now_ns() + LATENCY_INTERVAL_NS;
-                let mut ready = Vec::with_capacity(n);
-                // Take every command of the loops that woke: stamp each
-                // arrival and hand it to the physics thread; how many came.
-                let mut take = |ready: &[usize], stats: &mut [ReceiverStats], interval: &mut LatencyHist| {
+                // Take every loop's commands: stamp each arrival and hand it
+                // to the physics thread; how many came. The doorbell is
+                // drained first: a command published after the look rings
+                // again.
+                // `full`: every loop, whatever its next read (at the end).
+                let mut take = |stats: &mut [ReceiverStats], interval: &mut LatencyHist, full: bool| {
+                    wake.drain()?;
+                    let t0 = started.load(Ordering::Acquire);
+                    if t0 != 0 {
+                        news.start(t0, dt_ns);
+                    }
+                    let look = if full { Look::All } else { news.look() };
                     let mut got = 0;
-                    for &i in ready {
-                        wakes[i].drain()?;
-                        while let Some(c) = subs[i].try_next()? {
+                    for (i, sub) in subs.iter_mut().enumerate() {
+                        if !news.includes(look, i) {
+                            continue;
+                        }
+                        // Looked at in place: one copy, of the valid part.
+                        while let Some(next_read) = sub.try_with(|c| {
                             let now = now_ns();
-                            stats[i].record_arrival(&c, now);
+                            stats[i].record_arrival(c, now);
                             interval.record_between(c.sample_read_ns, now);
-                            if q.force_push((c, i, now)).is_some() {
+                            if q.push(c, i, now) {
                                 stats[i].queue_overflows += 1;
                             }
+                            c.next_tick
+                        })? {
+                            news.named(i, next_read);
                             got += 1;
                         }
                     }
                     Ok::<usize, IpcError>(got)
                 };
                 while !d.load(Ordering::Relaxed) && !stopped() {
-                    index.wait(&ws, WAIT_SLICE, &[], &mut ready)?;
-                    take(&ready, &mut stats, &mut interval)?;
+                    wake.timed_wait(WAIT_SLICE)?;
+                    take(&mut stats, &mut interval, false)?;
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
                         say(&FromNode::Latency(IntervalLatency {
@@ -156,11 +172,10 @@ impl CommandReceiver {
                 // streams have been quiet for END_DRAIN, so every published
                 // command is accounted for (taken, stale or a gap), none
                 // silently left in a buffer.
-                let all: Vec<usize> = (0..n).collect();
-                take(&all, &mut stats, &mut interval)?;
+                take(&mut stats, &mut interval, true)?;
                 loop {
-                    index.wait(&ws, END_DRAIN, &[], &mut ready)?;
-                    if take(&ready, &mut stats, &mut interval)? == 0 && take(&all, &mut stats, &mut interval)? == 0 {
+                    wake.timed_wait(END_DRAIN)?;
+                    if take(&mut stats, &mut interval, true)? == 0 {
                         break;
                     }
                 }
@@ -171,7 +186,12 @@ impl CommandReceiver {
             })
             .map_err(|e| IpcError::Report(ReportError::Io(e)))?;
         match ready_rx.recv() {
-            Ok(Ok(())) => Ok(Self { queue, done, handle }),
+            Ok(Ok(())) => Ok(Self {
+                handoff,
+                done,
+                t0,
+                handle,
+            }),
             Ok(Err(e)) => Err(e.into()),
             Err(_) => Err(WaitError::ThreadDied(RECEIVER).into()),
         }
@@ -186,7 +206,7 @@ impl CommandReceiver {
             .handle
             .join()
             .map_err(|_| IpcError::from(WaitError::ThreadDied(RECEIVER)))??;
-        Ok((stats, std::iter::from_fn(|| self.queue.pop()).collect()))
+        Ok((stats, std::iter::from_fn(|| self.handoff.pop()).collect()))
     }
 }
 
@@ -264,8 +284,9 @@ pub(super) fn plant_heartbeat(lanes: &mut [Lane]) {
 pub(super) struct Lane {
     plant: PlantNode,
     registers: Outbox<Registers>,
-    /// Lockstep only: the commands, waited for directly.
-    commands: Option<Inbox<Command>>,
+    /// Lockstep only: the commands, waited for directly (woken by the
+    /// process's `command.ready` listener).
+    commands: Option<Subscription<Command>>,
     stats: ReceiverStats,
     events: EventLog,
     record: PlantRecord,
@@ -296,12 +317,27 @@ impl Lane {
 
     /// Lockstep: wait up to `slice` for the command answering this loop's
     /// registers (which takes effect the scenario's modelled command
-    /// latency later); whether it came.
-    fn poll_command(&mut self, slice: Duration) -> Result<bool, IpcError> {
-        let Some(inbox) = self.commands.as_mut() else {
+    /// latency later); whether it came. `wake` rings for any loop's
+    /// commands: one that rang for another loop leaves this one's
+    /// subscriber empty, and the caller asks again.
+    fn poll_command(&mut self, wake: &Wake, slice: Duration) -> Result<bool, IpcError> {
+        if self.commands.is_none() {
+            return Ok(true);
+        }
+        if self.take_answer()? {
+            return Ok(true);
+        }
+        wake.timed_wait(slice)?;
+        self.take_answer()
+    }
+
+    /// Receive what the command subscriber holds; whether it held the
+    /// answer to the current tick's registers.
+    fn take_answer(&mut self) -> Result<bool, IpcError> {
+        let Some(sub) = self.commands.as_mut() else {
             return Ok(true);
         };
-        while let Some(c) = inbox.next(slice)? {
+        while let Some(c) = sub.try_next()? {
             check_layout(c.layout)?;
             self.stats.record_arrival(&c, now_ns());
             receive_and_note(&mut self.plant, &c, None, &mut self.events, &mut self.record);
@@ -325,30 +361,26 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         let registers = Outbox::<Registers>::open_unnotified(node, &names, "registers")?;
         // The plant is the physical world: it never busy-polls.
         let commands = match cfg.clock {
-            Clock::Sim => Some(Inbox::<Command>::open(node, &names, "command", WaitMode::Block)?),
+            Clock::Sim => Some(Subscription::<Command>::open(node, &names, "command")?),
             Clock::Wall => None,
         };
         ports.push((registers, commands));
     }
-    let receiver = match cfg.clock {
-        Clock::Sim => None,
-        Clock::Wall => Some(CommandReceiver::spawn(cfg, rt.fifo_priority)?),
+    let (receiver, commands_in) = match cfg.clock {
+        Clock::Sim => (None, Some(Wake::of_stream(node, &cfg.run_id, "command")?)),
+        Clock::Wall => (
+            Some(CommandReceiver::spawn(
+                cfg,
+                rt.fifo_priority,
+                (base.control.dt_s * 1e9).round() as u64,
+            )?),
+            None,
+        ),
     };
-    // One notification a tick for every loop's registers.
-    let doorbell = Doorbell::open(node, &ServiceNames::new(&cfg.run_id), "registers.ready")?;
-    await_readers(&["sampler on registers"], || {
-        ports
-            .iter()
-            .map(|p| p.0.readers())
-            .chain([doorbell.readers()])
-            .collect()
-    })?;
-    say(&FromNode::Ready);
-    let t0 = await_start()?;
-    let mut flight = FlightCpu::start();
     let ticks = base.ticks();
     let dt_ns = (base.control.dt_s * 1e9).round() as u64;
     let log_rows = if cfg.record_trajectory { ticks as usize } else { 0 };
+    // Every vehicle is built before READY (nothing but the flight after t0).
     let mut lanes: Vec<Lane> = ports
         .into_iter()
         .enumerate()
@@ -357,10 +389,33 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             registers,
             commands,
             stats: ReceiverStats::new(),
-            events: EventLog::new(t0),
+            events: EventLog::new(0),
             record: PlantRecord::new(ticks, base.control.dt_s, cfg.record),
         })
         .collect();
+    // One notification a tick for every loop's registers.
+    let mut doorbell = Doorbell::of_stream(node, &cfg.run_id, "registers")?;
+    await_readers(&["sampler on registers"], || {
+        lanes
+            .iter()
+            .map(|l| l.registers.readers())
+            .chain([doorbell.readers()])
+            .collect()
+    })?;
+    say(&FromNode::Ready);
+    let t0 = await_start()?;
+    if let Some(r) = &receiver {
+        r.t0.store(t0, Ordering::Release);
+    }
+    for l in lanes.iter_mut() {
+        l.events.start(t0);
+        // Every peer's ports exist now (all said READY): connect before t0.
+        l.registers.connect()?;
+        if let Some(c) = &l.commands {
+            c.connect()?;
+        }
+    }
+    let mut flight = FlightCpu::start();
     let mut heartbeat = Heartbeat::new();
     let mut overrun = LatencyHist::new("plant_step_overrun");
     let mut deadline_misses = 0u64;
@@ -372,11 +427,12 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             next_progress = tick + progress_every;
         }
     };
-    if receiver.is_none() {
+    if let Some(commands_in) = &commands_in {
         // Lockstep: integrate every vehicle exactly to its next scheduled
         // sample, expose it, and wait for the command that answers it.
         let mut due = Vec::with_capacity(n);
-        for tick in 0..ticks {
+        let mut outcome = Ok(());
+        'sim: for tick in 0..ticks {
             due.clear();
             for (i, l) in lanes.iter_mut().enumerate() {
                 if l.plant.next_read() == tick {
@@ -389,9 +445,10 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             }
             for &i in &due {
                 let since = now_ns();
-                while !lanes[i].poll_command(WAIT_SLICE)? {
+                while !lanes[i].poll_command(commands_in, WAIT_SLICE)? {
                     if stopped() {
-                        return Err(HandshakeError::Stopped.into());
+                        outcome = Err(HandshakeError::Stopped.into());
+                        break 'sim;
                     }
                     if now_ns() - since > PATIENCE.as_nanos() as u64 {
                         return Err(WaitError::NothingFor(PATIENCE, "a command").into());
@@ -412,9 +469,10 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             }
         }
         flight.stop();
+        keep_record_if_stopped(outcome, &lanes, cfg)?;
         for l in lanes.iter_mut() {
-            if let Some(inbox) = &l.commands {
-                l.stats.traffic = inbox.traffic();
+            if let Some(sub) = &l.commands {
+                l.stats.traffic = sub.traffic;
             }
         }
     }
@@ -430,25 +488,37 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 outcome = Err(HandshakeError::Stopped.into());
                 break;
             }
-            while let Some((c, i, arrived)) = receiver.queue.pop() {
+            while let Some((c, i, arrived)) = receiver.handoff.pop() {
                 if let Err(e) = check_layout(c.layout) {
                     outcome = Err(e);
                     break 'ticks;
                 }
                 lanes[i].receive(&c, Some(arrived.saturating_sub(t0)));
+                receiver.handoff.give_back(c);
             }
-            // Every vehicle's registers, then one notification for all of
-            // them: one wake-up of the sampler serves every loop due at k.
-            for l in lanes.iter_mut() {
-                if k > 0 {
-                    l.step();
+            // The registers of every vehicle whose read is due at k (as its
+            // last command said), then one notification for all of them:
+            // one wake-up of the sampler serves every loop due at k, and
+            // it reads them while the plant integrates the others. A read
+            // off that schedule (the sampler resynchronising a loop after
+            // a lost answer) finds its registers at the next ring, one
+            // tick late (counted as a missed tick): a second ring for it
+            // would wake the sampler twice a tick.
+            for due_first in [true, false] {
+                for l in lanes.iter_mut() {
+                    if (l.plant.next_read() <= k) != due_first {
+                        continue;
+                    }
+                    if k > 0 {
+                        l.step();
+                    }
+                    if k < ticks {
+                        l.publish()?;
+                    }
                 }
-                if k < ticks {
-                    l.publish()?;
+                if due_first && k < ticks {
+                    doorbell.ring()?;
                 }
-            }
-            if k < ticks {
-                doorbell.ring()?;
             }
             if heartbeat.due() {
                 plant_heartbeat(&mut lanes);
@@ -465,7 +535,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         for (l, st) in lanes.iter_mut().zip(received) {
             l.stats = st;
         }
-        outcome?;
+        keep_record_if_stopped(outcome, &lanes, cfg)?;
         // Too late to act on, but counted like any other (the plant refuses
         // or queues each by its horizon; none reaches the actuators).
         for (c, i, arrived) in after_end {
@@ -479,12 +549,11 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     // loop's: counted once, in loop 0 (so the process's merged report holds
     // them once).
     let no_overrun = LatencyHist::new("plant_step_overrun");
+    write_plant_records(&lanes, cfg)?;
     for (i, l) in lanes.into_iter().enumerate() {
         say(&FromNode::Writing);
         let overrun = if i == 0 { &overrun } else { &no_overrun };
         rundir::write_trajectory(&cfg.loops.dir(dir, i), l.plant.log().rows())?;
-        let service = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i).name("plant")?;
-        l.record.write(&cfg.loops.dir(dir, i), service.as_str())?;
         let report = NodeReport {
             traffic: BTreeMap::from([
                 ("registers".into(), l.registers.traffic),
@@ -511,5 +580,28 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
     }
     write_loop_reports(cfg, reports, |r| r.flight_cpu_s = flight.seconds())?;
     say(&FromNode::Done);
+    Ok(())
+}
+
+/// Each loop's plant log as its `record/plant.iox2`, ending where the plant stopped.
+fn write_plant_records(lanes: &[Lane], cfg: &NodeConfig) -> Result<(), IpcError> {
+    for (i, l) in lanes.iter().enumerate() {
+        let service = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i).name("plant")?;
+        l.record
+            .write(&cfg.loops.dir(&cfg.out_dir, i), service.as_str(), l.plant.tick())?;
+    }
+    Ok(())
+}
+
+/// A run stopped before its end (a soak that failed a check) still writes
+/// the plant's record up to where it stopped, so `selftrig replay` can fly
+/// it; then the stop is reported as before.
+fn keep_record_if_stopped(outcome: Result<(), IpcError>, lanes: &[Lane], cfg: &NodeConfig) -> Result<(), IpcError> {
+    if let Err(e) = outcome {
+        if matches!(e, IpcError::Handshake(HandshakeError::Stopped)) {
+            write_plant_records(lanes, cfg)?;
+        }
+        return Err(e);
+    }
     Ok(())
 }

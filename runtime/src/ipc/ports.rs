@@ -10,6 +10,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use serde::{Deserialize, Serialize};
@@ -174,7 +175,7 @@ impl<T: Debug + ZeroCopySend + Plain + 'static> Outbox<T> {
         service: &str,
         wait: WaitMode,
     ) -> Result<Self, OpenError> {
-        let e = event_service(node, names, &format!("{service}.ready"))?;
+        let e = event_service(node, names, &ready_event(service))?;
         let notifier = e.notifier_builder().create().map_err(|source| OpenError::Notifier {
             service: service.to_string(),
             source,
@@ -206,6 +207,15 @@ impl<T: Debug + ZeroCopySend + Plain + 'static> Outbox<T> {
             traffic: Traffic::default(),
             _service: s,
         })
+    }
+
+    /// Connect to every reader now (iceoryx2 connects a port lazily, on
+    /// its first send: with many loops, that is many mappings in the
+    /// first ticks of the flight).
+    pub(crate) fn connect(&self) -> Result<(), HandshakeError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| HandshakeError::Connect("a publisher", e))
     }
 
     /// Fill a loaned sample in place, stamp and send it, wake the reader.
@@ -256,13 +266,27 @@ impl<T: Debug + ZeroCopySend + Plain + 'static> Outbox<T> {
     }
 }
 
-/// One notification for many streams: the plant rings it once a tick,
-/// after publishing every loop's registers ("tick k is out"), instead of
-/// notifying each loop's listener.
+/// One notification for many streams, instead of one per loop's message:
+/// the plant rings `registers.ready` once a tick after publishing every
+/// loop's registers ("tick k is out"); the sampler rings `sample.ready` and
+/// the controller `command.ready` once for the messages of one wake-up
+/// (coalesced: see [`Doorbell::published`]). A reader woken by it looks at
+/// the subscribers of the loops it is waiting on. One doorbell per stream
+/// and run, under the run's own names, so a single-loop run's doorbell is
+/// that loop's own `.ready` event (what a link bridge notifies and waits on).
 pub(crate) struct Doorbell {
     notifier: Notifier<Svc>,
     event: event::PortFactory<Svc>,
+    /// When the oldest message published since the last ring was published.
+    unrung_since_ns: Option<u64>,
 }
+
+/// The longest a published message waits for its doorbell while its
+/// publisher goes on publishing: a controller answering 40 loops in one
+/// wake-up rings every 100 us, not once per command (each ring is a
+/// `sendto` per listener and a wake-up) and not only after the last
+/// command (600 us later for the first).
+pub(crate) const COALESCE_NS: u64 = 100_000;
 
 impl Doorbell {
     pub(crate) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
@@ -274,11 +298,45 @@ impl Doorbell {
                 service: service.to_string(),
                 source,
             })?;
-        Ok(Self { notifier, event })
+        Ok(Self {
+            notifier,
+            event,
+            unrung_since_ns: None,
+        })
     }
 
-    pub(crate) fn ring(&self) -> Result<(), SendError> {
+    /// The doorbell of `stream` (`<stream>.ready`) in run `run_id`.
+    pub(crate) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
+        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
+    }
+
+    pub(crate) fn ring(&mut self) -> Result<(), SendError> {
+        self.unrung_since_ns = None;
         self.notifier.notify().map(|_| ()).map_err(SendError::Notify)
+    }
+
+    /// A message for the doorbell's readers was published: ring now if the
+    /// oldest unrung one has waited [`COALESCE_NS`]; [`Doorbell::flush`]
+    /// rings for the rest when the wake-up's work is done.
+    pub(crate) fn published(&mut self) -> Result<(), SendError> {
+        let now = now_ns();
+        match self.unrung_since_ns {
+            None => {
+                self.unrung_since_ns = Some(now);
+                Ok(())
+            }
+            Some(since) if now.saturating_sub(since) >= COALESCE_NS => self.ring(),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// Ring if anything was published since the last ring.
+    pub(crate) fn flush(&mut self) -> Result<(), SendError> {
+        if self.unrung_since_ns.is_some() {
+            self.ring()
+        } else {
+            Ok(())
+        }
     }
 
     /// (listeners, listeners): the shape [`await_readers`] checks.
@@ -286,6 +344,11 @@ impl Doorbell {
         let l = self.event.dynamic_config().number_of_listeners();
         (l, l)
     }
+}
+
+/// The event that says `stream` has news: `<stream>.ready`.
+pub(crate) fn ready_event(stream: &str) -> String {
+    format!("{stream}.ready")
 }
 
 /// A subscriber and the listener that wakes on its notifications.
@@ -303,7 +366,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         wait: WaitMode,
     ) -> Result<Self, OpenError> {
         let sub = Subscription::open(node, names, service)?;
-        let e = event_service(node, names, &format!("{service}.ready"))?;
+        let e = event_service(node, names, &ready_event(service))?;
         Ok(Self {
             sub,
             wake: Wake {
@@ -315,11 +378,6 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             },
             wait,
         })
-    }
-
-    /// Messages it received so far.
-    pub(crate) fn traffic(&self) -> Traffic {
-        self.sub.traffic
     }
 
     /// The next message, if one is there now.
@@ -346,13 +404,6 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 WaitMode::Busy => std::hint::spin_loop(),
             }
         }
-    }
-
-    /// Its subscriber and its listener apart, so that one event multiplexer
-    /// (a `WaitSet`) can borrow every listener of a node while the node
-    /// keeps receiving on the subscribers.
-    pub(super) fn split(self) -> (Subscription<T>, Wake) {
-        (self.sub, self.wake)
     }
 
     /// Drain everything pending and keep the newest.
@@ -391,6 +442,14 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
         })
     }
 
+    /// Connect to every writer now and map its data segment (iceoryx2
+    /// does it lazily, on the first receive: see [`Outbox::connect`]).
+    pub(super) fn connect(&self) -> Result<(), HandshakeError> {
+        self.subscriber
+            .update_connections()
+            .map_err(|e| HandshakeError::Connect("a subscriber", e))
+    }
+
     /// Look at the next message in place, if one is there now (no copy of
     /// the parts `look` does not read: a sampler reads a 3 KB command's
     /// header only).
@@ -425,7 +484,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
     }
 }
 
-/// The waking half of a split [`Inbox`]: its listener, for a `WaitSet`.
+/// The waking half of an [`Inbox`], or a [`Doorbell`]'s listener.
 pub(super) struct Wake {
     listener: Listener<Svc>,
     _event: event::PortFactory<Svc>,
@@ -444,18 +503,19 @@ impl Wake {
         })
     }
 
-    /// What a `WaitSet` attaches.
-    pub(super) fn listener(&self) -> &Listener<Svc> {
-        &self.listener
+    /// The listener of the doorbell of `stream` in run `run_id` (see
+    /// [`Doorbell::of_stream`]).
+    pub(super) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
+        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
     }
 
-    /// Consume every pending notification (a WaitSet keeps reporting a
-    /// listener until it is drained).
+    /// Consume every pending notification (a stale one would end the next
+    /// wait at once).
     pub(super) fn drain(&self) -> Result<(), WaitError> {
         self.listener.try_wait(|_| {}).map(|_| ()).map_err(WaitError::Listen)
     }
 
-    /// Block until notified or `timeout` (one input only, never a WaitSet's).
+    /// Block until notified or `timeout`.
     pub(super) fn timed_wait(&self, timeout: Duration) -> Result<(), WaitError> {
         self.listener
             .timed_wait(|_| {}, timeout)

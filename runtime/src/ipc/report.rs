@@ -184,6 +184,12 @@ impl EventLog {
         }
     }
 
+    /// The run started at `t0` (a log made before the start times its
+    /// events from there).
+    pub(super) fn start(&mut self, t0: u64) {
+        self.t0 = t0;
+    }
+
     pub(super) fn note(&mut self, kind: EventKind) {
         self.events.push((now_ns(), kind));
     }

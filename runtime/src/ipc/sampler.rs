@@ -1,13 +1,18 @@
 //! The sampler process: reads each loop's sensor registers at the tick the
-//! controller's last command names. One thread serves every loop, woken by
-//! one `WaitSet`: the loops' command listeners and, in real time, a timerfd
-//! armed at the earliest due read (a min-heap of due reads, one entry per
-//! waiting loop). The plant rings one doorbell (`registers.ready`) when it
-//! has published a tick's registers for every loop: in lockstep it is in
-//! the WaitSet; in real time the sampler waits on it only when reads are due
-//! whose registers are not out yet, once for all of them, never on one
-//! loop's registers while others are due. Every wait is bounded by
-//! [`WAIT_SLICE`], so the heartbeat keeps coming while the sampler waits.
+//! controller's last command names. One thread serves every loop. In real
+//! time it keeps a min-heap of due reads (one entry per loop waiting to
+//! read) and sleeps to the earliest with `clock_nanosleep`; the plant rings
+//! one doorbell (`registers.ready`) once it has published a tick's
+//! registers for every loop, and the sampler waits on it while reads are
+//! due whose registers are not out, or while answers are awaited: one
+//! wake-up a tick then takes every answer that came (each command names
+//! its loop's next read, the next tick at the earliest) and serves every
+//! read due, never one loop's registers while others are due. In lockstep
+//! the doorbell alone wakes it (the plant publishes a loop's registers when
+//! it reaches that loop's next read, which it knows from the same command).
+//! Every wait is bounded by [`WAIT_SLICE`], so the heartbeat keeps coming
+//! while the sampler waits. The samples of one pass over the due loops are
+//! announced to the controller with one ring of `sample.ready`.
 
 use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
@@ -21,11 +26,9 @@ use std::collections::{BTreeMap, BinaryHeap};
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use super::multiplex::{attach_loops, waitset};
-use super::timer::WakeTimer;
 use super::{
     await_readers, await_start, check_layout, percentiles, stopped, take_flag, totals, write_loop_reports, Clock,
-    EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, OpenError, Outbox, Role, ServiceNames,
+    Doorbell, EventLog, FlightCpu, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, Role, ServiceNames,
     Subscription, Svc, WaitError, WaitMode, Wake, EPOCH, NAN_NEXT_SAMPLE, WAIT_SLICE,
 };
 
@@ -73,6 +76,8 @@ struct Lane {
 /// Timing shared by every lane (they fly one tick grid).
 struct Timing {
     wall: bool,
+    /// The controller blocks on `sample.ready` (`--wait block`): ring it.
+    notify: bool,
     t0: u64,
     dt_ns: u64,
     resync_ns: u64,
@@ -100,7 +105,9 @@ impl Lane {
     /// Read the registers for the due tick and send the sample, if the
     /// plant has published them (in real time both wake at the tick's
     /// boundary, and the plant may not be done yet); whether it read.
-    fn try_read(&mut self, time: &Timing) -> Result<bool, IpcError> {
+    /// Read this loop's registers if they are out, publish the sample and
+    /// announce it on `bell` (rung after the pass, see [`serve_due`]).
+    fn try_read(&mut self, time: &Timing, bell: &mut Doorbell) -> Result<bool, IpcError> {
         let Some(regs) = self.registers_ready()? else {
             if now_ns().saturating_sub(self.due_since_ns) > PATIENCE.as_nanos() as u64 {
                 return Err(WaitError::NothingFor(PATIENCE, "sensor registers").into());
@@ -132,6 +139,9 @@ impl Lane {
             *m = s;
             m.sent_ns = now_ns();
         })?;
+        if time.notify {
+            bell.published()?;
+        }
         self.waiting = Waiting::Answer {
             until_ns: now_ns() + time.resync_ns,
         };
@@ -199,47 +209,66 @@ impl Lane {
 
 /// Reads due now whose registers may be out: each is tried once; those
 /// still waiting stay in the list (no allocation: it keeps its capacity).
-fn serve_due(lanes: &mut [Lane], awaiting: &mut Vec<usize>, time: &Timing) -> Result<bool, IpcError> {
+fn serve_due(
+    lanes: &mut [Lane],
+    awaiting: &mut Vec<usize>,
+    time: &Timing,
+    bell: &mut Doorbell,
+) -> Result<bool, IpcError> {
     let mut read_any = false;
     let mut j = 0;
     while j < awaiting.len() {
         let lane = &mut lanes[awaiting[j]];
-        if lane.done || lane.waiting != Waiting::Read || lane.try_read(time)? {
+        if lane.done || lane.waiting != Waiting::Read || lane.try_read(time, bell)? {
             read_any = true;
             awaiting.swap_remove(j);
         } else {
             j += 1;
         }
     }
+    // One ring for the pass's samples.
+    bell.flush()?;
     Ok(read_any)
 }
 
 pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Result<(), IpcError> {
     let scenario = cfg.scenario()?;
     let n = cfg.loops.count();
-    // Wakes: every loop's command listener (the controller's one message
-    // per activation also names the next read).
-    let mut wakes = Vec::with_capacity(n);
+    // Every loop's ports and its first read (its own, among many loops).
     let mut ports = Vec::with_capacity(n);
+    let mut first_reads = Vec::with_capacity(n);
     for i in 0..n {
+        first_reads.push(cfg.loops.scenario_of(&scenario, i).first_read_tick());
         let names = ServiceNames::of_loop(&cfg.run_id, &cfg.loops, i);
         let registers = Subscription::<Registers>::open(node, &names, "registers")?;
-        let (commands, cw) = super::Inbox::<Command>::open(node, &names, "command", cfg.wait)?.split();
-        let samples = Outbox::<Sample>::open(node, &names, "sample", cfg.wait)?;
-        wakes.push(cw);
+        let commands = Subscription::<Command>::open(node, &names, "command")?;
+        let samples = Outbox::<Sample>::open_unnotified(node, &names, "sample")?;
         ports.push((registers, commands, samples));
     }
-    let doorbell = Wake::open(node, &ServiceNames::new(&cfg.run_id), "registers.ready")?;
+    let doorbell = Wake::of_stream(node, &cfg.run_id, "registers")?;
+    let mut samples_out = Doorbell::of_stream(node, &cfg.run_id, "sample")?;
     await_readers(&["controller on sample"], || {
-        ports.iter().map(|p| p.2.readers()).collect()
+        ports
+            .iter()
+            .map(|p| p.2.readers())
+            .chain([samples_out.readers()])
+            .collect()
     })?;
     say(&FromNode::Ready);
     let t0 = await_start()?;
+    // Every peer's ports exist now (all said READY): connect before t0
+    // (iceoryx2 would on each port's first use, in the first ticks).
+    for (registers, commands, samples) in &ports {
+        registers.connect()?;
+        commands.connect()?;
+        samples.connect()?;
+    }
     let mut flight = FlightCpu::start();
     let epoch = EPOCH.load(Ordering::Acquire);
     let wall = cfg.clock == Clock::Wall;
     let time = Timing {
         wall,
+        notify: cfg.wait == WaitMode::Block,
         t0,
         dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
         // Within the failsafe grace: a lost command (which also carried the
@@ -257,11 +286,12 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
     };
     let mut lanes: Vec<Lane> = ports
         .into_iter()
-        .map(|(registers, commands, samples)| Lane {
+        .zip(first_reads)
+        .map(|((registers, commands, samples), first_read)| Lane {
             registers,
             commands,
             samples,
-            sampler: SamplerNode::with_epoch(epoch as u32),
+            sampler: SamplerNode::first_due_at(first_read).in_epoch(epoch as u32),
             end_tick: scenario.ticks(),
             waiting: Waiting::Read,
             due_since_ns: now_ns(),
@@ -276,28 +306,6 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             done: false,
         })
         .collect();
-    let ws = waitset()?;
-    let (_guards, index) = attach_loops(&ws, &wakes, "a command listener")?;
-    let timer = WakeTimer::new().map_err(OpenError::Timer)?;
-    let timer_guard = ws.attach_notification(&timer).map_err(|source| OpenError::Attach {
-        what: "the wake-up timer",
-        source,
-    })?;
-    // Lockstep reads when the plant has published, so its doorbell wakes
-    // the WaitSet; real time reads by the clock, and waits on the doorbell
-    // only for due reads whose registers are not out yet.
-    let doorbell_guard = if wall {
-        None
-    } else {
-        Some(
-            ws.attach_notification(doorbell.listener())
-                .map_err(|source| OpenError::Attach {
-                    what: "the registers doorbell",
-                    source,
-                })?,
-        )
-    };
-    let others: [&_; 2] = [&timer_guard, doorbell_guard.as_ref().unwrap_or(&timer_guard)];
     // Due reads, earliest first: one entry per loop waiting to read.
     let mut due: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::with_capacity(n);
     // Reads due now, waiting for their registers.
@@ -307,13 +315,11 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
         }
     } else {
-        // Lockstep: the plant may have published tick 0 before the WaitSet
-        // was attached; every loop's first read is due.
+        // Lockstep: the plant may have published tick 0 already; every
+        // loop's first read is due.
         awaiting.extend(0..n);
     }
-    let mut armed = None;
     let mut heartbeat = Heartbeat::new();
-    let mut ready: Vec<usize> = Vec::with_capacity(n);
     let mut next_scan = now_ns() + RESYNC_SCAN_NS;
     let mut unfinished = n;
     // A loop's read is scheduled: into the heap (real time) or due now (lockstep).
@@ -347,6 +353,11 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 plant: None,
             }));
         }
+        // Rings from before this look are stale: consumed first, so that a
+        // ring after the look wakes the wait below.
+        if cfg.wait == WaitMode::Block {
+            doorbell.drain()?;
+        }
         // Loops whose answer never came read again (scanned every
         // RESYNC_SCAN_NS, not on every wake).
         let now = now_ns();
@@ -366,11 +377,17 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 }
             }
         }
-        // Serve the loops whose command listener woke.
-        for &i in &ready {
+        // The answers that came: each names its loop's next read.
+        let mut answers_awaited = false;
+        for i in 0..n {
             let lane = &mut lanes[i];
-            if !lane.done && lane.take_commands()? {
+            if lane.done || lane.waiting == Waiting::Read {
+                continue;
+            }
+            if lane.take_commands()? {
                 schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
+            } else {
+                answers_awaited = true;
             }
         }
         // Real time: every read now due, earliest first.
@@ -385,57 +402,39 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 awaiting.push(i);
             }
         }
-        if serve_due(&mut lanes, &mut awaiting, &time)? {
+        if serve_due(&mut lanes, &mut awaiting, &time, &mut samples_out)? {
             // (a sample sent now times out resync_ns from now at the earliest)
             next_scan = next_scan.min(now_ns() + time.resync_ns);
+            answers_awaited = true;
         }
         if cfg.wait == WaitMode::Busy {
             // Spin while an answer or registers are awaited; with none
             // awaited, sleep to the next due read as the blocking sampler
             // does (a spinner at SCHED_OTHER would be descheduled at random).
             let next_due = due.peek().map(|r| r.0 .0);
-            if awaiting.is_empty() && !lanes.iter().any(|l| matches!(l.waiting, Waiting::Answer { .. })) {
+            if awaiting.is_empty() && !answers_awaited {
                 let until = next_due.unwrap_or(next_scan).min(next_scan);
                 crate::clock::sleep_until(until.min(now_ns() + WAIT_SLICE.as_nanos() as u64));
             }
-            ready.clear();
-            ready.extend(0..n);
             std::hint::spin_loop();
             continue;
         }
-        if wall && !awaiting.is_empty() {
-            // Reads are due whose registers are not out: wait once for the
-            // plant's doorbell for all of them (drained first, then looked
-            // again, so a ring between the two is not lost).
-            doorbell.drain()?;
-            if serve_due(&mut lanes, &mut awaiting, &time)? {
-                next_scan = next_scan.min(now_ns() + time.resync_ns);
-            } else if !awaiting.is_empty() {
-                doorbell.timed_wait(WAIT_SLICE)?;
-            }
-            // Commands that came meanwhile keep their listeners signalled:
-            // the next WaitSet wait returns at once.
-            ready.clear();
+        if !wall || !awaiting.is_empty() || answers_awaited {
+            // Reads are due whose registers are not out, or an answer is
+            // awaited (it may name the next tick): wait for the plant's
+            // doorbell, rung once a tick for every loop (in lockstep, when
+            // it has published a due loop's registers, which it does only
+            // once it has that loop's command). One wake-up a tick serves
+            // every loop's reads and takes every answer: answers are
+            // taken at the next tick, which is the earliest they can name.
+            doorbell.timed_wait(WAIT_SLICE)?;
             continue;
         }
-        // Sleep until input, the next due read or the next resync scan.
-        let next_due = due.peek().map(|r| r.0 .0);
-        if next_due != armed {
-            timer.arm_at(next_due).map_err(WaitError::Timer)?;
-            armed = next_due;
-        }
-        let timeout = Duration::from_nanos(next_scan.saturating_sub(now_ns()).max(1)).min(WAIT_SLICE);
-        let fired = index.wait(&ws, timeout, &others, &mut ready)?;
-        if fired & 1 != 0 {
-            timer.drain();
-            armed = None;
-        }
-        if fired & 2 != 0 && doorbell_guard.is_some() {
-            doorbell.drain()?;
-        }
-        for &k in &ready {
-            wakes[k].drain()?;
-        }
+        // Nothing awaited: sleep to the next due read or resync scan
+        // (clock_nanosleep, as precise as the plant's own deadlines).
+        let next_due = due.peek().map_or(u64::MAX, |r| r.0 .0);
+        let until = next_due.min(next_scan).min(now_ns() + WAIT_SLICE.as_nanos() as u64);
+        crate::clock::sleep_until(until);
     }
     flight.stop();
     let reports = lanes.into_iter().map(|l| l.report(&rt, epoch)).collect();

@@ -57,6 +57,19 @@ impl ControllerNode {
         })
     }
 
+    /// Commands from now on carry `epoch` (known at the start, after the
+    /// controller was built: a restarted controller's generation).
+    pub fn set_epoch(&mut self, epoch: u32) {
+        self.epoch = epoch;
+    }
+
+    /// The same controller deciding with `policy` instead of the one its
+    /// spec builds (the bound of `selftrig eval --oracle`).
+    pub fn with_policy(mut self, policy: Box<dyn TriggerPolicy>) -> Self {
+        self.policy = policy;
+        self
+    }
+
     /// Compute the command answering `s`, written in place (into loaned
     /// shared memory in the iceoryx2 driver). `now_ns` is the wall time of
     /// arrival, 0 in sim clock (no age check). `clock` times the policy's
@@ -93,6 +106,12 @@ impl ControllerNode {
         verdict
     }
 
+    /// `s` arriving at wall time `now_ns` (0: no age check, sim clock) is
+    /// older than `graph.max_sample_age_s`: refused as stale.
+    pub fn too_old(&self, s: &Sample, now_ns: u64) -> bool {
+        now_ns != 0 && s.read_ns != 0 && now_ns.saturating_sub(s.read_ns) > self.max_age_ns
+    }
+
     /// The header of the command answering `s` (its sequence number taken).
     fn header(&self, s: &Sample, cmd: &mut Command) {
         cmd.layout = LAYOUT_VERSION;
@@ -115,7 +134,7 @@ impl ControllerNode {
         if !s.is_finite() {
             return Err(Rejection::NonFinite);
         }
-        if now_ns != 0 && s.read_ns != 0 && now_ns.saturating_sub(s.read_ns) > self.max_age_ns {
+        if self.too_old(s, now_ns) {
             return Err(Rejection::Stale {
                 age_ms: (now_ns - s.read_ns) as f64 * 1e-6,
             });

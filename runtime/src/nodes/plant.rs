@@ -122,28 +122,39 @@ impl PlantNode {
     /// As `new`, keeping at most `log_rows` trajectory rows (a soak keeps none).
     pub fn with_log_capacity(scenario: &Scenario, end_tick: u64, log_rows: usize) -> Self {
         let dt = scenario.control.dt_s;
+        let plant = Plant::new(scenario.plant_config());
+        let nominal = scenario.nominal_body();
+        let rate_damping = scenario.graph.failsafe_rate_damping;
+        let first_read = scenario.first_read_tick();
+        let mut command = Command {
+            ticks: 0,
+            ..Command::default()
+        };
+        if first_read > 0 {
+            // Flying before its first read: the hold of the force that
+            // hovers it where it starts (until the grace ends).
+            command.ticks = 1;
+            command.forces[0] = failsafe_forces(plant.state(), &nominal, rate_damping).into();
+        }
         Self {
-            plant: Plant::new(scenario.plant_config()),
+            plant,
             dt,
             dt_ns: (dt * 1e9).round() as u64,
             tick: 0,
             end_tick,
-            command: Command {
-                ticks: 0,
-                ..Command::default()
-            },
+            command,
             pending: PendingCommands::new(),
             latest_end: 0,
-            next_read: 0,
+            next_read: first_read,
             command_latency_ns: (scenario.graph.command_latency_us * 1e3).round() as u64,
             reference: scenario.trajectory(),
-            nominal: scenario.nominal_body(),
+            nominal,
             grace_ticks: (scenario.graph.failsafe_grace_s / dt).ceil() as u64,
             late_grace_ticks: match scenario.graph.late_commands {
                 LateCommands::Refuse => 0,
                 LateCommands::Hold => (scenario.graph.failsafe_grace_s / dt).ceil() as u64,
             },
-            rate_damping: scenario.graph.failsafe_rate_damping,
+            rate_damping,
             failsafe: Log::with_capacity(4096),
             integrity: StreamIntegrity::default(),
             apply_delay: LatencyHist::new("command_apply_delay"),

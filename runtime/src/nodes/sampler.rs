@@ -18,12 +18,17 @@ impl SamplerNode {
         Self::default()
     }
 
-    /// A sampler of generation `epoch` (bumped at each restart).
-    pub fn with_epoch(epoch: u32) -> Self {
+    /// A sampler whose first read is due at `tick` (`graph.first_read_s`).
+    pub fn first_due_at(tick: u64) -> Self {
         Self {
-            epoch,
+            next_tick: tick,
             ..Self::default()
         }
+    }
+
+    /// A sampler of generation `epoch` (bumped at each restart).
+    pub fn in_epoch(self, epoch: u32) -> Self {
+        Self { epoch, ..self }
     }
 
     /// The tick of the next scheduled read.

@@ -34,6 +34,11 @@ impl Scenario {
         (self.duration_s / self.control.dt_s).round() as u64
     }
 
+    /// The tick of the sampler's first read (`graph.first_read_s`).
+    pub fn first_read_tick(&self) -> u64 {
+        (self.graph.first_read_s / self.control.dt_s).round() as u64
+    }
+
     /// The reference trajectory of `[trajectory]`.
     pub fn trajectory(&self) -> Trajectory {
         let axis = |a: &AxisSection| AxisMotion {

@@ -406,6 +406,10 @@ pub struct NodeRtSection {
     pub fifo_priority: Option<u8>,
 }
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 /// `[graph]`: how the process graph runs. Every key is optional; the
 /// defaults are [`GraphSection::default`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -428,6 +432,14 @@ pub struct GraphSection {
     /// Samples older than this when the controller sees them are refused
     /// (wall clock) [default: 0.01 s].
     pub max_sample_age_s: f64,
+    /// The sampler's first read, s after the start, before the failsafe
+    /// grace ends: until its first command the vehicle holds the force that
+    /// hovers it at its initial state, as one already flying under its
+    /// last hold would. The loops of one graph each get their own
+    /// (`--loops-seed`), so that they do not all sample at the same ticks
+    /// [default: 0].
+    #[serde(skip_serializing_if = "is_zero")]
+    pub first_read_s: f64,
     /// A node silent (no heartbeat) this long counts as hung and is killed [default: 2 s].
     pub hang_timeout_s: f64,
     /// Modelled delay from a sample to its command taking effect, us: sim
@@ -455,6 +467,7 @@ impl Default for GraphSection {
             failsafe_rate_damping: 4.0,
             late_commands: LateCommands::Refuse,
             max_sample_age_s: 0.01,
+            first_read_s: 0.0,
             hang_timeout_s: 2.0,
             command_latency_us: 0.0,
             fault_detect_within_s: 1.0,

@@ -224,6 +224,16 @@ impl Scenario {
             pos(key, v)?;
             at_most(key, v, MAX_GRAPH_TIME_S, "s")?;
         }
+        finite("graph.first_read_s", &[g.first_read_s])?;
+        if g.first_read_s < 0.0 || g.first_read_s >= g.failsafe_grace_s {
+            return Err(self.invalid(
+                "graph.first_read_s",
+                format!(
+                    "must lie in [0, graph.failsafe_grace_s = {} s): the vehicle holds its hover force until then, got {:e} s",
+                    g.failsafe_grace_s, g.first_read_s
+                ),
+            ));
+        }
         if g.hang_timeout_s < MIN_HANG_TIMEOUT_S {
             return Err(self.invalid(
                 "graph.hang_timeout_s",
