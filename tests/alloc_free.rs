@@ -12,6 +12,7 @@ use selftrig_plant::{params::Gust, Forces, Plant, PlantConfig};
 use selftrig_runtime::inproc::Lockstep;
 use selftrig_runtime::messages::MAX_HORIZON;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+use selftrig_runtime::replay::RecordedDelays;
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use selftrig_scheduler::{
     DecisionInput, LinearDesign, Periodic, Reference, Rule, SelfTriggered, TriggerPolicy, TriggerTable,
@@ -241,8 +242,11 @@ fn plant_step_allocates_nothing() {
 /// PlantNode::receive_command and step (which log into preallocated Logs and
 /// queue commands in a fixed ring), SamplerNode::read and the register read.
 fn nodes_loop(sc: &Scenario, spec: &PolicySpec) {
+    nodes_loop_of(sc, spec, Lockstep::new(sc, spec, sc.ticks() as usize).unwrap());
+}
+
+fn nodes_loop_of(sc: &Scenario, spec: &PolicySpec, mut run: Lockstep) {
     let ticks = sc.ticks();
-    let mut run = Lockstep::new(sc, spec, ticks as usize).unwrap();
     run.tick().unwrap(); // warm-up
     let label = format!(
         "node loop ({}, command latency {} us)",
@@ -295,5 +299,22 @@ fn node_path_allocates_nothing() {
         ] {
             nodes_loop(sc, &spec);
         }
+    }
+}
+
+/// The what-if flight (`replay --policy`, `sim --latency-from`): each
+/// command delayed by a draw from recorded delays, up to 4.5 ms.
+#[test]
+fn recorded_delays_path_allocates_nothing() {
+    let sc = scenario();
+    let delays = RecordedDelays::from_ns(vec![90_000, 110_000, 1_800_000, 4_500_000]).unwrap();
+    for spec in [
+        policy(&sc, PolicyKind::SelfTriggered, 10),
+        policy(&sc, PolicyKind::Periodic, 1),
+    ] {
+        let run = Lockstep::new(&sc, &spec, sc.ticks() as usize)
+            .unwrap()
+            .with_recorded_delays(delays.draws(7));
+        nodes_loop_of(&sc, &spec, run);
     }
 }

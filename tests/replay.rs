@@ -28,7 +28,8 @@ fn replay(dir: &Path) -> (i32, String, String) {
     )
 }
 
-fn assert_identical(dir: &Path) {
+/// `selftrig replay dir` prints `identical`; its stderr (what was compared).
+fn assert_identical(dir: &Path) -> String {
     let (code, stdout, stderr) = replay(dir);
     assert_eq!(
         (code, stdout.as_str()),
@@ -36,10 +37,13 @@ fn assert_identical(dir: &Path) {
         "replay of {}: {stderr}",
         dir.display()
     );
+    stderr
 }
 
 /// The record of a run with `fault` replays identical.
-fn assert_fault_replays(fault: &str, policy: &str) {
+/// The record of a run with `fault` replays identical; its summary and
+/// the replay's stderr.
+fn assert_fault_replays(fault: &str, policy: &str) -> (serde_json::Value, String) {
     let tmp = recorded_run(&["--policy", policy, "--duration", "4", "--inject", fault]);
     let s = read_json(&tmp.path().join("summary.json"));
     assert!(
@@ -47,7 +51,8 @@ fn assert_fault_replays(fault: &str, policy: &str) {
         "{fault} was injected: {}",
         s["faults"]
     );
-    assert_identical(tmp.path());
+    let stderr = assert_identical(tmp.path());
+    (s, stderr)
 }
 
 #[test]
@@ -57,6 +62,15 @@ fn plain_wall_run_replays_identical_and_a_changed_record_diverges() {
     for f in ["sample.iox2", "command.iox2", "plant.iox2", "recording.json"] {
         assert!(dir.join("record").join(f).is_file(), "record/{f} written");
     }
+    // Every published sample and command is in the record, and what it
+    // cost is in the summary beside the nodes' own CPU.
+    let s = read_json(&dir.join("summary.json"));
+    let rec = &s["recording"];
+    let published = s["messages"]["sample"].as_u64().unwrap() + s["messages"]["command"].as_u64().unwrap();
+    assert_eq!(rec["records"].as_u64(), Some(published), "{rec}");
+    assert_eq!(rec["unrecorded"].as_u64(), Some(0), "{rec}");
+    assert!(rec["cpu_s"].as_f64().unwrap() > 0.0, "{rec}");
+    assert!(rec["percent_of_sampler_controller"].as_f64().unwrap() > 0.0, "{rec}");
     assert_identical(dir);
 
     // One digit of one trajectory value changed: caught at its tick and column.
@@ -105,7 +119,17 @@ fn sampler_kill_replays_identical() {
 
 #[test]
 fn controller_stall_replays_identical() {
-    assert_fault_replays("stall:controller:60ms@1.5s", "periodic");
+    let (s, stderr) = assert_fault_replays("stall:controller:60ms@1.5s", "periodic");
+    // The samples that waited out the stall were refused as too old, live
+    // and again in the replay; none by the control law.
+    let stale = s["integrity"]["sample"]["stale"].as_u64().unwrap();
+    assert!(stale > 0, "the stall aged no sample: {}", s["integrity"]);
+    assert!(
+        stderr.contains(&format!(
+            "refused again: 0 samples by the control law, {stale} as too old"
+        )),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -168,6 +192,124 @@ fn the_record_is_read_back_by_iceoryx2s_own_replayer() {
 }
 
 #[test]
+fn a_control_law_refusal_replays_as_a_refusal() {
+    // A half-turn guard just below 1 makes the INDI law refuse every sample
+    // whose attitude strays a milliradian from the reference: refusals
+    // (the policy asked, then the law refusing) among accepted samples.
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = tmp.path().join("touchy.toml");
+    let text = ok(&selftrig(&["scenario", "show", "gusty-hover"]));
+    assert!(text.contains("min_abs_q0 = 0.05"), "{text}");
+    std::fs::write(&scenario, text.replace("min_abs_q0 = 0.05", "min_abs_q0 = 0.9999999")).unwrap();
+    let run = recorded_run(&[
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--policy",
+        "self-triggered",
+        "--duration",
+        "3",
+    ]);
+    let s = read_json(&run.path().join("summary.json"));
+    let refusals = s["integrity"]["control_refusals"].as_u64().unwrap();
+    assert!(refusals > 0, "the law refused nothing: {}", s["integrity"]);
+    assert!(
+        s["integrity"]["command"]["accepted"].as_u64().unwrap() > 0,
+        "some samples are answered with forces too: {}",
+        s["integrity"]
+    );
+    let stderr = assert_identical(run.path());
+    // Each refused again by the law (its policy asked first), none as too old.
+    assert!(
+        stderr.contains(&format!(
+            "refused again: {refusals} samples by the control law, 0 as too old"
+        )),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_failed_soak_keeps_its_record_and_replays_identical() {
+    let _turn = wall_clock_turn();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = failing_soak(tmp.path(), &["--no-probe"]);
+    assert!(!out.status.success());
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(report.contains("result: FAIL"), "{report}");
+    for f in ["sample.iox2", "command.iox2", "plant.iox2"] {
+        assert!(tmp.path().join("record").join(f).is_file(), "record/{f} kept");
+    }
+    assert_identical(tmp.path());
+}
+
+#[test]
+fn what_if_flies_another_policy_with_the_recorded_delays() {
+    let run = recorded_run(&["--policy", "self-triggered", "--duration", "2"]);
+    let dir = run.path();
+    let what_if = |out: &Path, seed: &str| {
+        ok(&selftrig(&[
+            "replay",
+            dir.to_str().unwrap(),
+            "--policy",
+            "periodic:4",
+            "--latency-seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+        ]))
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, c) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("c"));
+    let text = what_if(&a, "0");
+    assert!(text.contains("what if: periodic-4 instead of self-triggered"), "{text}");
+    assert!(
+        text.contains("recorded") && text.contains("perturbed pos rms mm"),
+        "{text}"
+    );
+    what_if(&b, "0");
+    what_if(&c, "1");
+    let traj = |d: &Path| std::fs::read_to_string(d.join("trajectory.csv")).unwrap();
+    assert_eq!(traj(&a), traj(&b), "the same seed flies the same run");
+    assert_ne!(traj(&a), traj(&c), "another seed draws other delays");
+    let summary = read_json(&a.join("summary.json"));
+    assert_eq!(summary["label"].as_str(), Some("periodic-4"));
+
+    // `sim --latency-from` draws the same delays for the same scenario:
+    // the same trajectory; without them (no latency) another one.
+    let scenario = tmp.path().join("recorded.toml");
+    std::fs::write(
+        &scenario,
+        read_json(&dir.join("node-config.json"))["scenario_toml"]
+            .as_str()
+            .unwrap(),
+    )
+    .unwrap();
+    let sim = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "sim",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--policy",
+            "periodic",
+            "--interval",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&selftrig(&args));
+    };
+    let (d, e) = (tmp.path().join("d"), tmp.path().join("e"));
+    sim(&d, &["--latency-from", dir.to_str().unwrap()]);
+    sim(&e, &[]);
+    assert_eq!(
+        traj(&a),
+        traj(&d),
+        "replay --policy and sim --latency-from fly the same"
+    );
+    assert_ne!(traj(&a), traj(&e), "the recorded delays change the flight");
+}
+
+#[test]
 fn no_record_and_bad_directories_are_refused_in_one_line() {
     let tmp = recorded_run(&["--policy", "periodic", "--duration", "1", "--no-record"]);
     assert!(!tmp.path().join("record").exists());
@@ -175,5 +317,14 @@ fn no_record_and_bad_directories_are_refused_in_one_line() {
         let (code, stdout, stderr) = replay(&dir);
         assert_eq!(code, 2, "{stdout} {stderr}");
         assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        let d = dir.to_str().unwrap();
+        for args in [
+            &["replay", d, "--policy", "periodic:4"][..],
+            &["sim", "--latency-from", d, "--duration", "1"][..],
+        ] {
+            let out = selftrig(args);
+            assert_eq!(out.status.code(), Some(2), "{args:?}");
+            assert_one_line_error(&out, "");
+        }
     }
 }

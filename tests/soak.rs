@@ -55,18 +55,7 @@ fn sixty_second_soak_with_random_faults_passes() {
 fn soak_fails_naming_the_violated_check() {
     let _turn = wall_clock_turn();
     let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().to_str().unwrap();
-    let out = selftrig(&[
-        "soak",
-        "--duration",
-        "6",
-        "--check-every",
-        "1",
-        "--max-pos-err",
-        "0.000001",
-        "--out",
-        d,
-    ]);
+    let out = failing_soak(tmp.path(), &[]);
     assert!(!out.status.success());
     let report = String::from_utf8_lossy(&out.stdout);
     assert!(

@@ -5,6 +5,7 @@ use crate::messages::Command;
 use crate::nodes::{ControllerNode, PlantNode, SamplerNode, StepEvents};
 use crate::policy::PolicySpec;
 use crate::record::{SampleRow, TrajectoryRow};
+use crate::replay::DelayDraws;
 use crate::scenario::Scenario;
 use crate::summary::Summary;
 use crate::NodeError;
@@ -29,6 +30,9 @@ pub struct Lockstep {
     /// Every sample and command goes through the link's wire codec and
     /// back ([`Lockstep::through_the_wire`]).
     wire: bool,
+    /// Each command's delay drawn from a recorded run's
+    /// ([`Lockstep::with_recorded_delays`]); none: the scenario's modelled latency.
+    delays: Option<DelayDraws>,
 }
 
 impl Lockstep {
@@ -40,16 +44,31 @@ impl Lockstep {
         self
     }
 
+    /// Delay each command by a draw from a recorded run's delays (after the
+    /// start of its sampled tick) instead of the scenario's fixed
+    /// `graph.command_latency_us`: the same machine's latencies, in lockstep.
+    pub fn with_recorded_delays(mut self, draws: DelayDraws) -> Self {
+        self.delays = Some(draws);
+        self
+    }
+
     /// The nodes of `scenario` under `policy`, keeping at most `log_rows`
     /// trajectory rows and activations (preallocated: stepping never allocates).
     pub fn new(scenario: &Scenario, policy: &PolicySpec, log_rows: usize) -> Result<Self, NodeError> {
         Ok(Self {
             plant: PlantNode::with_log_capacity(scenario, scenario.ticks(), log_rows),
-            sampler: SamplerNode::new(),
+            sampler: SamplerNode::first_due_at(scenario.first_read_tick()),
             controller: ControllerNode::new(scenario, policy, log_rows)?,
             cmd: Command::default(),
             wire: false,
+            delays: None,
         })
+    }
+
+    /// Decide with `policy` instead of the one the spec builds.
+    pub fn with_policy(mut self, policy: Box<dyn selftrig_scheduler::TriggerPolicy>) -> Self {
+        self.controller = self.controller.with_policy(policy);
+        self
     }
 
     /// The plant has integrated its last tick.
@@ -76,7 +95,13 @@ impl Lockstep {
             }
             // A fresh, valid command from our own controller: a rejection
             // here is counted under integrity like any other.
-            let _ = self.plant.receive_command_now(&self.cmd);
+            let _ = match &mut self.delays {
+                Some(d) => {
+                    let at = self.plant.tick_start_ns() + d.next_ns();
+                    self.plant.receive_command(&self.cmd, at)
+                }
+                None => self.plant.receive_command_now(&self.cmd),
+            };
             self.sampler.apply_command(&self.cmd);
         }
         Ok(self.plant.step())
@@ -125,7 +150,32 @@ impl Lockstep {
 
 /// Run `scenario` to its end under `policy`, deterministically.
 pub fn simulate(scenario: &Scenario, policy: &PolicySpec) -> Result<RunOutput, NodeError> {
+    simulate_with(scenario, policy, None)
+}
+
+/// As [`simulate`], each command delayed by a draw from `delays` when given
+/// (deterministic for a given seed of the draws).
+pub fn simulate_with(
+    scenario: &Scenario,
+    policy: &PolicySpec,
+    delays: Option<DelayDraws>,
+) -> Result<RunOutput, NodeError> {
     let mut run = Lockstep::new(scenario, policy, scenario.ticks() as usize)?;
+    if let Some(d) = delays {
+        run = run.with_recorded_delays(d);
+    }
     run.run()?;
     Ok(run.into_output(scenario, policy))
+}
+
+/// [`simulate`] with `policy` deciding in place of the one `spec` builds
+/// (`spec` still sets the actuation horizon and labels the summary).
+pub fn simulate_deciding_by(
+    scenario: &Scenario,
+    spec: &PolicySpec,
+    policy: Box<dyn selftrig_scheduler::TriggerPolicy>,
+) -> Result<RunOutput, NodeError> {
+    let mut run = Lockstep::new(scenario, spec, scenario.ticks() as usize)?.with_policy(policy);
+    run.run()?;
+    Ok(run.into_output(scenario, spec))
 }

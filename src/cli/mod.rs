@@ -15,6 +15,7 @@ mod scenario_cmd;
 mod sim;
 mod soak;
 mod sweep;
+mod what_if;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

@@ -337,6 +337,13 @@ pub fn render(runs: &[Run]) -> Rendered {
     data("CPU ms sampler", &|r| cpu_ms(r, Role::Sampler));
     data("CPU ms controller", &|r| cpu_ms(r, Role::Controller));
     data("CPU ms sampler+controller", &|r| f1(cpu_pair(r).map(|v| v * 1e3)));
+    data(
+        "CPU ms recorder (% of smp+ctl)",
+        &|r| match r.graph().and_then(|g| g.recording.as_ref()) {
+            Some(rec) => format!("{:.1} ({:.1} %)", rec.cpu_s * 1e3, rec.percent_of_sampler_controller),
+            None => dash(),
+        },
+    );
     data("ctx switches smp+ctl vol/invol", &|r| match r
         .graph()
         .map(|g| (g.context_switches.sampler, g.context_switches.controller))

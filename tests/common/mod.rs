@@ -126,3 +126,21 @@ pub fn run_graph(dir: &Path, extra: &[&str]) -> Value {
     assert_no_leftovers(dir);
     read_json(&dir.join("summary.json"))
 }
+
+/// A soak of 6 s into `dir` that fails its tracking check at the first look
+/// (a 1 um position budget, checked every second), with `extra` options.
+pub fn failing_soak(dir: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "soak",
+        "--duration",
+        "6",
+        "--check-every",
+        "1",
+        "--max-pos-err",
+        "0.000001",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    selftrig(&args)
+}

@@ -9,7 +9,7 @@ use crate::ipc::{Clock, NodeReport, Role, ServiceNames};
 use crate::messages::{Command, Sample, Schedule};
 use crate::summary::{
     Bytes, ContextSwitches, FailsafeEngagement, FailsafeSummary, GraphFacts, GraphSummary, IntegritySummary,
-    LateWakeups, ListedEvent, Messages, PerNode, Summary, Tracking,
+    LateWakeups, ListedEvent, Messages, PerNode, RecordingSummary, Summary, Tracking,
 };
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -265,6 +265,29 @@ fn merge_dir(
         cleanup_failures: sup.cleanup_failures.clone(),
         loops: Vec::new(),
         link: None,
+        recording: None,
     };
     Ok(GraphSummary { core, facts })
+}
+
+/// The recorder's cost against the nodes it records, and what it missed.
+pub(super) fn recording_summary(stats: &crate::replay::RecordingStats, facts: &GraphFacts) -> RecordingSummary {
+    let nodes_cpu = facts.cpu_s.sampler + facts.cpu_s.controller;
+    let records: u64 = stats.records.values().sum();
+    RecordingSummary {
+        cpu_s: stats.cpu_s,
+        percent_of_sampler_controller: if nodes_cpu > 0.0 {
+            100.0 * stats.cpu_s / nodes_cpu
+        } else {
+            0.0
+        },
+        bytes: stats.bytes,
+        bytes_per_s: if stats.wall_s > 0.0 {
+            stats.bytes as f64 / stats.wall_s
+        } else {
+            0.0
+        },
+        records,
+        unrecorded: (facts.messages.sample + facts.messages.command).saturating_sub(records),
+    }
 }

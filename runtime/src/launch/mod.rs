@@ -235,7 +235,15 @@ fn supervised<'a>(
     let mut result = Ok(());
     // Subscribed before any node exists: the record misses no message.
     let recorder = if spec.record && spec.link.is_none() {
-        match crate::replay::MessageRecorder::start(run_id, &spec.loops, &spec.out_dir) {
+        let tick = std::time::Duration::from_secs_f64(spec.scenario.control.dt_s);
+        // Under SCHED_FIFO (just below them) only when every node is.
+        let fifo = Role::ALL.iter().all(|r| {
+            spec.rt
+                .get(r.name())
+                .and_then(|q| q.fifo_priority)
+                .is_some_and(|p| p > 1)
+        });
+        match crate::replay::MessageRecorder::start(run_id, &spec.loops, &spec.out_dir, tick, fifo) {
             Ok(r) => Some(r),
             Err(e) => {
                 result = Err(LaunchError::Report(e.to_string()));
@@ -262,8 +270,10 @@ fn supervised<'a>(
     }
     teardown(&mut sup.procs, result.is_ok());
     if let Some(r) = recorder {
-        if let (Err(e), Ok(())) = (r.finish(), &result) {
-            result = Err(LaunchError::Report(format!("recording: {e}")));
+        match (r.finish(), &result) {
+            (Ok(stats), _) => sup.recording = Some(stats),
+            (Err(e), Ok(())) => result = Err(LaunchError::Report(format!("recording: {e}"))),
+            (Err(_), Err(_)) => {}
         }
     }
     let link = sup.link.take().map(crate::link::LinkRun::finish);
@@ -310,6 +320,16 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
         Ok(()) => {
             let mut summary = merge::merge_reports(spec, &pids, &run_id, &mut sup)?;
             link.into_iter().for_each(|l| crate::link::attach(&mut summary, l));
+            if let Some(stats) = sup.recording.take() {
+                let r = merge::recording_summary(&stats, &summary.facts);
+                if r.unrecorded > 0 {
+                    eprintln!(
+                        "warning: the record misses {} published messages (the recorder fell a buffer behind): it will not replay",
+                        r.unrecorded
+                    );
+                }
+                summary.facts.recording = Some(r);
+            }
             rundir::write_json(&dir.join(rundir::SUMMARY_FILE), &summary)?;
             Ok(LaunchOutcome { summary, pids, run_id })
         }

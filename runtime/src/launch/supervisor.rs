@@ -210,6 +210,8 @@ pub(super) struct Supervisor<'a> {
     pub(super) cleanup_failures: Vec<String>,
     /// The two-site link and its bridges, watched with the nodes (`--link`).
     pub(super) link: Option<crate::link::LinkRun>,
+    /// What the recorder wrote and cost, once it has finished.
+    pub(super) recording: Option<crate::replay::RecordingStats>,
     /// `graph.hang_timeout_s`, ns.
     hang_ns: u64,
 }
@@ -231,6 +233,7 @@ impl<'a> Supervisor<'a> {
             ended: Vec::new(),
             cleanup_failures: Vec::new(),
             link: None,
+            recording: None,
             hang_ns: (spec.scenario.graph.hang_timeout_s * 1e9) as u64,
         }
     }

@@ -6,6 +6,7 @@
 
 use super::files::{header_bytes, Plain, RecordWriter};
 use super::{RecordError, RECORD_DIR};
+use crate::clock::now_ns;
 use crate::ipc::{pubsub, ServiceNames};
 use crate::loops::LoopSpec;
 use crate::messages::{Command, Sample};
@@ -23,14 +24,28 @@ use std::time::{Duration, Instant};
 
 /// How many messages the recorder's subscriber holds per service: at one
 /// message per 2 ms tick, 256 ms of slack before the oldest is overwritten
-/// (the publisher never waits for the recorder).
+/// (the publisher never waits for the recorder). It sizes every publisher's
+/// shared memory (`subscriber_max_buffer_size`), so it stays small.
 pub const RECORDER_BUFFER: usize = 128;
 
-/// How long the recorder sleeps between rounds: 10 ms is 5 messages per
-/// service at one per tick, far inside [`RECORDER_BUFFER`]. It polls rather
-/// than waits on the services' events so that publishers notify no extra
-/// listener (their cost stays the nodes' own).
-const POLL: Duration = Duration::from_millis(10);
+/// How long the recorder sleeps between rounds: half its buffer at the
+/// fastest a service can publish (one message per tick per loop), so a
+/// round may come a whole period late before a message is lost (2 ms
+/// ticks: a 128 ms poll, 8 wake-ups a second; each wake-up costs about
+/// 13 us of CPU on the 2-core VM before it drains anything, so the period
+/// is most of the recorder's cost). It polls rather than waits on the
+/// services' events so that publishers notify no extra listener (their
+/// cost stays the nodes' own); each wake-up drains every message waiting.
+/// A message lost all the same is counted (summary.json
+/// `recording.unrecorded`) and the record refuses to replay.
+pub fn poll_period(tick: Duration) -> Duration {
+    (tick * (RECORDER_BUFFER / 2) as u32).clamp(Duration::from_millis(1), Duration::from_millis(250))
+}
+
+/// The recorder's SCHED_FIFO priority when the nodes have theirs: the
+/// lowest, below every node and above all SCHED_OTHER load (a build), which
+/// could otherwise hold it off for a whole poll period.
+pub const RECORDER_FIFO_PRIORITY: u8 = 1;
 
 /// What the recorder wrote (`record/recording.json`).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -43,26 +58,51 @@ pub struct RecordingStats {
     pub wall_s: f64,
     /// CPU time of the recorder thread, s.
     pub cpu_s: f64,
+    /// The recorder ran under SCHED_FIFO ([`RECORDER_FIFO_PRIORITY`]).
+    #[serde(default)]
+    pub fifo: bool,
+}
+
+/// A message that carries its publish instant (CLOCK_MONOTONIC, ns): its
+/// record's timestamp, so the record's timeline is when it was published,
+/// not when the recorder's poll happened to take it.
+pub trait Published {
+    /// When it was published, ns.
+    fn sent_ns(&self) -> u64;
+}
+
+impl Published for Sample {
+    fn sent_ns(&self) -> u64 {
+        self.sent_ns
+    }
+}
+
+impl Published for Command {
+    fn sent_ns(&self) -> u64 {
+        self.sent_ns
+    }
 }
 
 /// One recorded service.
 /// (Created, used and dropped in the recorder thread: iceoryx2 ports stay on one thread.)
 trait Stream {
-    /// Write every message waiting; how many.
-    fn drain(&mut self, start: Instant) -> Result<usize, RecordError>;
+    /// Write every message waiting (timestamps after `start_ns`); how many.
+    fn drain(&mut self, start_ns: u64) -> Result<usize, RecordError>;
     fn name(&self) -> &str;
     fn records(&self) -> (u64, u64);
+    /// Write out what is buffered.
+    fn finish(self: Box<Self>) -> Result<(), RecordError>;
 }
 
-struct Typed<T: std::fmt::Debug + ZeroCopySend + Plain> {
+struct Typed<T: std::fmt::Debug + ZeroCopySend + Plain + Published> {
     label: String,
     sub: Subscriber<ipc::Service, T, ()>,
     _service: PortFactory<ipc::Service, T, ()>,
     writer: RecordWriter,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Plain> Stream for Typed<T> {
-    fn drain(&mut self, start: Instant) -> Result<usize, RecordError> {
+impl<T: std::fmt::Debug + ZeroCopySend + Plain + Published> Stream for Typed<T> {
+    fn drain(&mut self, start_ns: u64) -> Result<usize, RecordError> {
         let mut n = 0;
         loop {
             let sample = self.sub.receive().map_err(|e| RecordError::Write {
@@ -71,7 +111,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Plain> Stream for Typed<T> {
             })?;
             let Some(s) = sample else { return Ok(n) };
             self.writer.write(
-                start.elapsed(),
+                Duration::from_nanos(s.payload().sent_ns().saturating_sub(start_ns)),
                 header_bytes(s.header()),
                 super::files::bytes_of(s.payload()),
             )?;
@@ -86,9 +126,13 @@ impl<T: std::fmt::Debug + ZeroCopySend + Plain> Stream for Typed<T> {
     fn records(&self) -> (u64, u64) {
         (self.writer.records, self.writer.payload_bytes)
     }
+
+    fn finish(self: Box<Self>) -> Result<(), RecordError> {
+        self.writer.finish()
+    }
 }
 
-fn open<T: std::fmt::Debug + ZeroCopySend + Plain>(
+fn open<T: std::fmt::Debug + ZeroCopySend + Plain + Published>(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
     service: &str,
@@ -138,8 +182,16 @@ pub const SERVICES: [&str; 2] = ["sample", "command"];
 impl MessageRecorder {
     /// Subscribe to every loop's services of run `run_id` (before any node
     /// publishes: nothing is missed) and start writing under each loop's
-    /// `record/`.
-    pub fn start(run_id: &str, loops: &LoopSpec, run_dir: &Path) -> Result<Self, RecordError> {
+    /// `record/`; `tick` is the loops' control period (the fastest a
+    /// service publishes: one message per tick); `fifo`: the nodes run
+    /// under SCHED_FIFO, the recorder just below them.
+    pub fn start(
+        run_id: &str,
+        loops: &LoopSpec,
+        run_dir: &Path,
+        tick: Duration,
+        fifo: bool,
+    ) -> Result<Self, RecordError> {
         let done = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (d, run_id, loops, dir) = (done.clone(), run_id.to_string(), *loops, run_dir.to_path_buf());
@@ -174,28 +226,34 @@ impl MessageRecorder {
                         return Ok(RecordingStats::default());
                     }
                 };
-                let start = Instant::now();
+                // Refused (no privilege): it polls as SCHED_OTHER, and a lost
+                // message is still counted.
+                let fifo = fifo && crate::rt::set_fifo(RECORDER_FIFO_PRIORITY).is_ok();
+                let (start, start_ns) = (Instant::now(), now_ns());
                 let cpu0 = thread_cpu_s();
+                let poll = poll_period(tick);
                 loop {
                     let finishing = d.load(Ordering::Acquire);
                     for s in streams.iter_mut() {
-                        s.drain(start)?;
+                        s.drain(start_ns)?;
                     }
                     if finishing {
                         break;
                     }
-                    std::thread::sleep(POLL);
+                    std::thread::sleep(poll);
                 }
                 let mut stats = RecordingStats {
                     wall_s: start.elapsed().as_secs_f64(),
-                    cpu_s: thread_cpu_s() - cpu0,
+                    fifo,
                     ..Default::default()
                 };
-                for s in &streams {
+                for s in streams {
                     let (n, bytes) = s.records();
                     stats.records.insert(s.name().to_string(), n);
                     stats.bytes += bytes;
+                    s.finish()?;
                 }
+                stats.cpu_s = thread_cpu_s() - cpu0;
                 Ok(stats)
             })
             .map_err(|e| RecordError::Open(format!("recorder thread: {e}")))?;

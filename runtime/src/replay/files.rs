@@ -10,7 +10,8 @@ use iceoryx2::service::header::publish_subscribe::Header;
 use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
 use iceoryx2_userland_record_and_replay::prelude::*;
 use iceoryx2_userland_record_and_replay::record_header::RecordHeader;
-use std::path::Path;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// The representation every selftrig record file uses: iceoryx2's raw dump
@@ -45,10 +46,25 @@ fn file_path(path: &Path) -> Result<FilePath, RecordError> {
     })
 }
 
+/// How much of a record file is kept in memory before one write(2): 64 KiB
+/// is about 20 Commands, a fraction of a second of one loop's record.
+const WRITE_BUFFER: usize = 64 * 1024;
+
 /// One record file being written.
+///
+/// The crate's `Recorder` writes the file's header; the records are then
+/// appended here, in the layout its `Recorder::write` uses for
+/// [`DataRepresentation::Iox2Dump`] (little-endian u64 timestamp in ms, then
+/// system header, user header and payload, each after its u64 length),
+/// through a [`BufWriter`]: the crate's own writer issues seven write(2)
+/// calls and one `format!` per record and takes no `Write` of ours. Its
+/// `Replayer` reads these files back (`read_all`, tests/replay.rs).
 pub struct RecordWriter {
-    recorder: iceoryx2_userland_record_and_replay::recorder::Recorder,
-    last_ms: Duration,
+    file: BufWriter<std::fs::File>,
+    path: PathBuf,
+    system_header: usize,
+    payload: usize,
+    last_ms: u64,
     /// Records written.
     pub records: u64,
     /// Payload bytes written.
@@ -56,23 +72,38 @@ pub struct RecordWriter {
 }
 
 impl RecordWriter {
-    /// Create `path` for `service` whose messages have `types`.
+    /// Create `path` for `service` whose messages have `types` (fixed-size
+    /// payload, no user header).
     pub fn create(path: &Path, service: &str, types: &ServiceTypes) -> Result<Self, RecordError> {
         let name = ServiceName::new(service).map_err(|e| RecordError::Format {
             path: path.to_path_buf(),
             what: format!("service name {service:?} ({e:?})"),
         })?;
-        let recorder = RecorderBuilder::new(types)
-            .data_representation(REPRESENTATION)
-            .messaging_pattern(iceoryx2::prelude::MessagingPattern::PublishSubscribe)
-            .create(&file_path(path)?, &name)
-            .map_err(|e| RecordError::Write {
-                path: path.to_path_buf(),
-                what: e.to_string(),
-            })?;
+        let write_error = |what: String| RecordError::Write {
+            path: path.to_path_buf(),
+            what,
+        };
+        if types.user_header.size() != 0 {
+            return Err(write_error("a user header: selftrig's services have none".into()));
+        }
+        // The header, by the crate itself; dropping its recorder closes the file.
+        drop(
+            RecorderBuilder::new(types)
+                .data_representation(REPRESENTATION)
+                .messaging_pattern(iceoryx2::prelude::MessagingPattern::PublishSubscribe)
+                .create(&file_path(path)?, &name)
+                .map_err(|e| write_error(e.to_string()))?,
+        );
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| write_error(e.to_string()))?;
         Ok(Self {
-            recorder,
-            last_ms: Duration::ZERO,
+            file: BufWriter::with_capacity(WRITE_BUFFER, file),
+            path: path.to_path_buf(),
+            system_header: types.system_header.size(),
+            payload: types.payload.size(),
+            last_ms: 0,
             records: 0,
             payload_bytes: 0,
         })
@@ -80,22 +111,47 @@ impl RecordWriter {
 
     /// Append one message seen `at` after the recording started (never
     /// earlier than the previous one: the format's timeline is monotonic).
+    /// Copies into the buffer; allocates nothing.
     pub fn write(&mut self, at: Duration, system_header: &[u8], payload: &[u8]) -> Result<(), RecordError> {
-        self.last_ms = self.last_ms.max(at);
-        self.recorder
-            .write(RawRecord {
-                timestamp: self.last_ms,
-                system_header,
-                user_header: &[],
-                payload,
-            })
-            .map_err(|e| RecordError::Write {
-                path: Default::default(),
+        if system_header.len() != self.system_header || payload.len() != self.payload {
+            return Err(RecordError::Write {
+                path: self.path.clone(),
+                what: format!(
+                    "a record of {} + {} bytes in a file of {} + {}",
+                    system_header.len(),
+                    payload.len(),
+                    self.system_header,
+                    self.payload
+                ),
+            });
+        }
+        self.last_ms = self.last_ms.max(at.as_millis() as u64);
+        let len = |b: &[u8]| (b.len() as u64).to_le_bytes();
+        let parts: [&[u8]; 6] = [
+            &self.last_ms.to_le_bytes(),
+            &len(system_header),
+            system_header,
+            &0u64.to_le_bytes(),
+            &len(payload),
+            payload,
+        ];
+        for part in parts {
+            self.file.write_all(part).map_err(|e| RecordError::Write {
+                path: self.path.clone(),
                 what: e.to_string(),
             })?;
+        }
         self.records += 1;
         self.payload_bytes += payload.len() as u64;
         Ok(())
+    }
+
+    /// Write out what is buffered and close the file.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        self.file.flush().map_err(|e| RecordError::Write {
+            path: self.path.clone(),
+            what: e.to_string(),
+        })
     }
 }
 

@@ -19,15 +19,21 @@
 //! integrated with the recorded arrival instants, its decisions compared
 //! with the recorded ones, and its trajectory with `trajectory.csv`, byte
 //! for byte. The first difference is reported with its loop, tick and field.
+//!
+//! **What if** ([`delays`], `selftrig replay DIR --policy P`, `selftrig sim
+//! --latency-from DIR`): the run's scenario flown in lockstep under another
+//! policy, each command delayed by a draw from the delays the run measured.
 
 pub mod capture;
+pub mod delays;
 pub mod files;
 pub mod plant_log;
 pub mod rebuild;
 
 pub use capture::{MessageRecorder, RecordingStats, RECORDER_BUFFER};
+pub use delays::{DelayDraws, RecordedDelays};
 pub use plant_log::PlantRecord;
-pub use rebuild::{replay, Divergence, ReplayError, ReplayReport};
+pub use rebuild::{load_config, replay, Divergence, ReplayError, ReplayReport};
 
 use iceoryx2::prelude::ZeroCopySend;
 use std::path::PathBuf;
@@ -43,18 +49,21 @@ pub const STATS_FILE: &str = "recording.json";
 pub const EVENT_RECEIPT: u32 = 1;
 /// [`PlantEvent::kind`]: the failsafe engaged or released during a tick.
 pub const EVENT_STEP: u32 = 2;
+/// [`PlantEvent::kind`]: the plant's last entry, `tick` the first tick it did
+/// not integrate (the run's end, or where a stopped run stopped).
+pub const EVENT_END: u32 = 3;
 
 /// One entry of the plant's log (`record/plant.iox2`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("selftrig::PlantEvent")]
 #[repr(C)]
 pub struct PlantEvent {
-    /// [`EVENT_RECEIPT`] or [`EVENT_STEP`].
+    /// [`EVENT_RECEIPT`], [`EVENT_STEP`] or [`EVENT_END`].
     pub kind: u32,
     /// Receipt: 0 accepted, 1 duplicate, 2 non-finite, 3 stale.
     pub outcome: u32,
     /// Receipt: the plant's tick when it received the command; step: the
-    /// tick integrated.
+    /// tick integrated; end: the first tick not integrated.
     pub tick: u64,
     /// Receipt: arrival, ns of plant time ([`plant_log::ARRIVAL_NOW`]: lockstep).
     pub arrival_ns: u64,

@@ -4,7 +4,7 @@
 //! it, and when the failsafe engaged and released.
 
 use super::files::{bytes_of, types_of, RecordWriter};
-use super::{PlantEvent, RecordError, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
+use super::{PlantEvent, RecordError, EVENT_END, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
 use crate::messages::Command;
 use crate::nodes::{CommandRejection, Receipt, StepEvents};
 use crate::record::Log;
@@ -91,8 +91,10 @@ impl PlantRecord {
         }
     }
 
-    /// Write `dir/record/plant.iox2` (after the run: off the hot path).
-    pub fn write(&self, dir: &Path, service: &str) -> Result<(), RecordError> {
+    /// Write `dir/record/plant.iox2` (after the run: off the hot path),
+    /// ending with `end_tick`, the first tick the plant did not integrate
+    /// (the run's last, or where a stopped run stopped).
+    pub fn write(&self, dir: &Path, service: &str, end_tick: u64) -> Result<(), RecordError> {
         if !self.enabled {
             return Ok(());
         }
@@ -116,6 +118,16 @@ impl PlantRecord {
             let at = Duration::from_nanos(e.tick.saturating_mul(self.dt_ns));
             w.write(at, &header, bytes_of(e))?;
         }
-        Ok(())
+        let end = PlantEvent {
+            kind: EVENT_END,
+            tick: end_tick,
+            ..PlantEvent::default()
+        };
+        w.write(
+            Duration::from_nanos(end_tick.saturating_mul(self.dt_ns)),
+            &header,
+            bytes_of(&end),
+        )?;
+        w.finish()
     }
 }

@@ -5,17 +5,19 @@
 //! published. Which samples a controller generation answered is in the
 //! recorded commands (their epoch and `sample_seq`); a finite sample it did
 //! not answer either had its command computed and lost (a sequence number is
-//! missing: the command was dropped) or was refused as too old (wall-clock
-//! age, the one input a controller takes from the clock). The plant's inputs
+//! missing: the command was dropped). A finite sample answered without
+//! forces was refused as too old (wall-clock age, the one input a
+//! controller takes from the clock) or by the control law; the answer's
+//! publish instant tells which. The plant's inputs
 //! are the commands, each received at the plant tick and instant recorded in
 //! `record/plant.iox2`.
 
 use super::files::read_all;
 use super::plant_log::{outcome_code, outcome_name, ARRIVAL_NOW};
-use super::{PlantEvent, RecordError, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
+use super::{PlantEvent, RecordError, EVENT_END, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
 use crate::ipc::NodeConfig;
 use crate::messages::{Command, Sample};
-use crate::nodes::{ControllerNode, PlantNode};
+use crate::nodes::{ControllerNode, PlantNode, Rejection};
 use crate::policy::PolicySpec;
 use crate::record::{trajectory_csv, TRAJECTORY_HEADER};
 use crate::rundir::TRAJECTORY_FILE;
@@ -95,6 +97,11 @@ pub struct ReplayReport {
     pub trajectory_not_kept: usize,
     /// Controller generations rebuilt.
     pub generations: u64,
+    /// Samples the replayed control law refused (near-singular B(x)), as
+    /// summary.json's `integrity.control_refusals` counted them live.
+    pub control_refusals: u64,
+    /// Samples the replayed controller refused as too old (a stall).
+    pub stale_samples: u64,
     /// The first divergence, if any.
     pub divergence: Option<Divergence>,
 }
@@ -106,8 +113,9 @@ fn read_text(path: &Path) -> Result<String, ReplayError> {
     })
 }
 
-/// The recorded run in `dir`, rebuilt and compared.
-pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
+/// The run's node-config.json and the scenario in it (before each loop's
+/// own variation: [`crate::loops::LoopSpec::scenario_of`]).
+pub fn load_config(dir: &Path) -> Result<(NodeConfig, Scenario), ReplayError> {
     let cfg_path = dir.join("node-config.json");
     let cfg: NodeConfig = serde_json::from_str(&read_text(&cfg_path)?).map_err(|e| ReplayError::Config {
         path: cfg_path.clone(),
@@ -117,6 +125,12 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
         path: cfg_path.clone(),
         what: e.to_string(),
     })?;
+    Ok((cfg, base))
+}
+
+/// The recorded run in `dir`, rebuilt and compared.
+pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
+    let (cfg, base) = load_config(dir)?;
     let mut report = ReplayReport {
         loops: cfg.loops.count(),
         ..Default::default()
@@ -124,7 +138,16 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
     for i in 0..cfg.loops.count() {
         let scenario = cfg.loops.scenario_of(&base, i);
         let ldir = cfg.loops.dir(dir, i);
-        if let Err(d) = replay_loop(&ldir, i, &scenario, &cfg.policy, cfg.record_trajectory, &mut report)? {
+        let wall = cfg.clock == crate::ipc::Clock::Wall;
+        if let Err(d) = replay_loop(
+            &ldir,
+            i,
+            wall,
+            &scenario,
+            &cfg.policy,
+            cfg.record_trajectory,
+            &mut report,
+        )? {
             report.divergence = Some(d);
             return Ok(report);
         }
@@ -212,6 +235,7 @@ fn command_diff(a: &Command, b: &Command) -> Option<(String, String, String)> {
 /// produced, by (epoch, seq).
 fn replay_controllers(
     i: usize,
+    wall: bool,
     scenario: &Scenario,
     policy: &PolicySpec,
     r: &Recorded,
@@ -251,15 +275,24 @@ fn replay_controllers(
             if answered && expected.seq == seq + 1 {
                 // Every sample the controller saw is answered: with forces,
                 // or, refused, with the next read only. A finite sample
-                // answered so was refused as too old when it arrived (its
-                // arrival instant is not recorded): fed as too old, so the
-                // policy is not asked, as it was not then.
-                let now = if expected.is_read_only() && s.is_finite() {
-                    u64::MAX
+                // answered so was either too old when it arrived (a stall)
+                // or refused by the control law (near-singular B(x)), whose
+                // policy was asked first. Its arrival is not recorded; the
+                // answer's publish instant, microseconds after it, is: fed
+                // as the arrival, the controller decides again which of the
+                // two it was (wrong only for a sample that aged past
+                // `max_sample_age_s` in those microseconds). In sim clock
+                // no sample is too old.
+                let now = if wall && expected.is_read_only() && s.is_finite() {
+                    expected.sent_ns
                 } else {
                     0
                 };
-                let _ = ctl.on_sample(s, now, None, &mut cmd);
+                match ctl.on_sample(s, now, None, &mut cmd) {
+                    Err(Rejection::Control(_)) => report.control_refusals += 1,
+                    Err(Rejection::Stale { .. }) => report.stale_samples += 1,
+                    _ => {}
+                }
                 if let Some((field, a, b)) = command_diff(expected, &cmd) {
                     return Ok(Err(diverge(i, s.tick, field, a, b)));
                 }
@@ -294,20 +327,27 @@ fn replay_controllers(
 fn replay_loop(
     dir: &Path,
     i: usize,
+    wall: bool,
     scenario: &Scenario,
     policy: &PolicySpec,
     trajectory_kept: bool,
     report: &mut ReplayReport,
 ) -> Checked<()> {
     let r = load(dir)?;
-    let produced = match replay_controllers(i, scenario, policy, &r, report)? {
+    let produced = match replay_controllers(i, wall, scenario, policy, &r, report)? {
         Ok(p) => p,
         Err(d) => return Ok(Err(d)),
     };
     let recorded: HashMap<(u32, u64), &Command> = r.commands.iter().map(|c| ((c.epoch, c.seq), c)).collect();
     let ticks = scenario.ticks();
-    let mut plant = PlantNode::with_log_capacity(scenario, ticks, ticks as usize);
-    let mut events = r.plant.iter().peekable();
+    // A stopped run (a failed soak) ends where its plant stopped.
+    let end = r
+        .plant
+        .iter()
+        .find(|e| e.kind == EVENT_END)
+        .map_or(ticks, |e| e.tick.min(ticks));
+    let mut plant = PlantNode::with_log_capacity(scenario, end, ticks as usize);
+    let mut events = r.plant.iter().filter(|e| e.kind != EVENT_END).peekable();
     let receive = |plant: &mut PlantNode, e: &PlantEvent, report: &mut ReplayReport| {
         let c = match produced
             .get(&(e.epoch, e.seq))
@@ -374,7 +414,7 @@ fn replay_loop(
         }
     }
     for e in events {
-        if e.kind != EVENT_RECEIPT || e.tick < ticks {
+        if e.kind != EVENT_RECEIPT || e.tick < end {
             return Ok(Err(diverge(i, e.tick, "plant event", format!("{e:?}"), "not replayed")));
         }
         if let Err(d) = receive(&mut plant, e, report) {

@@ -245,6 +245,28 @@ pub struct GraphFacts {
     /// The link between the two sites (`--link` runs only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub link: Option<super::LinkSummary>,
+    /// What recording the run cost (recorded runs only; `--no-record` has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingSummary>,
+}
+
+/// The recorder's cost and completeness (`record/`, see `replay`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingSummary {
+    /// CPU time of the launcher's recorder thread over the whole run, s.
+    pub cpu_s: f64,
+    /// `cpu_s` over the sampler's and controller's flight CPU (`cpu_s`),
+    /// percent: the recording goal is at most 5.
+    pub percent_of_sampler_controller: f64,
+    /// Record bytes written (payloads), every file.
+    pub bytes: u64,
+    /// `bytes` per second of the recording.
+    pub bytes_per_s: f64,
+    /// Samples and commands recorded.
+    pub records: u64,
+    /// Samples and commands counted as published but not in the record (a
+    /// recorder that fell a whole buffer behind): 0, or the record cannot replay.
+    pub unrecorded: u64,
 }
 
 /// One loop of a graph of several, as its own summary says.
