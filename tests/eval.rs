@@ -6,16 +6,34 @@
 mod common;
 
 use common::{ok, selftrig};
-use selftrig_runtime::family::{generate, generate_toml, Family, TEST_SEEDS, TRAIN_SEEDS};
+use selftrig_runtime::family::{generate, generate_toml, Family, DRAG_TEST_SEEDS, TEST_SEEDS, TRAIN_SEEDS};
 use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use std::collections::HashMap;
 
+/// Every family's test seeds are disjoint from the training seeds (and
+/// from the retired 1000-1019); `gusty-drag-helix` (issue 24) has new ones,
+/// disjoint from the other families' too, and 3000-3019 (run by a lost
+/// attempt at that family) are not among them.
 #[test]
 fn seeds_split_into_training_and_test() {
     assert_eq!(TRAIN_SEEDS, 0..100);
     assert_eq!(TEST_SEEDS, 2000..2020);
+    assert_eq!(DRAG_TEST_SEEDS, 4000..4020);
+    let retired = 1000..1020;
+    for f in Family::ALL {
+        let test = f.test_seeds();
+        assert!(!test.is_empty(), "{f}");
+        for seed in test.clone() {
+            assert!(!TRAIN_SEEDS.contains(&seed), "{f}: test seed {seed} is a training seed");
+            assert!(!retired.contains(&seed), "{f}: test seed {seed} is retired");
+        }
+    }
+    for seed in DRAG_TEST_SEEDS {
+        assert!(!TEST_SEEDS.contains(&seed) && !(3000..3020).contains(&seed), "{seed}");
+    }
+    assert_eq!(Family::GustyDragHelix.test_seeds(), DRAG_TEST_SEEDS);
 }
 
 /// Through the CLI: the same bytes for the same seed, a file that passes
@@ -88,21 +106,32 @@ fn every_generated_scenario_runs_under_every_policy() {
 /// runs, one tolerance: the temporary output directory and eval.csv's rows,
 /// each a map from column name to value.
 fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
+    short_eval_with(families, tol_mm, "2000..2002", "10", &[])
+}
+
+fn short_eval_with(
+    families: &[&str],
+    tol_mm: &str,
+    seeds: &str,
+    duration: &str,
+    extra: &[&str],
+) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
     let dir = tempfile::tempdir().unwrap();
     let mut args = vec!["eval"];
+    args.extend(extra);
     for f in families {
         args.extend(["--family", f]);
     }
     let out = dir.path().to_str().unwrap().to_string();
     args.extend([
         "--seeds",
-        "2000..2002",
+        seeds,
         "--policy",
         "adaptive",
         "--tol-grid",
         tol_mm,
         "--duration",
-        "10",
+        duration,
         "--quiet",
         "--out",
         &out,
@@ -188,6 +217,43 @@ fn mismatch_helix_scores_the_payload_and_adaptive_is_not_beaten_there() {
             sparse > 5.0 * every,
             "seed {seed}: RMS {every} at 1 tick, {sparse} at 50"
         );
+    }
+}
+
+/// On the dragged drifting helix at a loose budget the drift keeps
+/// binding, and adaptive becomes periodic at a steady interval: on
+/// training seeds 0 and 1 (not test seeds: this runs on every CI) at 8 mm
+/// it measured 1.05 on both; before the steady interval (issue 24) its
+/// holds followed the drift's oscillation, 2-6 ticks, and measured 0.81
+/// and 0.92.
+#[test]
+fn adaptive_becomes_periodic_on_the_dragged_helix_and_is_not_beaten() {
+    let (_dir, rows) = short_eval_with(&["gusty-drag-helix"], "8", "0..2", "20", &[]);
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        let ratio: f64 = r["ratio_rms"].parse().unwrap();
+        assert!(ratio >= 1.0, "{r:?}: ratio {ratio} at equal position RMS");
+        assert_eq!(r["diverged"], "false");
+    }
+}
+
+/// `--oracle`: every policy row gets the bound's figures. The bound
+/// contains the periodic runs, so its ratio is at least 1, and the policy's
+/// fraction of it is its own ratio over the bound's; the matched schedule
+/// has `g_in <= g_out <= 10`, and the gust duty lies in (0, 1).
+#[test]
+fn the_oracle_bounds_periodic_and_reports_the_fraction() {
+    let (_dir, rows) = short_eval_with(&["gusty-hover"], "1", "2000..2002", "10", &["--oracle"]);
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        let f = |c: &str| -> f64 { r[c].parse().unwrap_or_else(|_| panic!("{c}: {r:?}")) };
+        let (ratio, frac, bound) = (f("ratio_rms"), f("oracle_fraction"), f("oracle_ratio"));
+        assert!(bound >= 1.0, "{r:?}");
+        assert!(frac > 0.0 && (frac * bound - ratio).abs() < 0.01 * ratio, "{r:?}");
+        let (g_in, g_out) = (f("oracle_g_in"), f("oracle_g_out"));
+        assert!(1.0 <= g_in && g_in <= g_out && g_out <= 10.0, "{r:?}");
+        let d = f("gust_duty");
+        assert!(d > 0.0 && d < 1.0, "{r:?}");
     }
 }
 

@@ -12,6 +12,7 @@
 //! | `gusty-slow-helix` | gusty-slow-helix | yes | body |
 //! | `gusty-paper-helix` | paper-helix (its perturbation at 6 s kept) | yes, from the onset | drag only |
 //! | `mismatch-helix` | gusty-slow-helix, window from a drawn onset | none | body, wider inertia, offset torque; a slung payload from the onset |
+//! | `gusty-drag-helix` | paper-helix (its perturbation at 6 s kept: a drifting helix) | yes, from the onset | rotor drag (the range a real multirotor has), rotational drag |
 //!
 //! The ranges (all uniform) are the constants of [`RANGES`]; `docs/scenarios.md`
 //! lists them as [`ranges_markdown`] renders them (a test keeps the two equal).
@@ -33,7 +34,12 @@ pub const TRAIN_SEEDS: Range<u64> = 0..100;
 /// Seeds for reporting results (2000 and up); the first 20 by default.
 /// Seeds 1000-1019 were the test seeds of earlier rounds; they were looked
 /// at while the family and the policy changed, so they are retired.
+/// `gusty-drag-helix` reports on its own [`DRAG_TEST_SEEDS`].
 pub const TEST_SEEDS: Range<u64> = 2000..2020;
+/// The test seeds of `gusty-drag-helix` (issue 24): new, never looked at
+/// while `adaptive` was designed. 3000-3019 are not used: a lost attempt at
+/// the same family ran them.
+pub const DRAG_TEST_SEEDS: Range<u64> = 4000..4020;
 
 /// The ranges the generator draws from (each `(lo, hi)` uniform).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,8 +63,11 @@ pub struct Ranges {
     pub inertia_spread: f64,
     /// The same for `mismatch-helix`.
     pub mismatch_inertia_spread: f64,
-    /// Linear drag per axis, N s/m: `0..drag_force_max`.
+    /// Linear drag per axis, N s/m: `0..drag_force_max` (light: the
+    /// families of the first rounds).
     pub drag_force_max: f64,
+    /// Linear (rotor) drag per axis of `gusty-drag-helix`, N s/m.
+    pub rotor_drag_force: (f64, f64),
     /// Rotational drag per axis, N m s: `0..drag_torque_max`.
     pub drag_torque_max: f64,
     /// Offset torque per axis of `mismatch-helix`, N m: `+-offset_torque_max`.
@@ -85,6 +94,11 @@ pub const RANGES: Ranges = Ranges {
     inertia_spread: 0.08,
     mismatch_inertia_spread: 0.15,
     drag_force_max: 0.3,
+    // Rotor drag (blade flapping and induced drag) makes a multirotor's
+    // horizontal drag roughly linear in airspeed, with coefficients per
+    // unit mass of the order of 0.1-0.5 1/s identified on small vehicles;
+    // times the nominal 6 kg. The upper end is 10x the light range.
+    rotor_drag_force: (0.6, 3.0),
     drag_torque_max: 0.1,
     offset_torque_max: 0.05,
     mismatch_onset_s: (5.0, 8.0),
@@ -141,7 +155,7 @@ pub fn ranges_markdown() -> String {
             "true mass / nominal (6 kg)",
             pm(r.mass_spread),
             "",
-            "all but gusty-paper-helix",
+            "all but gusty-paper-helix, gusty-drag-helix",
         ),
         (
             "true inertia / nominal, per axis",
@@ -159,7 +173,13 @@ pub fn ranges_markdown() -> String {
             "linear drag, per axis",
             format!("0 - {}", r.drag_force_max),
             "N s/m",
-            "all",
+            "all but gusty-drag-helix",
+        ),
+        (
+            "rotor drag, per axis (0.1 - 0.5 1/s times the nominal 6 kg)",
+            span(r.rotor_drag_force),
+            "N s/m",
+            "gusty-drag-helix",
         ),
         (
             "rotational drag, per axis",
@@ -208,15 +228,19 @@ pub enum Family {
     /// `mismatch-helix`: the slow helix, no gusts, wider body mismatch and
     /// an offset torque.
     MismatchHelix,
+    /// `gusty-drag-helix`: the paper's drifting helix and its perturbation,
+    /// gusts from the onset, rotor drag of a real multirotor.
+    GustyDragHelix,
 }
 
 impl Family {
     /// Every family, in report order.
-    pub const ALL: [Family; 4] = [
+    pub const ALL: [Family; 5] = [
         Family::GustyHover,
         Family::GustySlowHelix,
         Family::GustyPaperHelix,
         Family::MismatchHelix,
+        Family::GustyDragHelix,
     ];
 
     /// The name used by `selftrig scenario generate --family` and `selftrig eval --family`.
@@ -226,7 +250,23 @@ impl Family {
             Family::GustySlowHelix => "gusty-slow-helix",
             Family::GustyPaperHelix => "gusty-paper-helix",
             Family::MismatchHelix => "mismatch-helix",
+            Family::GustyDragHelix => "gusty-drag-helix",
         }
+    }
+
+    /// The seeds results are reported on ([`TEST_SEEDS`], or
+    /// [`DRAG_TEST_SEEDS`] for the family added with issue 24).
+    pub const fn test_seeds(self) -> Range<u64> {
+        match self {
+            Family::GustyDragHelix => DRAG_TEST_SEEDS,
+            _ => TEST_SEEDS,
+        }
+    }
+
+    /// The paper helix's perturbation is kept: mass and inertia are the
+    /// paper's, not drawn.
+    const fn paper_body(self) -> bool {
+        matches!(self, Family::GustyPaperHelix | Family::GustyDragHelix)
     }
 
     /// Whether the family has gusts (the "gust families" of the goals).
@@ -239,7 +279,7 @@ impl Family {
         match self {
             Family::GustyHover => "gusty-hover",
             Family::GustySlowHelix | Family::MismatchHelix => "gusty-slow-helix",
-            Family::GustyPaperHelix => "paper-helix",
+            Family::GustyPaperHelix | Family::GustyDragHelix => "paper-helix",
         }
     }
 }
@@ -253,7 +293,7 @@ impl fmt::Display for Family {
 /// Why a string is not a [`Family`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "unknown scenario family {0:?} (expected one of gusty-hover, gusty-slow-helix, gusty-paper-helix, mismatch-helix)"
+    "unknown scenario family {0:?} (expected one of gusty-hover, gusty-slow-helix, gusty-paper-helix, mismatch-helix, gusty-drag-helix)"
 )]
 pub struct UnknownFamily(pub String);
 
@@ -317,7 +357,7 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
     let nominal = s.nominal.clone();
     let p = &mut s.plant;
     let mut notes = Vec::new();
-    if family != Family::GustyPaperHelix {
+    if !family.paper_body() {
         let spread = if family == Family::MismatchHelix {
             RANGES.mismatch_inertia_spread
         } else {
@@ -329,7 +369,12 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
             .map(|i| round4(i * (1.0 + rng.uniform(-spread, spread))));
         notes.push(format!("mass {} kg, inertia {:?}", p.mass, p.inertia_diag));
     }
-    p.drag_force_diag = [(); 3].map(|_| rng.uniform(0.0, RANGES.drag_force_max));
+    p.drag_force_diag = if family == Family::GustyDragHelix {
+        let (lo, hi) = RANGES.rotor_drag_force;
+        [(); 3].map(|_| rng.uniform(lo, hi))
+    } else {
+        [(); 3].map(|_| rng.uniform(0.0, RANGES.drag_force_max))
+    };
     p.drag_torque_diag = [(); 3].map(|_| rng.uniform(0.0, RANGES.drag_torque_max));
     notes.push(format!(
         "drag {:?} N s/m, {:?} N m s",
@@ -399,7 +444,8 @@ pub fn generate_toml(family: Family, seed: u64) -> Result<String, ScenarioError>
     Ok(format!(
         "# Generated by `selftrig scenario generate --family {family} --seed {seed}` from the\n\
          # embedded `{base}` (ranges: runtime/src/family.rs). Seeds 0-99 are for\n\
-         # tuning, 2000 and up for reporting (1000-1019 are retired).\n{body}",
+         # tuning, {test} for reporting (1000-1019 are retired).\n{body}",
+        test = family.test_seeds().start.to_string() + " and up",
         base = family.base()
     ))
 }
@@ -423,10 +469,10 @@ mod tests {
     #[test]
     fn draws_stay_in_the_documented_ranges() {
         for f in Family::ALL {
-            for seed in (0..40).chain(2000..2040) {
+            for seed in (0..40).chain(2000..2040).chain(4000..4040) {
                 let s = generate(f, seed).unwrap();
                 let p = &s.plant;
-                if f == Family::GustyPaperHelix {
+                if f.paper_body() {
                     assert_eq!(p.mass, s.nominal.mass);
                     assert!(s.perturbation.mass.is_some(), "the paper's perturbation stays");
                 } else {
@@ -436,7 +482,12 @@ mod tests {
                         p.mass
                     );
                 }
-                assert!(p.drag_force_diag.iter().all(|d| (0.0..=0.3).contains(d)));
+                let (lo, hi) = if f == Family::GustyDragHelix {
+                    (0.6, 3.0)
+                } else {
+                    (0.0, 0.3)
+                };
+                assert!(p.drag_force_diag.iter().all(|d| (lo..=hi).contains(d)), "{f} {seed}");
                 assert!(p.drag_torque_diag.iter().all(|d| (0.0..=0.1).contains(d)));
                 assert_eq!(s.gusts.is_empty(), !f.has_gusts(), "{f} {seed}");
                 for g in &s.gusts {

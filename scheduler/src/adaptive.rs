@@ -28,6 +28,46 @@
 //! recently needed, a steady interval, rather than alternating 1-3 ticks,
 //! which tracks worse than periodic sampling at the same mean rate.
 //!
+//! # A drift that keeps binding: a steady interval (issue 24)
+//!
+//! On a continuously disturbed flight (the paper helix's oscillating mass,
+//! rotor drag) the drift rule's holds follow the drift's oscillation, 2 to
+//! 6 ticks at an 8 mm budget, and such a mix needs more samples than the
+//! periodic interval that reaches the same error (equal-error ratio 0.66
+//! to 0.97 at 8 and 16 mm on training seeds). And the rule undershoots the
+//! budget: it flies at 1.6 mm with an 8 mm budget. So once the drift has
+//! bound for [`SUSTAIN_S`] (binding: it allows less than [`BIND_WATCHDOGS`]
+//! watchdog holds) and its hold is at least [`LOCK_MIN`] ticks, the policy
+//! becomes periodic: it locks the hold to that interval, and servos it on
+//! the error it reaches, the RMS over the budget of the error at the
+//! samples (position and attitude, the larger, decaying over
+//! [`ERROR_MEMORY_S`]): at most one tick every [`LOCK_DWELL_S`], longer
+//! while under [`LENGTHEN_BELOW`], shorter while over 1, one tick shorter
+//! at each sample beyond [`FALLBACK_AT`] budgets. The lock ends when the
+//! drift stops binding. The gust families never lock (their drift stops
+//! between gusts), so their figures are unchanged.
+//!
+//! Training seeds 0-15 of `gusty-paper-helix` and `gusty-drag-helix`
+//! (`selftrig eval --family gusty-paper-helix --family gusty-drag-helix
+//! --seeds 0..16 --policy adaptive --tol-grid 1,2,4,8,16`), median / minimum
+//! ratio at equal position RMS, per budget 1 / 2 / 4 / 8 / 16 mm:
+//!
+//! | variant | gusty-paper-helix | gusty-drag-helix |
+//! |---|---|---|
+//! | before (no lock) | 1.00 1.00 1.26 0.97 0.95 / 1.00 1.00 1.22 0.75 0.90 | 1.00 1.00 1.25 0.91 0.94 / 1.00 1.00 0.61 0.66 0.85 |
+//! | **lock, LOCK_MIN 3** | 1.00 1.00 1.01 1.05 1.00 / 1.00 0.50 0.75 0.94 0.92 | 1.02 1.03 0.96 1.05 1.00 / 1.00 1.03 0.76 0.95 0.92 |
+//!
+//! On seeds 0-3 (and 4-15 for the first), rejected: a servo that also
+//! scales by the error (up to 2x per step, every 0.3 s, memory 0.5 s)
+//! hunted between 2 and 5 ticks (minimum 0.37 at 8 mm); locking at any
+//! hold (LOCK_MIN 1) lost the 4 mm medians (0.80); a lock that never moves
+//! stayed at 0.90-0.98. The minimum 0.50 at 2 mm is two seeds (2, 7) where a lock
+//! before the onset moves where the paper helix's step (at 6 s) falls
+//! between two samples: the window's 1-tick sampling then flies at 1.02 mm,
+//! just above periodic 2's 1.02 mm (a knife edge of the metric: half the
+//! samples for 0.4 % more error). The lock trades the 4 mm figures (median
+//! 1.26 to 1.01) for 8 and 16 mm (minimum 0.66-0.90 to 0.92-0.95).
+//!
 //! The estimate is unreliable when the residual is not finite or when the
 //! error at the sample is already beyond the budget (a disturbance larger
 //! than the model of a drift explains, or a restart): then the policy falls
@@ -157,6 +197,23 @@ pub const ONSET_JERK: f64 = 300.0;
 /// every tick it goes unseen adds velocity error the loop then has to take
 /// out (frozen on training seeds).
 pub const MAX_WATCH_S: f64 = 0.02;
+/// A drift counts as binding while the hold it allows is below this many
+/// watchdog holds (issue 24, frozen on training seeds).
+pub const BIND_WATCHDOGS: f64 = 2.0;
+/// The shortest steady interval, ticks: a drift that binds at 1-2 ticks
+/// is left to the drift rule, whose mix of 1 and 2 ticks beat periodic
+/// sampling at 1-4 mm on training seeds (issue 24, frozen on training seeds).
+pub const LOCK_MIN: u32 = 3;
+/// The steady interval changes by one tick at most this often, s (issue
+/// 24, frozen on training seeds).
+pub const LOCK_DWELL_S: f64 = 2.0;
+/// Decay time of the mean square error over the budget, s (issue 24,
+/// frozen on training seeds): about the paper helix's mass oscillation
+/// period (2.8 s); 0.5 and 1 s followed the oscillation and hunted.
+pub const ERROR_MEMORY_S: f64 = 2.0;
+/// The steady interval lengthens while the error's RMS over the budget is
+/// below this, and shortens above 1 (issue 24, frozen on training seeds).
+pub const LENGTHEN_BELOW: f64 = 0.5;
 /// The hold while the estimate is unreliable, ticks (frozen on training seeds).
 pub const FALLBACK_TICKS: u32 = 1;
 /// An error at the sample beyond this many budgets marks the estimate
@@ -193,6 +250,12 @@ pub struct Adaptive {
     peak_att: f64,
     /// Since when the drift has bound every hold (NaN: the last hold was the watchdog's).
     busy_since: f64,
+    /// The steady interval of the budget servo, ticks (0: not locked).
+    lock: u32,
+    /// When `lock` last changed, s.
+    lock_t: f64,
+    /// Mean square of the error at the samples over the budget (time-weighted, decaying).
+    err_ms: f64,
 }
 
 #[inline]
@@ -246,6 +309,9 @@ impl Adaptive {
             peak_pos: 0.0,
             peak_att: 0.0,
             busy_since: f64::NAN,
+            lock: 0,
+            lock_t: f64::NAN,
+            err_ms: 0.0,
         })
     }
 
@@ -300,7 +366,20 @@ impl TriggerPolicy for Adaptive {
         self.j_att = jq;
         self.peak_pos = pred_p.max(self.peak_pos * keep);
         self.peak_att = pred_q.max(self.peak_att * keep);
+        let n2 = (e_pos / self.tol_pos).powi(2).max((e_att / self.tol_att).powi(2));
+        let w = 1.0 - (-elapsed / ERROR_MEMORY_S).exp();
+        self.err_ms += w * (n2 - self.err_ms);
         if e_pos > FALLBACK_AT * self.tol_pos || e_att > FALLBACK_AT * self.tol_att {
+            if self.lock > 1 {
+                // Locked and far beyond the budget: the steady interval is too long.
+                self.lock -= 1;
+                self.lock_t = input.t;
+                return Decision {
+                    m: self.lock,
+                    v,
+                    margin: f64::NAN,
+                };
+            }
             return self.fallback(v);
         }
         let tau = (self.budget_pos / self.peak_pos).min(self.budget_att / self.peak_att);
@@ -312,11 +391,39 @@ impl TriggerPolicy for Adaptive {
         } else {
             1
         };
-        if m >= self.watch {
+        // The drift binds while it would allow less than BIND_WATCHDOGS
+        // watchdog holds (a budget loose enough to need longer holds than
+        // the watchdog still sees a continuous drift as one).
+        if ticks >= BIND_WATCHDOGS * f64::from(self.watch) {
             self.busy_since = f64::NAN;
         } else if self.busy_since.is_nan() {
             self.busy_since = input.t;
         }
+        let sustained = input.t - self.busy_since > SUSTAIN_S;
+        // A drift that keeps binding calls for periodic sampling: lock the
+        // hold to a steady interval and servo it on the error reached.
+        if self.lock != 0 && self.lock < LOCK_MIN {
+            self.lock = 0;
+        }
+        let m = if sustained && (self.lock != 0 || m >= LOCK_MIN) {
+            if self.lock == 0 {
+                self.lock = m;
+                self.lock_t = input.t;
+            } else if input.t - self.lock_t >= LOCK_DWELL_S {
+                let rms = self.err_ms.sqrt();
+                if rms > 1.0 && self.lock > 1 {
+                    self.lock -= 1;
+                    self.lock_t = input.t;
+                } else if rms < LENGTHEN_BELOW && self.lock < self.m_max {
+                    self.lock += 1;
+                    self.lock_t = input.t;
+                }
+            }
+            self.lock
+        } else {
+            self.lock = 0;
+            m
+        };
         let hold = f64::from(m) * self.dt;
         let used = (self.peak_pos * hold / self.budget_pos).max(self.peak_att * hold / self.budget_att);
         Decision {
@@ -337,6 +444,9 @@ impl TriggerPolicy for Adaptive {
         self.peak_pos = 0.0;
         self.peak_att = 0.0;
         self.busy_since = f64::NAN;
+        self.lock = 0;
+        self.lock_t = f64::NAN;
+        self.err_ms = 0.0;
     }
 }
 
@@ -432,6 +542,48 @@ mod tests {
         // about 1.6 memory times.
         assert!(burst < 3.0 * MEMORY_S, "{burst}");
         assert!(sustained > 0.5 * LONG_MEMORY_S, "{sustained}");
+    }
+
+    /// A steady drift that binds for longer than SUSTAIN_S locks the hold:
+    /// the interval then lengthens a tick per LOCK_DWELL_S while the error
+    /// is under half the budget (where the drift rule alone would stay at
+    /// its 5 ticks), shortens while it is over, and the lock ends with the
+    /// drift.
+    #[test]
+    fn a_drift_that_keeps_binding_locks_a_steady_interval_servoed_on_the_error() {
+        let d = LinearDesign::default();
+        let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+        // J = 1.2 m/s^3 at a 1 mm budget: 2 * 6.3 * 0.001 / 1.2 = 10.5 ms, 5 ticks.
+        let j = 1.2;
+        let mut t = 0.0;
+        let mut m = p.decide(&input(t, 0.0)).m;
+        let mut run = |p: &mut Adaptive, until: f64, drift: f64, e_pos: f64, holds: &mut Vec<(f64, u32)>| {
+            while t < until {
+                t += f64::from(m) * 0.002;
+                let mut i = input(t, drift * f64::from(m) * 0.002);
+                i.xi[6] = e_pos;
+                m = p.decide(&i).m;
+                holds.push((t, m));
+            }
+        };
+        let mut h = Vec::new();
+        run(&mut p, 2.9, j, 0.0, &mut h);
+        assert!(h.iter().filter(|&&(t, _)| t > 0.1).all(|&(_, m)| m == 5), "{h:?}");
+        // Error 0 (under half the budget): one tick longer after the dwell.
+        h.clear();
+        run(&mut p, 5.5, j, 0.0, &mut h);
+        assert!(h.iter().any(|&(_, m)| m == 6), "{h:?}");
+        assert!(h.iter().all(|&(_, m)| (5..=7).contains(&m)), "{h:?}");
+        let longest = h.last().unwrap().1;
+        assert!(longest > 5);
+        // Error at twice the budget (below the fallback's four): shorter.
+        h.clear();
+        run(&mut p, 10.0, j, 0.002, &mut h);
+        assert!(h.last().unwrap().1 < longest, "{h:?}");
+        // The drift stops: the lock ends, the watchdog's hold returns.
+        h.clear();
+        run(&mut p, 13.0, 0.0, 0.0, &mut h);
+        assert_eq!(h.last().unwrap().1, p.watchdog_ticks(), "{h:?}");
     }
 
     #[test]

@@ -38,6 +38,7 @@ pub mod adaptive;
 pub mod design;
 pub mod drift;
 pub mod literal;
+pub mod oracle;
 pub mod policy;
 pub mod reference;
 pub mod table;

@@ -2,6 +2,7 @@
 //! own test binary with a single test so nothing else allocates meanwhile
 //! on this thread (the counter is per thread).
 
+use selftrig_scheduler::oracle::Scheduled;
 use selftrig_scheduler::{
     AbsoluteFloor, Adaptive, DecisionInput, DriftRate, LinearDesign, Periodic, Reference, Rule, SelfTriggered,
     TriggerPolicy, TriggerTable,
@@ -44,6 +45,7 @@ fn decide_does_not_allocate() {
     let mut drift: Box<dyn TriggerPolicy> = Box::new(DriftRate::new(&d, 25, 0.002, 0.003, 0.02).unwrap());
     let mut adaptive: Box<dyn TriggerPolicy> = Box::new(Adaptive::new(&d, 50, 0.0005, 0.00075).unwrap());
     let mut floor = AbsoluteFloor::new(&d, Reference::Exp { lambda: 3.0 }, 40, Rule::First, 1e-3).unwrap();
+    let mut oracle = Scheduled::new(0.002, 2, 10, &[(100.0, 200.0), (400.0, 500.0)]).unwrap();
     let mut checksum = 0u64;
     let before = allocs();
     for n in 0..1000 {
@@ -60,6 +62,7 @@ fn decide_does_not_allocate() {
         checksum += u64::from(drift.decide(&input).m);
         checksum += u64::from(floor.decide(&input).m);
         checksum += u64::from(adaptive.decide(&input).m);
+        checksum += u64::from(oracle.decide(&input).m);
     }
     let after = allocs();
     assert_eq!(after - before, 0, "decide allocated");

@@ -10,6 +10,11 @@
 //! interpolation: the periodic curve need not be monotone in the interval.
 //! When no periodic run reaches the policy's error the ratio is a lower
 //! bound (periodic every tick / policy samples), marked `censored`.
+//!
+//! A run that diverges (not bounded, or a non-finite error) never counts
+//! silently: a diverged policy run has ratio 0 and `diverged` in eval.csv, a
+//! diverged periodic run reaches no error, and the summary says how many of
+//! each there were.
 
 use super::bench::median;
 use super::common::CliError;
@@ -23,6 +28,7 @@ use selftrig_runtime::family::{self, Family};
 use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_scheduler::oracle::Scheduled;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,10 +44,10 @@ pub const COMPARISON_M_MAX: usize = 10;
 
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
-    /// Families to evaluate (repeatable) [default: all four].
+    /// Families to evaluate (repeatable) [default: all five].
     #[arg(long = "family", value_parser = parse_family)]
     pub families: Vec<Family>,
-    /// `test` (2000-2019; 1000-1019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
+    /// `test` (each family's: 2000-2019, gusty-drag-helix 4000-4019; 1000-1019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
     #[arg(long, default_value = "test")]
     pub seeds: String,
     /// Policies to evaluate (repeatable) [default: adaptive, drift-rate, self-triggered].
@@ -71,13 +77,31 @@ pub struct EvalArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Also run the non-causal bound: a schedule that knows the gusts,
+    /// every g_in ticks inside them and g_out between (1 <= g_in < g_out
+    /// <= 10, searched), and report each policy's samples as a fraction of
+    /// the bound's at equal position RMS.
+    #[arg(long)]
+    pub oracle: bool,
 }
+
+/// The longest hold of the oracle's schedules, ticks (the M_max of the
+/// comparison policies and of the duty-cycle estimate).
+pub const ORACLE_M_MAX: u32 = 10;
 
 fn parse_family(s: &str) -> Result<Family, String> {
     s.parse().map_err(|e: family::UnknownFamily| e.to_string())
 }
 
-/// The seeds of `--seeds`.
+/// The seeds of `--seeds` for `family` (`test` is each family's own).
+pub fn parse_seeds_for(s: &str, family: Family) -> Result<Vec<u64>, CliError> {
+    if s.trim() == "test" {
+        return Ok(family.test_seeds().collect());
+    }
+    parse_seeds(s)
+}
+
+/// The seeds of `--seeds` (`test`: the first families' [`family::TEST_SEEDS`]).
 pub fn parse_seeds(s: &str) -> Result<Vec<u64>, CliError> {
     let bad = || {
         CliError::Usage(format!(
@@ -110,6 +134,8 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>, CliError> {
 /// The errors and samples of one run over the perturbed window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Point {
+    /// Bounded over the whole run, every error finite.
+    pub bounded: bool,
     pub samples: u64,
     pub pos_rms: f64,
     pub pos_max: f64,
@@ -128,6 +154,7 @@ pub enum Criterion {
 /// The equal-error sample ratio of `policy` against a periodic `curve`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ratio {
+    /// 0 for a diverged policy run.
     pub value: f64,
     /// No periodic run reached the policy's error: `value` is a lower bound.
     pub censored: bool,
@@ -140,8 +167,16 @@ pub struct Ratio {
 /// be monotone); when none reaches it, the run with the most samples gives a
 /// lower bound.
 pub fn ratio(curve: &[Point], policy: &Point, criterion: Criterion) -> Ratio {
+    if !policy.bounded {
+        return Ratio {
+            value: 0.0,
+            censored: false,
+            matched: 0,
+        };
+    }
     let reaches = |p: &Point| {
-        p.pos_rms <= policy.pos_rms
+        p.bounded
+            && p.pos_rms <= policy.pos_rms
             && (criterion == Criterion::PosRms || (p.pos_max <= policy.pos_max && p.att_rms <= policy.att_rms))
     };
     let denom = policy.samples.max(1) as f64;
@@ -155,7 +190,10 @@ pub fn ratio(curve: &[Point], policy: &Point, criterion: Criterion) -> Ratio {
             matched: i,
         },
         None => {
-            let i = (0..curve.len()).max_by_key(|&i| curve[i].samples).unwrap_or(0);
+            let i = (0..curve.len())
+                .filter(|&i| curve[i].bounded)
+                .max_by_key(|&i| curve[i].samples)
+                .unwrap_or(0);
             Ratio {
                 value: curve.get(i).map_or(f64::NAN, |p| p.samples as f64) / denom,
                 censored: true,
@@ -168,9 +206,28 @@ pub fn ratio(curve: &[Point], policy: &Point, criterion: Criterion) -> Ratio {
 /// One run to make: scenario index, what it is, its spec.
 struct Job {
     scenario: usize,
-    /// `None` for the periodic curve.
+    /// `None` for the periodic curve and the oracle's schedules.
     setting: Option<Setting>,
     spec: PolicySpec,
+    /// The oracle's `(g_in, g_out)`.
+    oracle: Option<(u32, u32)>,
+}
+
+/// The gust windows of `s`, `(start, end)` s, sorted.
+fn gust_windows(s: &Scenario) -> Vec<(f64, f64)> {
+    let mut w: Vec<(f64, f64)> = s.gusts.iter().map(|g| (g.start_s, g.start_s + g.duration_s)).collect();
+    w.sort_by(|a, b| a.0.total_cmp(&b.0));
+    w
+}
+
+/// Fraction of the scored window [onset, end] inside gusts.
+fn gust_duty(s: &Scenario) -> f64 {
+    let (a, b) = (s.perturbation.onset_s, s.duration_s);
+    let inside: f64 = gust_windows(s)
+        .iter()
+        .map(|&(x, y)| (y.min(b) - x.max(a)).max(0.0))
+        .sum();
+    inside / (b - a)
 }
 
 #[derive(Debug, Clone)]
@@ -194,6 +251,22 @@ pub struct Row {
     /// Intervals (ticks) of the matched periodic runs.
     pub rms_interval: usize,
     pub all_interval: usize,
+    /// Against the oracle (`--oracle`).
+    pub oracle: Option<OracleCmp>,
+}
+
+/// A policy run against the non-causal bound, at equal position RMS.
+#[derive(Debug, Clone, Copy)]
+pub struct OracleCmp {
+    /// The bound's samples / the policy's: the policy's ratio as a fraction
+    /// of the bound's (censored when no schedule reaches the policy's error).
+    pub frac: Ratio,
+    /// Periodic samples / the bound's samples, at the policy's error.
+    pub bound_ratio: f64,
+    /// The matched schedule's `(g_in, g_out)` (`g_in = g_out`: periodic).
+    pub schedule: (u32, u32),
+    /// Fraction of the window inside gusts.
+    pub duty: f64,
 }
 
 pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
@@ -202,7 +275,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
     } else {
         a.families.clone()
     };
-    let seeds = parse_seeds(&a.seeds)?;
+    parse_seeds(&a.seeds)?;
     let policies: Vec<PolicyKind> = if a.policies.is_empty() {
         vec![PolicyKind::Adaptive, PolicyKind::DriftRate, PolicyKind::SelfTriggered]
     } else {
@@ -229,7 +302,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
 
     let mut scenarios = Vec::new();
     for &f in &families {
-        for &seed in &seeds {
+        for seed in parse_seeds_for(&a.seeds, f)? {
             let mut s = family::generate(f, seed)?;
             super::common::apply_design(&mut s, a.design);
             super::common::apply_run_overrides(&mut s, None, a.duration)?;
@@ -242,7 +315,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode, CliError> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .clamp(1, 64);
     let points = execute(&scenarios, &jobs, workers, a.quiet)?;
-    let rows = rows_of(&scenarios, &jobs, &points, a.max_interval);
+    let rows = rows_of(&scenarios, &jobs, &points);
 
     let dir = a.out.clone().unwrap_or_else(|| super::common::default_out_dir("eval"));
     std::fs::create_dir_all(&dir).map_err(CliError::io(format!("creating {}", dir.display())))?;
@@ -300,7 +373,20 @@ fn make_jobs(
                 scenario: si,
                 setting: None,
                 spec: periodic.periodic(k),
+                oracle: None,
             });
+        }
+        if a.oracle {
+            for g_in in 1..ORACLE_M_MAX {
+                for g_out in g_in + 1..=ORACLE_M_MAX {
+                    jobs.push(Job {
+                        scenario: si,
+                        setting: None,
+                        spec: periodic.periodic(g_in as usize),
+                        oracle: Some((g_in, g_out)),
+                    });
+                }
+            }
         }
         for &kind in policies {
             let tols: Vec<Option<f64>> = match kind {
@@ -317,6 +403,7 @@ fn make_jobs(
                         tol_mm: tol,
                     }),
                     spec,
+                    oracle: None,
                 });
             }
         }
@@ -351,7 +438,7 @@ fn execute(
                 let i = cursor.fetch_add(1, Ordering::Relaxed);
                 let Some(job) = jobs.get(i) else { break };
                 let (_, _, s) = &scenarios[job.scenario];
-                let r = point_of(s, &job.spec);
+                let r = point_of(s, &job.spec, job.oracle);
                 out.lock().expect("eval results lock")[i] = Some(r);
                 bar.inc(1);
                 bar.set_message(s.name.clone());
@@ -376,12 +463,35 @@ fn execute(
 }
 
 /// One in-process run, reduced to the perturbed window.
-fn point_of(s: &Scenario, spec: &PolicySpec) -> Result<Point, String> {
-    let out = inproc::simulate(s, spec).map_err(|e| e.to_string())?;
+fn point_of(s: &Scenario, spec: &PolicySpec, oracle: Option<(u32, u32)>) -> Result<Point, String> {
+    let run = match oracle {
+        None => inproc::simulate(s, spec),
+        Some((g_in, g_out)) => {
+            let p = Scheduled::new(s.control.dt_s, g_in, g_out, &gust_windows(s)).map_err(|e| e.to_string())?;
+            inproc::simulate_deciding_by(s, spec, Box::new(p))
+        }
+    };
+    let out = match run {
+        Ok(out) => out,
+        // The vehicle left the controller's domain (a refused sample): the
+        // run stopped there, a divergence.
+        Err(selftrig_runtime::NodeError::Control { .. }) => {
+            return Ok(Point {
+                bounded: false,
+                samples: 0,
+                pos_rms: f64::NAN,
+                pos_max: f64::NAN,
+                att_rms: f64::NAN,
+            })
+        }
+        Err(e) => return Err(e.to_string()),
+    };
     // The same half-tick margin as the summary's window edge.
     let onset = s.perturbation.onset_s - 0.5 * s.control.dt_s;
     let w = &out.summary.perturbed;
+    let finite = [w.pos_rms_m, w.pos_max_m, w.att_rms_rad].iter().all(|x| x.is_finite());
     Ok(Point {
+        bounded: out.summary.bounded && finite,
         samples: out.samples.iter().filter(|r| r.t >= onset).count() as u64,
         pos_rms: w.pos_rms_m,
         pos_max: w.pos_max_m,
@@ -389,15 +499,39 @@ fn point_of(s: &Scenario, spec: &PolicySpec) -> Result<Point, String> {
     })
 }
 
-fn rows_of(scenarios: &[(Family, u64, Scenario)], jobs: &[Job], points: &[Point], max_interval: usize) -> Vec<Row> {
+fn rows_of(scenarios: &[(Family, u64, Scenario)], jobs: &[Job], points: &[Point]) -> Vec<Row> {
     let mut rows = Vec::new();
-    for (si, (f, seed, _)) in scenarios.iter().enumerate() {
+    for (si, (f, seed, scenario)) in scenarios.iter().enumerate() {
         let mine: Vec<usize> = (0..jobs.len()).filter(|&j| jobs[j].scenario == si).collect();
-        let curve: Vec<Point> = mine.iter().take(max_interval).map(|&j| points[j]).collect();
-        for &j in &mine[max_interval..] {
+        let periodic: Vec<usize> = mine
+            .iter()
+            .copied()
+            .filter(|&j| jobs[j].setting.is_none() && jobs[j].oracle.is_none())
+            .collect();
+        let curve: Vec<Point> = periodic.iter().map(|&j| points[j]).collect();
+        // The bound: the periodic runs (g_in = g_out) and the oracle's schedules.
+        let bound_jobs: Vec<usize> = mine.iter().copied().filter(|&j| jobs[j].setting.is_none()).collect();
+        let bound: Vec<Point> = bound_jobs.iter().map(|&j| points[j]).collect();
+        let has_oracle = bound_jobs.len() > periodic.len();
+        for &j in mine.iter().filter(|&&j| jobs[j].setting.is_some()) {
             let set = jobs[j].setting.as_ref().expect("policy job");
             let p = points[j];
             let (rms, all) = (ratio(&curve, &p, Criterion::PosRms), ratio(&curve, &p, Criterion::All));
+            let oracle = has_oracle.then(|| {
+                let frac = ratio(&bound, &p, Criterion::PosRms);
+                let job = &jobs[bound_jobs[frac.matched]];
+                let k = job.spec.interval_ticks as u32;
+                OracleCmp {
+                    frac,
+                    bound_ratio: if frac.value > 0.0 {
+                        rms.value / frac.value
+                    } else {
+                        f64::NAN
+                    },
+                    schedule: job.oracle.unwrap_or((k, k)),
+                    duty: gust_duty(scenario),
+                }
+            });
             rows.push(Row {
                 family: *f,
                 seed: *seed,
@@ -407,23 +541,32 @@ fn rows_of(scenarios: &[(Family, u64, Scenario)], jobs: &[Job], points: &[Point]
                 point: p,
                 rms,
                 all,
-                rms_interval: rms.matched + 1,
-                all_interval: all.matched + 1,
+                rms_interval: periodic_interval(jobs, &periodic, rms.matched),
+                all_interval: periodic_interval(jobs, &periodic, all.matched),
+                oracle,
             });
         }
     }
     rows
 }
 
+fn periodic_interval(jobs: &[Job], periodic: &[usize], matched: usize) -> usize {
+    periodic.get(matched).map_or(0, |&j| jobs[j].spec.interval_ticks)
+}
+
 /// The periodic curves the ratios were read from.
 fn periodic_csv(scenarios: &[(Family, u64, Scenario)], jobs: &[Job], points: &[Point]) -> String {
-    let mut s = String::from("family,seed,interval_ticks,samples,pos_rms_m,pos_max_m,att_rms_rad\n");
-    for (job, p) in jobs.iter().zip(points).filter(|(j, _)| j.setting.is_none()) {
+    let mut s = String::from("family,seed,interval_ticks,samples,pos_rms_m,pos_max_m,att_rms_rad,diverged\n");
+    for (job, p) in jobs
+        .iter()
+        .zip(points)
+        .filter(|(j, _)| j.setting.is_none() && j.oracle.is_none())
+    {
         let (f, seed, _) = &scenarios[job.scenario];
         let _ = writeln!(
             s,
-            "{f},{seed},{},{},{:.6e},{:.6e},{:.6e}",
-            job.spec.interval_ticks, p.samples, p.pos_rms, p.pos_max, p.att_rms
+            "{f},{seed},{},{},{:.6e},{:.6e},{:.6e},{}",
+            job.spec.interval_ticks, p.samples, p.pos_rms, p.pos_max, p.att_rms, !p.bounded
         );
     }
     s
@@ -432,12 +575,13 @@ fn periodic_csv(scenarios: &[(Family, u64, Scenario)], jobs: &[Job], points: &[P
 pub fn to_csv(rows: &[Row]) -> String {
     let mut s = String::from(
         "family,seed,policy,setting,tol_pos_mm,samples,pos_rms_m,pos_max_m,att_rms_rad,\
-         ratio_rms,rms_censored,rms_periodic_interval,ratio_all,all_censored,all_periodic_interval\n",
+         ratio_rms,rms_censored,rms_periodic_interval,ratio_all,all_censored,all_periodic_interval,diverged,\
+         oracle_fraction,oracle_censored,oracle_ratio,oracle_g_in,oracle_g_out,gust_duty\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{:.6e},{:.6e},{:.6e},{:.4},{},{},{:.4},{},{}",
+            "{},{},{},{},{},{},{:.6e},{:.6e},{:.6e},{:.4},{},{},{:.4},{},{},{},{}",
             r.family,
             r.seed,
             r.policy,
@@ -452,7 +596,12 @@ pub fn to_csv(rows: &[Row]) -> String {
             r.rms_interval,
             r.all.value,
             r.all.censored,
-            r.all_interval
+            r.all_interval,
+            !r.point.bounded,
+            r.oracle.map_or(",,,,,".to_string(), |o| format!(
+                "{:.4},{},{:.4},{},{},{:.4}",
+                o.frac.value, o.frac.censored, o.bound_ratio, o.schedule.0, o.schedule.1, o.duty
+            ))
         );
     }
     s
@@ -462,11 +611,16 @@ pub fn to_csv(rows: &[Row]) -> String {
 /// minimum over seeds of both ratios.
 pub fn summary_table(rows: &[Row], families: &[Family]) -> String {
     let mut s = String::new();
-    let _ = writeln!(
+    let oracle = rows.iter().any(|r| r.oracle.is_some());
+    let _ = write!(
         s,
         "{:<18} {:<15} {:>7} {:>6} {:>11} {:>9} {:>11} {:>9}",
         "family", "policy", "tol mm", "runs", "median rms", "min rms", "median all", "min all"
     );
+    if oracle {
+        let _ = write!(s, " {:>12} {:>11}", "median frac", "bound ratio");
+    }
+    s.push('\n');
     let mut policies: Vec<&'static str> = rows.iter().map(|r| r.policy).collect();
     policies.dedup();
     policies.sort_unstable();
@@ -491,7 +645,7 @@ pub fn summary_table(rows: &[Row], families: &[Family]) -> String {
                 let mut rms: Vec<f64> = pick.iter().map(|r| r.rms.value).collect();
                 let mut all: Vec<f64> = pick.iter().map(|r| r.all.value).collect();
                 let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
-                let _ = writeln!(
+                let _ = write!(
                     s,
                     "{:<18} {:<15} {:>7} {:>6} {:>11.2} {:>9.2} {:>11.2} {:>9.2}",
                     f.name(),
@@ -503,6 +657,12 @@ pub fn summary_table(rows: &[Row], families: &[Family]) -> String {
                     median(&mut all),
                     min(&all)
                 );
+                if oracle {
+                    let mut frac: Vec<f64> = pick.iter().filter_map(|r| r.oracle.map(|o| o.frac.value)).collect();
+                    let mut bound: Vec<f64> = pick.iter().filter_map(|r| r.oracle.map(|o| o.bound_ratio)).collect();
+                    let _ = write!(s, " {:>12.2} {:>11.2}", median(&mut frac), median(&mut bound));
+                }
+                s.push('\n');
             };
             if tols.len() > 1 {
                 for &t in &tols {
@@ -512,6 +672,17 @@ pub fn summary_table(rows: &[Row], families: &[Family]) -> String {
             line("all".into(), &|_| true);
         }
     }
+    if oracle {
+        s.push_str(&duty_cycle_check(rows, families));
+    }
+    let diverged = rows.iter().filter(|r| !r.point.bounded).count();
+    if diverged > 0 {
+        let _ = writeln!(
+            s,
+            "{diverged} of {} policy runs diverged: counted as ratio 0 (eval.csv: diverged)",
+            rows.len()
+        );
+    }
     let censored = rows.iter().filter(|r| r.rms.censored || r.all.censored).count();
     if censored > 0 {
         let _ = writeln!(
@@ -519,6 +690,53 @@ pub fn summary_table(rows: &[Row], families: &[Family]) -> String {
             "{censored} of {} policy runs beat periodic every tick on some error: their ratio is a lower bound",
             rows.len()
         );
+    }
+    s
+}
+
+/// The duty-cycle estimate `1 / ((1 - d) g / 10 + d)` against the bound it
+/// estimates: per family and tolerance, over adaptive's rows, the median
+/// gust duty `d`, the median `g_in` of the bound's matched schedules, the
+/// estimate at those, and the bound's median ratio at adaptive's error.
+fn duty_cycle_check(rows: &[Row], families: &[Family]) -> String {
+    let mut s = String::from(
+        "duty-cycle check (adaptive's error): family, tol mm, d, bound's g_in / g_out, estimate 1/((1-d) g_in/10 + d), bound ratio\n",
+    );
+    for &f in families {
+        let mut tols: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.family == f && r.policy == "adaptive")
+            .filter_map(|r| r.tol_mm)
+            .collect();
+        tols.sort_by(f64::total_cmp);
+        tols.dedup();
+        for t in tols {
+            let pick: Vec<OracleCmp> = rows
+                .iter()
+                .filter(|r| r.family == f && r.policy == "adaptive" && r.tol_mm == Some(t))
+                .filter_map(|r| r.oracle)
+                .collect();
+            if pick.is_empty() {
+                continue;
+            }
+            let mut d: Vec<f64> = pick.iter().map(|o| o.duty).collect();
+            let mut g_in: Vec<f64> = pick.iter().map(|o| f64::from(o.schedule.0)).collect();
+            let mut g_out: Vec<f64> = pick.iter().map(|o| f64::from(o.schedule.1)).collect();
+            let mut bound: Vec<f64> = pick.iter().map(|o| o.bound_ratio).collect();
+            let (d, g) = (median(&mut d), median(&mut g_in));
+            let estimate = 1.0 / ((1.0 - d) * g / f64::from(ORACLE_M_MAX) + d);
+            let _ = writeln!(
+                s,
+                "  {:<18} {:>5} {:>5.2} {:>5.1} / {:<5.1} {:>9.2} {:>9.2}",
+                f.name(),
+                t,
+                d,
+                g,
+                median(&mut g_out),
+                estimate,
+                median(&mut bound)
+            );
+        }
     }
     s
 }
@@ -631,6 +849,7 @@ mod tests {
 
     fn p(samples: u64, pos_rms: f64, pos_max: f64, att_rms: f64) -> Point {
         Point {
+            bounded: true,
             samples,
             pos_rms,
             pos_max,
@@ -666,6 +885,25 @@ mod tests {
         // A policy worse than the sparsest run: ratio below 1.
         let r = ratio(&curve, &p(200, 4.0, 10.0, 3.0), Criterion::All);
         assert_eq!((r.value, r.censored, r.matched), (0.625, false, 3));
+    }
+
+    /// A diverged run never counts: a diverged policy run is ratio 0 (its
+    /// NaN error would otherwise be "reached by nothing", a censored lower
+    /// bound that looks like a win), and a diverged periodic run reaches
+    /// no error, however small its recorded one.
+    #[test]
+    fn a_diverged_run_never_counts() {
+        let mut curve = vec![p(1000, 1.0, 3.0, 1.0), p(500, 0.1, 0.1, 0.1)];
+        curve[1].bounded = false;
+        let mut nan = p(100, f64::NAN, f64::NAN, f64::NAN);
+        nan.bounded = false;
+        for c in [Criterion::PosRms, Criterion::All] {
+            let r = ratio(&curve, &nan, c);
+            assert_eq!((r.value, r.censored), (0.0, false));
+            // The diverged 500-sample run would have matched at 5.0.
+            let r = ratio(&curve, &p(100, 1.0, 3.0, 1.0), c);
+            assert_eq!((r.value, r.censored, r.matched), (10.0, false, 0));
+        }
     }
 
     #[test]
