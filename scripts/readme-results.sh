@@ -92,14 +92,14 @@ run bench_latency "$OUT/bench-latency.json" bench latency --json
 run sweep "$OUT/sweep.txt" sweep --quiet --out "$OUT/sweep"
 
 # Held-out evaluation on the test seeds of the scenario families.
-run eval "$OUT/eval.txt" eval --seeds test --out "$OUT/eval"
+# The oracle (a two-rate schedule that knows the gusts) bounds any trigger.
+run eval "$OUT/eval.txt" eval --seeds test --tol-grid 0.5,1,2,4,8,16 --oracle --out "$OUT/eval"
 
 # Loops per graph: capacity per policy, ratio to periodic (its figure is
 # copied to docs/img/ for the README). Three interleaved ramps (the median
-# and the spread are printed) of periodic sampling and the recommended
-# policy, about 7 minutes on the development VM; add `--policy
-# self-triggered` for the paper's policy too (about 3 more).
-run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --policy adaptive --out "$OUT/capacity"
+# and the spread are printed) of periodic sampling, the paper's policy and
+# the recommended one, about 10 minutes on the development VM.
+run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --policy self-triggered --policy adaptive --out "$OUT/capacity"
 mkdir -p docs/img
 cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 
@@ -110,11 +110,15 @@ cp "$OUT/link/link-bench.png" docs/img/link-bench.png
 # Two launchers, one per site, meeting over Zenoh TCP on loopback: the
 # handshake and clock-offset estimate of two machines (the true offset here
 # is 0, which checks the estimate against its bound).
+# Both sites hold the same link key (every frame is authenticated with it).
 PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-printf '%s\t%s\n' two_ground "selftrig run --site ground --zenoh-connect tcp/127.0.0.1:$PORT --json --out DIR" >> "$CMDS"
-"$BIN" run --site ground --zenoh-connect "tcp/127.0.0.1:$PORT" --json --out "$OUT/two-ground" > "$OUT/two-ground.json" &
+KEY="$OUT/link.key"
+rm -f "$KEY"
+"$BIN" link keygen "$KEY" >&2
+printf '%s\t%s\n' two_ground "selftrig run --site ground --zenoh-connect tcp/127.0.0.1:$PORT --link-key KEY --json --out DIR" >> "$CMDS"
+"$BIN" run --site ground --zenoh-connect "tcp/127.0.0.1:$PORT" --link-key "$KEY" --json --out "$OUT/two-ground" > "$OUT/two-ground.json" &
 GROUND=$!
-run two_vehicle "$OUT/two-vehicle.txt" run --site vehicle --zenoh-listen "tcp/127.0.0.1:$PORT" --no-probe --policy self-triggered --out "$OUT/two-vehicle"
+run two_vehicle "$OUT/two-vehicle.txt" run --site vehicle --zenoh-listen "tcp/127.0.0.1:$PORT" --link-key "$KEY" --no-probe --policy self-triggered --out "$OUT/two-vehicle"
 CURRENT="selftrig run --site ground"
 wait "$GROUND"
 CURRENT=
