@@ -104,7 +104,19 @@ fn link_run(dir: &Path, rate: &str, policy: &str) -> Value {
     ]);
     ok(&out);
     assert_link_gone(dir);
+    assert_link_run_replays(dir);
     read_json(&dir.join("summary.json"))
+}
+
+/// A `--link` run was recorded on both sites and replays identical: the
+/// controller on what crossed to it, the plant on what crossed back.
+fn assert_link_run_replays(dir: &Path) {
+    for f in ["sample", "command", "ground-sample", "ground-command", "plant"] {
+        let p = dir.join("record").join(format!("{f}.iox2"));
+        assert!(p.is_file(), "{} was not recorded", p.display());
+    }
+    let compared = assert_identical(dir);
+    eprintln!("link run replayed: {compared}");
 }
 
 /// Bytes on the wire, both directions; checks on the way that the link
@@ -320,6 +332,7 @@ fn fault_run(fault: &str, duration: f64) -> Value {
     ]);
     ok(&out);
     assert_link_gone(tmp.path());
+    assert_link_run_replays(tmp.path());
     read_json(&tmp.path().join("summary.json"))
 }
 

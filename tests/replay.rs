@@ -18,29 +18,6 @@ fn recorded_run(extra: &[&str]) -> tempfile::TempDir {
     tmp
 }
 
-/// `selftrig replay dir`: its exit code and stdout.
-fn replay(dir: &Path) -> (i32, String, String) {
-    let out = selftrig(&["replay", dir.to_str().unwrap()]);
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).trim().to_string(),
-        String::from_utf8_lossy(&out.stderr).trim().to_string(),
-    )
-}
-
-/// `selftrig replay dir` prints `identical`; its stderr (what was compared).
-fn assert_identical(dir: &Path) -> String {
-    let (code, stdout, stderr) = replay(dir);
-    assert_eq!(
-        (code, stdout.as_str()),
-        (0, "identical"),
-        "replay of {}: {stderr}",
-        dir.display()
-    );
-    stderr
-}
-
-/// The record of a run with `fault` replays identical.
 /// The record of a run with `fault` replays identical; its summary and
 /// the replay's stderr.
 fn assert_fault_replays(fault: &str, policy: &str) -> (serde_json::Value, String) {

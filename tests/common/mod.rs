@@ -144,3 +144,25 @@ pub fn failing_soak(dir: &Path, extra: &[&str]) -> Output {
     args.extend_from_slice(extra);
     selftrig(&args)
 }
+
+/// `selftrig replay dir`: its exit code, stdout and stderr.
+pub fn replay(dir: &Path) -> (i32, String, String) {
+    let out = selftrig(&["replay", dir.to_str().unwrap()]);
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).trim().to_string(),
+        String::from_utf8_lossy(&out.stderr).trim().to_string(),
+    )
+}
+
+/// `selftrig replay dir` prints `identical`; its stderr (what was compared).
+pub fn assert_identical(dir: &Path) -> String {
+    let (code, stdout, stderr) = replay(dir);
+    assert_eq!(
+        (code, stdout.as_str()),
+        (0, "identical"),
+        "replay of {}: {stderr}",
+        dir.display()
+    );
+    stderr
+}

@@ -273,7 +273,7 @@ fn merge_dir(
 /// The recorder's cost against the nodes it records, and what it missed.
 pub(super) fn recording_summary(stats: &crate::replay::RecordingStats, facts: &GraphFacts) -> RecordingSummary {
     let nodes_cpu = facts.cpu_s.sampler + facts.cpu_s.controller;
-    let records: u64 = stats.records.values().sum();
+    let (samples, commands) = stats.as_published();
     RecordingSummary {
         cpu_s: stats.cpu_s,
         percent_of_sampler_controller: if nodes_cpu > 0.0 {
@@ -287,7 +287,7 @@ pub(super) fn recording_summary(stats: &crate::replay::RecordingStats, facts: &G
         } else {
             0.0
         },
-        records,
-        unrecorded: (facts.messages.sample + facts.messages.command).saturating_sub(records),
+        records: stats.records.values().sum(),
+        unrecorded: facts.messages.sample.saturating_sub(samples) + facts.messages.command.saturating_sub(commands),
     }
 }

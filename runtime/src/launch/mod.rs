@@ -91,6 +91,14 @@ pub struct LaunchSpec {
     pub link: Option<crate::link::LinkSpec>,
 }
 
+impl LaunchSpec {
+    /// Whether this run is recorded: when asked, and every site is here (a
+    /// `--site` run's other half, on another machine, is not).
+    pub fn records(&self) -> bool {
+        self.record && !matches!(self.link, Some(crate::link::LinkSpec::Remote(_)))
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 /// Why a graph run failed.
 pub enum LaunchError {
@@ -233,8 +241,10 @@ fn supervised<'a>(
     let mut sup = Supervisor::new(spec, cfg_path, run_id.to_string());
     sup.link = link;
     let mut result = Ok(());
-    // Subscribed before any node exists: the record misses no message.
-    let recorder = if spec.record && spec.link.is_none() {
+    // Subscribed before any node exists: the record misses no message. A
+    // `--link` run's bridges exist already, but publish only what the
+    // nodes send them.
+    let recorder = if spec.records() {
         let tick = std::time::Duration::from_secs_f64(spec.scenario.control.dt_s);
         // Under SCHED_FIFO (just below them) only when every node is.
         let fifo = Role::ALL.iter().all(|r| {
@@ -243,7 +253,17 @@ fn supervised<'a>(
                 .and_then(|q| q.fifo_priority)
                 .is_some_and(|p| p > 1)
         });
-        match crate::replay::MessageRecorder::start(run_id, &spec.loops, &spec.out_dir, tick, fifo) {
+        // Both sites of a `--link` run are here: the vehicle's services
+        // (what the sampler read, what the plant got) and the ground's
+        // (what the controller got and sent) are both recorded.
+        let (local, ground) = match &spec.link {
+            Some(crate::link::LinkSpec::Shaped(_)) => (
+                crate::link::Site::Vehicle.local_run_id(run_id),
+                Some(crate::link::Site::Ground.local_run_id(run_id)),
+            ),
+            _ => (run_id.to_string(), None),
+        };
+        match crate::replay::MessageRecorder::start(&local, ground.as_deref(), &spec.loops, &spec.out_dir, tick, fifo) {
             Ok(r) => Some(r),
             Err(e) => {
                 result = Err(LaunchError::Report(e.to_string()));
@@ -303,7 +323,7 @@ pub fn launch_observed(spec: &LaunchSpec, observer: &mut dyn Observer) -> Result
         wait: spec.wait,
         rt: spec.rt.clone(),
         record_trajectory: spec.record_trajectory,
-        record: spec.record && spec.link.is_none(),
+        record: spec.records(),
         loops: spec.loops,
     };
     let cfg_path = dir.join("node-config.json");

@@ -42,6 +42,17 @@ pub fn poll_period(tick: Duration) -> Duration {
     (tick * (RECORDER_BUFFER / 2) as u32).clamp(Duration::from_millis(1), Duration::from_millis(250))
 }
 
+/// The write buffers of all the recorder's files together: each file's
+/// block is this shared out ([`block_of`]), 1 MiB each for one loop.
+pub const RECORDER_MEMORY: usize = 8 * 1024 * 1024;
+
+/// The block of each of `files` record files: [`RECORDER_MEMORY`] shared
+/// out, within what [`DirectAppend`](super::direct::DirectAppend) takes
+/// (the fewer the files, the larger and cheaper each write).
+pub fn block_of(files: usize) -> usize {
+    (RECORDER_MEMORY / files.max(1)).clamp(super::direct::MIN_BLOCK, super::direct::MAX_BLOCK)
+}
+
 /// The recorder's SCHED_FIFO priority when the nodes have theirs: the
 /// lowest, below every node and above all SCHED_OTHER load (a build), which
 /// could otherwise hold it off for a whole poll period.
@@ -61,6 +72,24 @@ pub struct RecordingStats {
     /// The recorder ran under SCHED_FIFO ([`RECORDER_FIFO_PRIORITY`]).
     #[serde(default)]
     pub fifo: bool,
+}
+
+impl RecordingStats {
+    /// Records of the samples as the sampler published them and of the
+    /// commands as the controller published them (in a `--link` run the
+    /// ground's, [`GROUND_PREFIX`]): what the nodes' own counts must equal
+    /// for the record to be whole.
+    pub fn as_published(&self) -> (u64, u64) {
+        let has_ground = self.records.keys().any(|k| k.contains(GROUND_PREFIX));
+        let sum = |file: &str, ground: bool| -> u64 {
+            self.records
+                .iter()
+                .filter(|(k, _)| k.ends_with(file) && k.contains(GROUND_PREFIX) == ground)
+                .map(|(_, n)| n)
+                .sum()
+        };
+        (sum("sample.iox2", false), sum("command.iox2", has_ground))
+    }
 }
 
 /// A message that carries its publish instant (CLOCK_MONOTONIC, ns): its
@@ -137,7 +166,9 @@ fn open<T: std::fmt::Debug + ZeroCopySend + Plain + Published>(
     names: &ServiceNames,
     service: &str,
     dir: &Path,
+    file: &str,
     label: String,
+    block: usize,
 ) -> Result<Box<dyn Stream>, RecordError> {
     let factory = pubsub::<T>(node, names, service).map_err(|e| RecordError::Open(e.to_string()))?;
     let sub = factory
@@ -156,11 +187,11 @@ fn open<T: std::fmt::Debug + ZeroCopySend + Plain + Published>(
         path: record.clone(),
         source: e,
     })?;
-    let path = record.join(format!("{service}.iox2"));
+    let path = record.join(file);
     // A run directory is reused by a rerun: its old record goes.
     let _ = std::fs::remove_file(&path);
     let name = names.name(service).map_err(|e| RecordError::Open(e.to_string()))?;
-    let writer = RecordWriter::create(&path, name.as_str(), &types)?;
+    let writer = RecordWriter::create(&path, name.as_str(), &types, block)?;
     Ok(Box::new(Typed {
         label,
         sub,
@@ -179,14 +210,24 @@ pub struct MessageRecorder {
 /// The message services recorded, in each loop's directory.
 pub const SERVICES: [&str; 2] = ["sample", "command"];
 
+/// The prefix of the ground's record files in a `--link` run
+/// (`record/ground-sample.iox2`, `record/ground-command.iox2`): the samples
+/// as the controller received them from its bridge and the commands as it
+/// published them, beside the vehicle's `sample.iox2` (as the sampler read
+/// them) and `command.iox2` (as the plant's bridge delivered them).
+pub const GROUND_PREFIX: &str = "ground-";
+
 impl MessageRecorder {
     /// Subscribe to every loop's services of run `run_id` (before any node
     /// publishes: nothing is missed) and start writing under each loop's
-    /// `record/`; `tick` is the loops' control period (the fastest a
-    /// service publishes: one message per tick); `fifo`: the nodes run
-    /// under SCHED_FIFO, the recorder just below them.
+    /// `record/`; `ground_run_id`: a `--link` run's ground site, here too,
+    /// whose services are recorded beside ([`GROUND_PREFIX`]); `tick` is the
+    /// loops' control period (the fastest a service publishes: one message
+    /// per tick); `fifo`: the nodes run under SCHED_FIFO, the recorder just
+    /// below them.
     pub fn start(
         run_id: &str,
+        ground_run_id: Option<&str>,
         loops: &LoopSpec,
         run_dir: &Path,
         tick: Duration,
@@ -195,6 +236,7 @@ impl MessageRecorder {
         let done = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (d, run_id, loops, dir) = (done.clone(), run_id.to_string(), *loops, run_dir.to_path_buf());
+        let ground_run_id = ground_run_id.map(str::to_string);
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
@@ -202,6 +244,8 @@ impl MessageRecorder {
                     let node = crate::ipc::create_node(&format!("selftrig-recorder-{run_id}"))
                         .map_err(|e| RecordError::Open(e.to_string()))?;
                     let mut streams: Vec<Box<dyn Stream>> = Vec::new();
+                    let sites = if ground_run_id.is_some() { 2 } else { 1 };
+                    let block = block_of(loops.count() * sites * SERVICES.len());
                     for i in 0..loops.count() {
                         let names = ServiceNames::of_loop(&run_id, &loops, i);
                         let ldir = loops.dir(&dir, i);
@@ -210,9 +254,18 @@ impl MessageRecorder {
                         } else {
                             format!("loop{i}/")
                         };
-                        let l = |s: &str| format!("{prefix}{s}.iox2");
-                        streams.push(open::<Sample>(&node, &names, "sample", &ldir, l("sample"))?);
-                        streams.push(open::<Command>(&node, &names, "command", &ldir, l("command"))?);
+                        let file = |site: &str, s: &str| format!("{site}{s}.iox2");
+                        let label = |site: &str, s: &str| format!("{prefix}{}", file(site, s));
+                        let mut sites = vec![(names, "")];
+                        if let Some(g) = &ground_run_id {
+                            sites.push((ServiceNames::of_loop(g, &loops, i), GROUND_PREFIX));
+                        }
+                        for (names, site) in &sites {
+                            let (f, l) = (file(site, "sample"), label(site, "sample"));
+                            streams.push(open::<Sample>(&node, names, "sample", &ldir, &f, l, block)?);
+                            let (f, l) = (file(site, "command"), label(site, "command"));
+                            streams.push(open::<Command>(&node, names, "command", &ldir, &f, l, block)?);
+                        }
                     }
                     Ok((node, streams))
                 })();

@@ -4,13 +4,13 @@
 //! record per message (timestamp in ms, iceoryx2's system header, the payload
 //! bytes exactly as they crossed shared memory).
 
+use super::direct::DirectAppend;
 use super::RecordError;
 use iceoryx2::prelude::{SemanticString, ServiceName};
 use iceoryx2::service::header::publish_subscribe::Header;
 use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
 use iceoryx2_userland_record_and_replay::prelude::*;
 use iceoryx2_userland_record_and_replay::record_header::RecordHeader;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -46,21 +46,18 @@ fn file_path(path: &Path) -> Result<FilePath, RecordError> {
     })
 }
 
-/// How much of a record file is kept in memory before one write(2): 64 KiB
-/// is about 20 Commands, a fraction of a second of one loop's record.
-const WRITE_BUFFER: usize = 64 * 1024;
-
 /// One record file being written.
 ///
 /// The crate's `Recorder` writes the file's header; the records are then
 /// appended here, in the layout its `Recorder::write` uses for
 /// [`DataRepresentation::Iox2Dump`] (little-endian u64 timestamp in ms, then
 /// system header, user header and payload, each after its u64 length),
-/// through a [`BufWriter`]: the crate's own writer issues seven write(2)
-/// calls and one `format!` per record and takes no `Write` of ours. Its
+/// in large blocks around the page cache ([`DirectAppend`]): the crate's
+/// own writer issues seven write(2) calls and one `format!` per record and
+/// takes no `Write` of ours. Its
 /// `Replayer` reads these files back (`read_all`, tests/replay.rs).
 pub struct RecordWriter {
-    file: BufWriter<std::fs::File>,
+    file: DirectAppend,
     path: PathBuf,
     system_header: usize,
     payload: usize,
@@ -73,8 +70,9 @@ pub struct RecordWriter {
 
 impl RecordWriter {
     /// Create `path` for `service` whose messages have `types` (fixed-size
-    /// payload, no user header).
-    pub fn create(path: &Path, service: &str, types: &ServiceTypes) -> Result<Self, RecordError> {
+    /// payload, no user header), written in blocks of `block` bytes
+    /// ([`DirectAppend::open`]).
+    pub fn create(path: &Path, service: &str, types: &ServiceTypes, block: usize) -> Result<Self, RecordError> {
         let name = ServiceName::new(service).map_err(|e| RecordError::Format {
             path: path.to_path_buf(),
             what: format!("service name {service:?} ({e:?})"),
@@ -94,12 +92,9 @@ impl RecordWriter {
                 .create(&file_path(path)?, &name)
                 .map_err(|e| write_error(e.to_string()))?,
         );
-        let file = std::fs::OpenOptions::new()
-            .append(true)
-            .open(path)
-            .map_err(|e| write_error(e.to_string()))?;
+        let file = DirectAppend::open(path, block).map_err(|e| write_error(e.to_string()))?;
         Ok(Self {
-            file: BufWriter::with_capacity(WRITE_BUFFER, file),
+            file,
             path: path.to_path_buf(),
             system_header: types.system_header.size(),
             payload: types.payload.size(),
@@ -147,8 +142,8 @@ impl RecordWriter {
     }
 
     /// Write out what is buffered and close the file.
-    pub fn finish(mut self) -> Result<(), RecordError> {
-        self.file.flush().map_err(|e| RecordError::Write {
+    pub fn finish(self) -> Result<(), RecordError> {
+        self.file.finish().map_err(|e| RecordError::Write {
             path: self.path.clone(),
             what: e.to_string(),
         })

@@ -1,12 +1,16 @@
 //! Record and replay: every graph run can be flown again in process, bit
 //! for bit.
 //!
-//! **Record** (during `selftrig run`, `soak`, `--loops`): the launcher's
+//! **Record** (during `selftrig run`, `soak`, `--loops`, `--link`): the launcher's
 //! recorder thread ([`capture::MessageRecorder`]) subscribes to every loop's
 //! `sample` and `command` services (a command carries the next read) and writes each message, as
 //! it crossed shared memory, into `record/<service>.iox2` in iceoryx2's own
 //! record format (`iceoryx2-userland-record-and-replay`, the files
-//! `iox2 service record` writes and `iox2 service replay` reads). What only
+//! `iox2 service record` writes and `iox2 service replay` reads). A
+//! `--link` run records both sites' services (the ground's as
+//! `record/ground-*.iox2`): the controller is replayed on what it received,
+//! the plant on what its bridge delivered. A `--site` run, whose other half
+//! is on another machine, is not recorded. What only
 //! the plant knows (when each command arrived, what it did with it, when the
 //! failsafe engaged and released) it keeps in a preallocated log
 //! ([`plant_log::PlantRecord`]) and writes at its end as `record/plant.iox2`.
@@ -26,6 +30,7 @@
 
 pub mod capture;
 pub mod delays;
+pub mod direct;
 pub mod files;
 pub mod plant_log;
 pub mod rebuild;

@@ -3,6 +3,7 @@
 //! (`record/plant.iox2`): when each command arrived, what the plant did with
 //! it, and when the failsafe engaged and released.
 
+use super::direct::MIN_BLOCK;
 use super::files::{bytes_of, types_of, RecordWriter};
 use super::{PlantEvent, RecordError, EVENT_END, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
 use crate::messages::Command;
@@ -111,7 +112,7 @@ impl PlantRecord {
         })?;
         let path = record.join(PLANT_FILE);
         let _ = std::fs::remove_file(&path);
-        let mut w = RecordWriter::create(&path, service, &types_of::<PlantEvent>())?;
+        let mut w = RecordWriter::create(&path, service, &types_of::<PlantEvent>(), MIN_BLOCK)?;
         let header = [0u8; std::mem::size_of::<iceoryx2::service::header::publish_subscribe::Header>()];
         for e in self.events.rows() {
             // The timeline is plant time: the tick's start, ms.

@@ -12,6 +12,7 @@
 //! are the commands, each received at the plant tick and instant recorded in
 //! `record/plant.iox2`.
 
+use super::capture::GROUND_PREFIX;
 use super::files::read_all;
 use super::plant_log::{outcome_code, outcome_name, ARRIVAL_NOW};
 use super::{PlantEvent, RecordError, EVENT_END, EVENT_RECEIPT, EVENT_STEP, PLANT_FILE, RECORD_DIR};
@@ -156,8 +157,14 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
 }
 
 struct Recorded {
+    /// The samples as the controller received them.
     samples: Vec<Sample>,
+    /// The commands as the controller published them.
     commands: Vec<Command>,
+    /// The commands as they reached the plant's side: the same messages,
+    /// except in a `--link` run, where they crossed the wire (forces
+    /// quantized, stamps moved into the vehicle's clock).
+    delivered: Vec<Command>,
     plant: Vec<PlantEvent>,
 }
 
@@ -171,8 +178,16 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     if !rec.is_dir() {
         return Err(ReplayError::NotRecorded(dir.to_path_buf()));
     }
-    let samples = messages::<Sample>(&rec.join("sample.iox2"))?;
-    let commands = messages::<Command>(&rec.join("command.iox2"))?;
+    let commands_here = messages::<Command>(&rec.join("command.iox2"))?;
+    // A `--link` run: the controller's side is the ground's record.
+    let ground = |s: &str| rec.join(format!("{GROUND_PREFIX}{s}.iox2"));
+    let (samples, commands, delivered) = if ground("sample").exists() {
+        let commands = messages::<Command>(&ground("command"))?;
+        (messages::<Sample>(&ground("sample"))?, commands, commands_here)
+    } else {
+        let samples = messages::<Sample>(&rec.join("sample.iox2"))?;
+        (samples, commands_here.clone(), commands_here)
+    };
     let plant_path = rec.join(PLANT_FILE);
     let plant = if plant_path.exists() {
         messages::<PlantEvent>(&plant_path)?
@@ -182,6 +197,7 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     Ok(Recorded {
         samples,
         commands,
+        delivered,
         plant,
     })
 }
@@ -338,7 +354,29 @@ fn replay_loop(
         Ok(p) => p,
         Err(d) => return Ok(Err(d)),
     };
-    let recorded: HashMap<(u32, u64), &Command> = r.commands.iter().map(|c| ((c.epoch, c.seq), c)).collect();
+    let delivered: HashMap<(u32, u64), &Command> = r.delivered.iter().map(|c| ((c.epoch, c.seq), c)).collect();
+    // What crossed a link is what the controller sent, but for its
+    // quantized forces and translated stamps.
+    for c in &r.delivered {
+        let Some(sent) = produced.get(&(c.epoch, c.seq)) else {
+            return Ok(Err(diverge(
+                i,
+                c.first_tick,
+                format!("command {}/{}", c.epoch, c.seq),
+                "delivered to the plant",
+                "never produced",
+            )));
+        };
+        let fields = [
+            ("ticks", c.ticks as u64, sent.ticks as u64),
+            ("sample_seq", c.sample_seq, sent.sample_seq),
+            ("first_tick", c.first_tick, sent.first_tick),
+            ("next_tick", c.next_tick, sent.next_tick),
+        ];
+        if let Some((name, a, b)) = fields.into_iter().find(|(_, a, b)| a != b) {
+            return Ok(Err(diverge(i, c.first_tick, format!("delivered command {name}"), a, b)));
+        }
+    }
     let ticks = scenario.ticks();
     // A stopped run (a failed soak) ends where its plant stopped.
     let end = r
@@ -349,9 +387,11 @@ fn replay_loop(
     let mut plant = PlantNode::with_log_capacity(scenario, end, ticks as usize);
     let mut events = r.plant.iter().filter(|e| e.kind != EVENT_END).peekable();
     let receive = |plant: &mut PlantNode, e: &PlantEvent, report: &mut ReplayReport| {
-        let c = match produced
+        // The plant flew what it was delivered.
+        let c = match delivered
             .get(&(e.epoch, e.seq))
-            .or(recorded.get(&(e.epoch, e.seq)).copied())
+            .copied()
+            .or(produced.get(&(e.epoch, e.seq)))
         {
             Some(c) => c,
             None => {

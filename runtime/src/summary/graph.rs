@@ -262,7 +262,8 @@ pub struct RecordingSummary {
     pub bytes: u64,
     /// `bytes` per second of the recording.
     pub bytes_per_s: f64,
-    /// Samples and commands recorded.
+    /// Samples and commands recorded, every file (a `--link` run's ground
+    /// files too).
     pub records: u64,
     /// Samples and commands counted as published but not in the record (a
     /// recorder that fell a whole buffer behind): 0, or the record cannot replay.
