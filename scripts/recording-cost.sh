@@ -15,6 +15,8 @@ cargo build --release --quiet
 bin=target/release/selftrig
 mkdir -p "$out"
 echo "machine: $(nproc) cores, $(uname -r); $(date -u +%FT%TZ)"
+# The machine's own wake-up floor, in the same invocation (3 s).
+"$bin" bench machine 2>/dev/null | sed 's/^/floor: /'
 for rep in $(seq 1 "$reps"); do
   for policy in self-triggered periodic; do
     for record in recorded unrecorded; do
