@@ -161,11 +161,18 @@ struct Recorded {
     samples: Vec<Sample>,
     /// The commands as the controller published them.
     commands: Vec<Command>,
-    /// The commands as they reached the plant's side: the same messages,
-    /// except in a `--link` run, where they crossed the wire (forces
-    /// quantized, stamps moved into the vehicle's clock).
-    delivered: Vec<Command>,
+    /// The commands as they reached the plant's side in a `--link` run,
+    /// after the wire (forces quantized, stamps moved into the vehicle's
+    /// clock); on one site they are `commands` themselves ([`Self::delivered`]).
+    crossed_link: Option<Vec<Command>>,
     plant: Vec<PlantEvent>,
+}
+
+impl Recorded {
+    /// The commands as they reached the plant's side.
+    fn delivered(&self) -> &[Command] {
+        self.crossed_link.as_deref().unwrap_or(&self.commands)
+    }
 }
 
 /// The payloads of a record file, in order.
@@ -181,12 +188,11 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     let commands_here = messages::<Command>(&rec.join("command.iox2"))?;
     // A `--link` run: the controller's side is the ground's record.
     let ground = |s: &str| rec.join(format!("{GROUND_PREFIX}{s}.iox2"));
-    let (samples, commands, delivered) = if ground("sample").exists() {
+    let (samples, commands, crossed_link) = if ground("sample").exists() {
         let commands = messages::<Command>(&ground("command"))?;
-        (messages::<Sample>(&ground("sample"))?, commands, commands_here)
+        (messages::<Sample>(&ground("sample"))?, commands, Some(commands_here))
     } else {
-        let samples = messages::<Sample>(&rec.join("sample.iox2"))?;
-        (samples, commands_here.clone(), commands_here)
+        (messages::<Sample>(&rec.join("sample.iox2"))?, commands_here, None)
     };
     let plant_path = rec.join(PLANT_FILE);
     let plant = if plant_path.exists() {
@@ -197,7 +203,7 @@ fn load(dir: &Path) -> Result<Recorded, ReplayError> {
     Ok(Recorded {
         samples,
         commands,
-        delivered,
+        crossed_link,
         plant,
     })
 }
@@ -354,10 +360,10 @@ fn replay_loop(
         Ok(p) => p,
         Err(d) => return Ok(Err(d)),
     };
-    let delivered: HashMap<(u32, u64), &Command> = r.delivered.iter().map(|c| ((c.epoch, c.seq), c)).collect();
+    let delivered: HashMap<(u32, u64), &Command> = r.delivered().iter().map(|c| ((c.epoch, c.seq), c)).collect();
     // What crossed a link is what the controller sent, but for its
     // quantized forces and translated stamps.
-    for c in &r.delivered {
+    for c in r.delivered() {
         let Some(sent) = produced.get(&(c.epoch, c.seq)) else {
             return Ok(Err(diverge(
                 i,
