@@ -24,6 +24,7 @@ const NEEDS_NETNS: &[&str] = &[
     "a_link_outage_is_covered_by_the_failsafe_and_the_run_completes",
     "a_killed_vehicle_bridge_is_restarted_and_the_run_completes",
     "a_killed_ground_bridge_is_restarted_and_the_run_completes",
+    "four_loops_cross_one_link_each_on_its_own_keys_and_replay",
 ];
 
 /// Return from test `$name` (saying so loudly) if this machine cannot link.
@@ -171,6 +172,81 @@ fn self_triggered_sends_fewer_bytes_than_periodic_at_1mbit() {
 fn self_triggered_sends_fewer_bytes_than_periodic_unlimited() {
     require_link!("self_triggered_sends_fewer_bytes_than_periodic_unlimited");
     self_triggered_sends_fewer_bytes_than_periodic_at("unlimited");
+}
+
+/// One bridge per site carries every loop: each loop's samples reach the
+/// ground's controller and its commands come back to its own plant, the
+/// bridges' counts add up to the loops' own, and the run replays identical
+/// loop by loop.
+#[test]
+fn four_loops_cross_one_link_each_on_its_own_keys_and_replay() {
+    require_link!("four_loops_cross_one_link_each_on_its_own_keys_and_replay");
+    let _turn = wall_clock_turn();
+    let tmp = tmpdir();
+    let dir = tmp.path();
+    let out = link_selftrig(&[
+        "run",
+        "--out",
+        dir.to_str().unwrap(),
+        "--no-probe",
+        "--policy",
+        "adaptive",
+        "--scenario",
+        "gusty-hover",
+        "--duration",
+        "3",
+        "--loops",
+        "4",
+        "--loops-seed",
+        "5",
+        "--link",
+        "2mbit",
+    ]);
+    ok(&out);
+    assert_link_gone(dir);
+    let s = read_json(&dir.join("summary.json"));
+    let wire = wire_bytes(&s, "2mbit");
+    let loops = s["loops"].as_array().expect("per-loop figures");
+    assert_eq!(loops.len(), 4, "{s}");
+    let mut sampled = 0;
+    for i in 0..4 {
+        let l = read_json(&dir.join(format!("loop{i}")).join("summary.json"));
+        let accepted = l["integrity"]["command"]["accepted"].as_u64().unwrap();
+        let taken = l["integrity"]["sample"]["accepted"].as_u64().unwrap();
+        assert!(
+            accepted > 10 && taken > 10,
+            "loop {i}: {accepted} commands applied, {taken} samples taken by the controller"
+        );
+        assert_eq!(l["integrity"]["command"]["duplicates"], 0, "loop {i}");
+        let seen = &l["integrity"]["sample"];
+        sampled += ["accepted", "stale", "duplicates", "non_finite"]
+            .iter()
+            .map(|k| seen[*k].as_u64().unwrap())
+            .sum::<u64>();
+        let rec = dir.join(format!("loop{i}")).join("record");
+        for f in ["sample", "command", "ground-sample", "ground-command", "plant"] {
+            assert!(
+                rec.join(format!("{f}.iox2")).is_file(),
+                "loop {i}: {f}.iox2 not recorded"
+            );
+        }
+    }
+    // Every sample the ground's bridge took reached its own loop's
+    // controller (which classified each), and the bridges refused nothing.
+    let ground = &s["link"]["bridges"]["ground"]["streams"]["sample"];
+    assert_eq!(ground["frames"].as_u64().unwrap(), sampled, "{ground}");
+    for site in ["vehicle", "ground"] {
+        for (stream, c) in s["link"]["bridges"][site]["streams"].as_object().unwrap() {
+            assert_eq!(
+                (c["auth_failures"].as_u64(), c["decode_errors"].as_u64()),
+                (Some(0), Some(0)),
+                "{site} {stream}: {c}"
+            );
+        }
+    }
+    eprintln!("four loops through 2 Mbit/s: {sampled} samples, {wire} B on the wire");
+    let compared = assert_identical(dir);
+    assert!(compared.contains("4 loop(s)"), "{compared}");
 }
 
 #[test]

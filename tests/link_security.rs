@@ -30,6 +30,11 @@ fn keygen(dir: &Path, name: &str) -> PathBuf {
 }
 
 fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
+    vehicle_with(port, key, dir, wait_s, &[])
+}
+
+/// A vehicle with `extra` arguments (e.g. `--loops 2`).
+fn vehicle_with(port: u16, key: &Path, dir: &Path, wait_s: &str, extra: &[&str]) -> Child {
     let mut cmd = Command::new(EXE);
     cmd.args([
         "run",
@@ -49,6 +54,7 @@ fn vehicle(port: u16, key: &Path, dir: &Path, wait_s: &str) -> Child {
         "--out",
         dir.to_str().unwrap(),
     ]);
+    cmd.args(extra);
     Child::spawn(cmd, "the vehicle's launcher")
 }
 
@@ -382,6 +388,85 @@ fn forged_replayed_and_tampered_frames_never_reach_the_actuators() {
     );
     assert_eq!(i["sample"]["duplicates"], 0, "{}", i["sample"]);
     within(pos_rms(&s), base, "under attack");
+}
+
+/// Two loops through one pair of bridges across two launchers: an attacker
+/// on the path copies every genuine command of loop 0 onto loop 1's key
+/// and of loop 1 onto loop 0's. Each loop's frames carry its own key, so
+/// every copy fails its tag at the vehicle's bridge, is counted, and never
+/// reaches a plant; both loops fly on their own commands.
+#[test]
+fn a_frame_moved_to_another_loop_is_refused() {
+    let _turn = wall_clock_turn();
+    let tmp = tempfile::tempdir().unwrap();
+    let key = keygen(tmp.path(), "k");
+    let (vd, gd) = (tmp.path().join("v"), tmp.path().join("g"));
+    let port = free_port();
+    let v = vehicle_with(port, &key, &vd, "60", &["--loops", "2", "--loops-seed", "3"]);
+    wait_until("the vehicle's Zenoh listener", Duration::from_secs(60), || {
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
+    });
+    let also = free_port();
+    let z = attacker(port, Some(also));
+    let moved = Arc::new(AtomicU64::new(0));
+    let (tx, rx) = mpsc::channel::<(String, Vec<u8>)>();
+    let _sub = z
+        .declare_subscriber("selftrig/*/*/command")
+        .callback(move |s| {
+            let _ = tx.send((s.key_expr().as_str().to_string(), s.payload().to_bytes().to_vec()));
+        })
+        .wait()
+        .unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mover = {
+        let (z, stop, moved) = (z.clone(), stop.clone(), moved.clone());
+        std::thread::spawn(move || {
+            let mut ours: HashSet<Vec<u8>> = HashSet::new();
+            while !stop.load(Ordering::Relaxed) {
+                let Ok((k, f)) = rx.recv_timeout(Duration::from_millis(50)) else {
+                    continue;
+                };
+                if ours.remove(&f) {
+                    continue;
+                }
+                let other = if k.contains("/loop0/") {
+                    k.replace("/loop0/", "/loop1/")
+                } else {
+                    k.replace("/loop1/", "/loop0/")
+                };
+                ours.insert(f.clone());
+                if z.put(&other, f).wait().is_ok() {
+                    moved.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        })
+    };
+    let g = ground_also(port, Some(also), &key, &gd);
+    let s = finish(v, g, &vd);
+    stop.store(true, Ordering::Relaxed);
+    mover.join().unwrap();
+    let moved = moved.load(Ordering::Relaxed);
+    let veh = &s["link"]["bridges"]["vehicle"]["streams"]["command"];
+    eprintln!("{moved} commands moved to the other loop; vehicle bridge: {veh}");
+    assert!(moved > 50, "the attack ran: {moved} moved");
+    let auth = veh["auth_failures"].as_u64().unwrap();
+    assert!(auth >= moved * 9 / 10, "auth failures {auth} of {moved} moved: {veh}");
+    assert_eq!(s["loops"].as_array().map(Vec::len), Some(2), "{s}");
+    let sent = s["link"]["bridges"]["ground"]["streams"]["command"]["frames"]
+        .as_u64()
+        .unwrap();
+    let mut applied = 0;
+    for i in 0..2 {
+        let l = read_json(&vd.join(format!("loop{i}")).join("summary.json"));
+        let c = &l["integrity"]["command"];
+        assert!(
+            c["accepted"].as_u64().unwrap() > 10,
+            "loop {i} flew on its commands: {c}"
+        );
+        assert_eq!(c["duplicates"], 0, "loop {i}: {c}");
+        applied += c["accepted"].as_u64().unwrap();
+    }
+    assert!(applied <= sent, "{applied} applied of {sent} genuine commands");
 }
 
 #[test]

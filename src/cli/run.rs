@@ -360,11 +360,6 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     }
     let (scenario, policy) = a.closed_loop.load(clock == Clock::Sim)?;
     let loops = a.closed_loop.loops.recorded_spec(&scenario)?;
-    if link.is_some() && !loops.is_single() {
-        return Err(CliError::Usage(
-            "--link and --site carry one loop: the bridges forward a single loop's services (drop --loops)".into(),
-        ));
-    }
     rt_requests_for(&a.rt, &scenario.graph, clock, wait)?;
     let probe_for = a.probe.duration()?;
     let root = a.out.clone().unwrap_or_else(default_run_dir);

@@ -72,7 +72,7 @@ use lifecycle::*;
 pub use lifecycle::{install_stop_handlers, stop_requested};
 use plant::run_plant;
 use ports::*;
-pub(crate) use ports::{create_node, Inbox, Outbox};
+pub(crate) use ports::{create_node, Doorbell, Inbox, Outbox, Subscription, Wake};
 pub use ports::{pubsub, ServiceNames, Traffic};
 use report::*;
 pub use report::{NodeReport, TickLoad};

@@ -417,7 +417,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
 }
 
 /// The receiving half of a split [`Inbox`]: takes messages, never waits.
-pub(super) struct Subscription<T: Debug + ZeroCopySend + 'static> {
+pub(crate) struct Subscription<T: Debug + ZeroCopySend + 'static> {
     subscriber: Subscriber<Svc, T, ()>,
     pub(super) traffic: Traffic,
     _service: publish_subscribe::PortFactory<Svc, T, ()>,
@@ -426,7 +426,7 @@ pub(super) struct Subscription<T: Debug + ZeroCopySend + 'static> {
 impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
     /// A subscriber alone, for a stream whose notifications come from
     /// elsewhere (a [`Doorbell`]).
-    pub(super) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+    pub(crate) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
         let s = pubsub::<T>(node, names, service)?;
         Ok(Self {
             subscriber: s
@@ -464,7 +464,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
     }
 
     /// The next message, if one is there now.
-    pub(super) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
+    pub(crate) fn try_next(&mut self) -> Result<Option<T>, WaitError> {
         match self.subscriber.receive().map_err(WaitError::Receive)? {
             Some(s) => {
                 self.traffic.received += 1;
@@ -485,7 +485,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
 }
 
 /// The waking half of an [`Inbox`], or a [`Doorbell`]'s listener.
-pub(super) struct Wake {
+pub(crate) struct Wake {
     listener: Listener<Svc>,
     _event: event::PortFactory<Svc>,
 }
@@ -505,7 +505,7 @@ impl Wake {
 
     /// The listener of the doorbell of `stream` in run `run_id` (see
     /// [`Doorbell::of_stream`]).
-    pub(super) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
+    pub(crate) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
         Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
     }
 
@@ -516,7 +516,7 @@ impl Wake {
     }
 
     /// Block until notified or `timeout`.
-    pub(super) fn timed_wait(&self, timeout: Duration) -> Result<(), WaitError> {
+    pub(crate) fn timed_wait(&self, timeout: Duration) -> Result<(), WaitError> {
         self.listener
             .timed_wait(|_| {}, timeout)
             .map(|_| ())

@@ -441,6 +441,9 @@ pub fn launch_ground(
         loops: offer.config.loops,
         link: Some(crate::link::LinkSpec::Remote(g.remote.clone())),
     };
+    for i in 0..spec.loops.count() {
+        std::fs::create_dir_all(spec.loops.dir(&g.out_dir, i))?;
+    }
     let run_id = offer.run_id.clone();
     let cfg = NodeConfig {
         run_id: crate::link::Site::Ground.local_run_id(&run_id),

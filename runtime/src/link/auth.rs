@@ -204,6 +204,22 @@ impl LinkKey {
         LinkKey::from_bytes(bytes)
     }
 
+    /// The frame key of loop `index` of a graph of several: the session
+    /// key tagged with the loop, so a frame of one loop, copied onto
+    /// another loop's Zenoh key, does not verify there (a single loop's
+    /// frames use the session key itself).
+    pub fn of_loop(&self, index: u32) -> LinkKey {
+        let bytes: [u8; 32] = self
+            .mac
+            .clone()
+            .chain_update(b"selftrig-link-v2 loop\0")
+            .chain_update(index.to_le_bytes())
+            .finalize()
+            .into_bytes()
+            .into();
+        LinkKey::from_bytes(bytes)
+    }
+
     /// The tag of the concatenation of `parts`.
     pub fn tag(&self, parts: &[&[u8]]) -> Tag {
         let mut m = self.mac.clone();

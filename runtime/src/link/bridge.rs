@@ -13,9 +13,17 @@
 //! two bridges have paired ([`super::handshake`]): the ground's hello,
 //! sealed with the link key, is its "ready", never Zenoh's matching status.
 //!
-//! One plain thread per stream, each owning its iceoryx2 ports (its own
-//! iceoryx2 node); Zenoh is used through its blocking `Wait` API, so the
-//! bridge needs no async runtime of its own (Zenoh runs its own threads).
+//! One plain thread per stream, for every loop of the graph, owning its
+//! iceoryx2 ports (its own iceoryx2 node); Zenoh is used through its
+//! blocking `Wait` API, so the bridge needs no async runtime of its own
+//! (Zenoh runs its own threads). The uplink wakes on the stream's doorbell
+//! (`<stream>.ready`, rung once for the loops a node served in one wake-up)
+//! and forwards what each loop's subscriber holds, each loop on its own
+//! Zenoh key; the downlink subscribes to the stream of every loop at once
+//! (`selftrig/<run-id>/*/<stream>`), tells the loop by the key, checks the
+//! frame with that loop's key ([`LinkKey::of_loop`]) and window, publishes
+//! into the loop's service and rings the doorbell. A single loop's doorbell
+//! is its own `.ready` event and its key the session's.
 //!
 //! Hot path, per message: the uplink encodes into a stack buffer and puts
 //! it (`ZBytes::from(&[u8])` copies the frame into a buffer Zenoh owns: the
@@ -38,7 +46,7 @@ use super::{BridgeConfig, Site};
 use crate::clock::now_ns;
 use crate::control::{say, FromNode, Heartbeat, ToNode};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
-use crate::ipc::{create_node, request_stop, stop_requested, Inbox, Outbox, ServiceNames, SERVICE_ROOT};
+use crate::ipc::{create_node, request_stop, stop_requested, Doorbell, Outbox, ServiceNames, Subscription, Wake};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Sample};
 use crate::summary::{BridgeReport, BridgeStream};
@@ -141,7 +149,7 @@ impl Forwarded for Command {
     }
 }
 
-/// What one forwarding thread did.
+/// What one forwarding thread did (one stream, every loop).
 struct StreamResult {
     stream: &'static str,
     counts: BridgeStream,
@@ -151,49 +159,105 @@ struct StreamResult {
 /// Local ports open, per thread (the READY condition's local half).
 type Opened = Arc<AtomicUsize>;
 
+fn ipc_err(e: impl Into<crate::ipc::IpcError>) -> BridgeError {
+    BridgeError::Ipc(e.into())
+}
+
 fn local_node(
     stream: &str,
     local_run_id: &str,
 ) -> Result<iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>, BridgeError> {
     // The `-<local run id>` suffix lets the run's leak checks find it.
-    Ok(create_node(&format!("selftrig-bridge-{stream}-{local_run_id}")).map_err(crate::ipc::IpcError::from)?)
+    create_node(&format!("selftrig-bridge-{stream}-{local_run_id}")).map_err(ipc_err)
 }
 
-/// iceoryx2 -> Zenoh. Frames are stamped in the vehicle's clock; the
-/// payload's stamps travel as ages, clock-free.
-fn uplink<T: Forwarded>(
-    publisher: Publisher<'static>,
+/// This site's iceoryx2 names of loop `lane`.
+fn local_names(cfg: &BridgeConfig, lane: usize) -> ServiceNames {
+    ServiceNames::of_loop(&cfg.local_run_id, &cfg.loops, lane)
+}
+
+/// The Zenoh key of loop `lane`'s `stream`: the run's service names without
+/// the site suffix (both sites use the same keys).
+fn zenoh_key(cfg: &BridgeConfig, lane: usize, stream: &str) -> String {
+    format!(
+        "{}/{stream}",
+        ServiceNames::of_loop(&cfg.run_id, &cfg.loops, lane).prefix()
+    )
+}
+
+/// The key expression of `stream` in every loop (a single loop's own key).
+fn zenoh_keys_of_every_loop(cfg: &BridgeConfig, stream: &str) -> String {
+    if cfg.loops.is_single() {
+        zenoh_key(cfg, 0, stream)
+    } else {
+        format!("{}/*/{stream}", ServiceNames::new(&cfg.run_id).prefix())
+    }
+}
+
+/// Which loop a received frame's Zenoh key names: the number after
+/// `loop`, kept only if the whole key is that loop's (`keys[i]`).
+fn lane_of(keys: &[String], key: &str) -> Option<usize> {
+    if let [only] = keys {
+        return (only == key).then_some(0);
+    }
+    let (head, _) = key.rsplit_once('/')?;
+    let (_, name) = head.rsplit_once('/')?;
+    let i: usize = name.strip_prefix("loop")?.parse().ok()?;
+    (keys.get(i)? == key).then_some(i)
+}
+
+/// Each loop's frame key: a single loop's frames use the session key, a
+/// loop of several its own ([`LinkKey::of_loop`]).
+fn frame_keys(session: &LinkKey, loops: &crate::loops::LoopSpec) -> Vec<LinkKey> {
+    if loops.is_single() {
+        vec![session.clone()]
+    } else {
+        (0..loops.count()).map(|i| session.of_loop(i as u32)).collect()
+    }
+}
+
+/// iceoryx2 -> Zenoh, every loop's `T` on its own key (`publishers[lane]`).
+/// Frames are stamped in the vehicle's clock; the payload's stamps travel
+/// as ages, clock-free.
+fn uplink<T: Forwarded + Copy>(
+    publishers: Vec<Publisher<'static>>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
-    key: &LinkKey,
+    keys: &[LinkKey],
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
-    let names = ServiceNames::new(&cfg.local_run_id);
-    let mut inbox = Inbox::<T>::open(&node, &names, T::STREAM, cfg.wait).map_err(crate::ipc::IpcError::from)?;
+    let mut subs = (0..cfg.loops.count())
+        .map(|lane| Subscription::<T>::open(&node, &local_names(cfg, lane), T::STREAM))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(ipc_err)?;
+    let bell = Wake::of_stream(&node, &cfg.local_run_id, T::STREAM).map_err(ipc_err)?;
     opened.fetch_add(1, Ordering::AcqRel);
     let mut buf = [0u8; MAX_FRAME];
     let mut counts = BridgeStream::default();
     while !stop_requested() {
-        let Some(m) = inbox.next(POLL).map_err(crate::ipc::IpcError::from)? else {
-            continue;
-        };
-        let now = now_ns();
-        let at = PutAt {
-            local_ns: now,
-            wire_ns: clock.to_remote(now),
-        };
-        let Ok(n) = m.encode(at, key, &mut buf) else {
-            // A field past the wire's range: not sent, counted.
-            counts.send_errors += 1;
-            continue;
-        };
-        match publisher.put(&buf[..n]).wait() {
-            Ok(()) => {
-                counts.frames += 1;
-                counts.frame_bytes += n as u64;
+        bell.timed_wait(POLL).map_err(ipc_err)?;
+        // Every loop, woken or timed out: a ring covers many loops' messages.
+        for ((sub, publisher), key) in subs.iter_mut().zip(&publishers).zip(keys) {
+            while let Some(m) = sub.try_next().map_err(ipc_err)? {
+                let now = now_ns();
+                let at = PutAt {
+                    local_ns: now,
+                    wire_ns: clock.to_remote(now),
+                };
+                let Ok(n) = m.encode(at, key, &mut buf) else {
+                    // A field past the wire's range: not sent, counted.
+                    counts.send_errors += 1;
+                    continue;
+                };
+                match publisher.put(&buf[..n]).wait() {
+                    Ok(()) => {
+                        counts.frames += 1;
+                        counts.frame_bytes += n as u64;
+                    }
+                    Err(_) => counts.send_errors += 1,
+                }
             }
-            Err(_) => counts.send_errors += 1,
         }
     }
     Ok(StreamResult {
@@ -211,23 +275,39 @@ fn warn_version(e: &WireError, warned: &mut bool, stream: &str) {
     }
 }
 
-/// Zenoh -> iceoryx2. Stamps arrive in this machine's clock. Only frames
-/// whose tag verifies and that are fresh reach the local publisher.
+/// What a downlink keeps per loop.
+struct DownLane<T: Forwarded> {
+    outbox: Outbox<T>,
+    integrity: StreamIntegrity,
+    window: ReplayWindow,
+}
+
+/// Zenoh -> iceoryx2, the frames of every loop's `T`. Stamps arrive in this
+/// machine's clock. Only frames whose tag verifies with their loop's key
+/// and that are fresh in their loop's window reach that loop's publisher.
 fn downlink<T: Forwarded>(
     subscriber: Subscriber<RingChannelHandler<zenoh::sample::Sample>>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
-    key: &LinkKey,
+    keys: &[LinkKey],
 ) -> Result<StreamResult, BridgeError> {
     let node = local_node(T::STREAM, &cfg.local_run_id)?;
-    let names = ServiceNames::new(&cfg.local_run_id);
-    let mut outbox = Outbox::<T>::open(&node, &names, T::STREAM, cfg.wait).map_err(crate::ipc::IpcError::from)?;
+    let mut lanes = (0..cfg.loops.count())
+        .map(|lane| {
+            Outbox::<T>::open_unnotified(&node, &local_names(cfg, lane), T::STREAM).map(|outbox| DownLane {
+                outbox,
+                integrity: StreamIntegrity::default(),
+                window: ReplayWindow::default(),
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(ipc_err)?;
+    let mut bell = Doorbell::of_stream(&node, &cfg.local_run_id, T::STREAM).map_err(ipc_err)?;
+    let zenoh_keys: Vec<String> = (0..cfg.loops.count()).map(|l| zenoh_key(cfg, l, T::STREAM)).collect();
     opened.fetch_add(1, Ordering::AcqRel);
     // Allocated once: a Command is 3 KB.
     let mut scratch = Box::<T>::default();
-    let mut integrity = StreamIntegrity::default();
-    let mut window = ReplayWindow::default();
     let mut network = LatencyHist::new(T::HOP);
     let mut counts = BridgeStream::default();
     let mut warned = false;
@@ -237,8 +317,14 @@ fn downlink<T: Forwarded>(
             continue;
         };
         let at = now_ns();
+        let Some(lane) = lane_of(&zenoh_keys, z.key_expr().as_str()) else {
+            // Not a loop of this run (the subscription's `*` matches any).
+            counts.decode_errors += 1;
+            continue;
+        };
+        let l = &mut lanes[lane];
         let bytes = z.payload().to_bytes();
-        let frame = match wire::parse(&bytes, key) {
+        let frame = match wire::parse(&bytes, &keys[lane]) {
             Ok(f) => f,
             Err(WireError::Auth) => {
                 counts.auth_failures += 1;
@@ -251,7 +337,7 @@ fn downlink<T: Forwarded>(
             }
         };
         let sent = clock.to_local(frame.sent_ns);
-        if !auth::in_time(sent, at, clock_error_ns) || !window.accept(frame.epoch, frame.seq) {
+        if !auth::in_time(sent, at, clock_error_ns) || !l.window.accept(frame.epoch, frame.seq) {
             counts.replays += 1;
             continue;
         }
@@ -264,11 +350,15 @@ fn downlink<T: Forwarded>(
         network.record_between(sent, at);
         // Counted, not filtered: the receiving node checks sequence and
         // content itself, as it would without the link.
-        let fresh = matches!(integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
-        integrity.consume(frame.epoch, frame.seq, fresh);
-        if outbox.send(|m| scratch.copy_to(m)).is_err() {
+        let fresh = matches!(l.integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
+        l.integrity.consume(frame.epoch, frame.seq, fresh);
+        if l.outbox.send(|m| scratch.copy_to(m)).is_err() || bell.ring().is_err() {
             counts.send_errors += 1;
         }
+    }
+    let mut integrity = StreamIntegrity::default();
+    for l in &lanes {
+        integrity += l.integrity;
     }
     counts.integrity = Some(integrity);
     Ok(StreamResult {
@@ -317,13 +407,16 @@ fn publisher(session: &zenoh::Session, key: String) -> Result<Publisher<'static>
         .map_err(zerr)
 }
 
+/// `loops`: how many loops' frames the key expression matches (the ring
+/// holds [`RING`] per loop).
 fn subscriber(
     session: &zenoh::Session,
     key: String,
+    loops: usize,
 ) -> Result<Subscriber<RingChannelHandler<zenoh::sample::Sample>>, BridgeError> {
     session
         .declare_subscriber(key)
-        .with(RingChannel::new(RING))
+        .with(RingChannel::new(RING * loops))
         .wait()
         .map_err(zerr)
 }
@@ -354,30 +447,29 @@ enum Peer {
     Ground(GroundEnd),
 }
 
-/// What a forwarding thread does.
-#[derive(Clone, Copy)]
+/// What a forwarding thread does: one stream, every loop, one way.
 enum Job {
-    Up(&'static str),
-    Down(&'static str),
+    /// Each loop's publisher, in loop order.
+    Up(&'static str, Vec<Publisher<'static>>),
+    Down(&'static str, Subscriber<RingChannelHandler<zenoh::sample::Sample>>),
 }
 
-/// Spawn the thread of one stream.
+/// Spawn the thread of one stream; `session` is the pairing's key, from
+/// which each loop's frame key is derived.
 fn forward(
     job: Job,
-    up: Option<Publisher<'static>>,
-    down: Option<Subscriber<RingChannelHandler<zenoh::sample::Sample>>>,
     cfg: &BridgeConfig,
     opened: &Opened,
     clock: ClockOffset,
-    key: &LinkKey,
+    session: &LinkKey,
 ) -> std::thread::JoinHandle<Result<StreamResult, BridgeError>> {
-    let (cfg, opened, key) = (cfg.clone(), opened.clone(), key.clone());
-    std::thread::spawn(move || match (job, up, down) {
-        (Job::Up("command"), Some(p), _) => uplink::<Command>(p, &cfg, &opened, clock, &key),
-        (Job::Up(_), Some(p), _) => uplink::<Sample>(p, &cfg, &opened, clock, &key),
-        (Job::Down("command"), _, Some(sub)) => downlink::<Command>(sub, &cfg, &opened, clock, &key),
-        (Job::Down(_), _, Some(sub)) => downlink::<Sample>(sub, &cfg, &opened, clock, &key),
-        _ => unreachable!("an up job has a publisher, a down job a subscriber"),
+    let keys = frame_keys(session, &cfg.loops);
+    let (cfg, opened) = (cfg.clone(), opened.clone());
+    std::thread::spawn(move || match job {
+        Job::Up("command", p) => uplink::<Command>(p, &cfg, &opened, clock, &keys),
+        Job::Up(_, p) => uplink::<Sample>(p, &cfg, &opened, clock, &keys),
+        Job::Down("command", sub) => downlink::<Command>(sub, &cfg, &opened, clock, &keys),
+        Job::Down(_, sub) => downlink::<Sample>(sub, &cfg, &opened, clock, &keys),
     })
 }
 
@@ -455,6 +547,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
                     cfg.run_id = j.offer.run_id.clone();
                     cfg.local_run_id = Site::Ground.local_run_id(&j.offer.run_id);
                     cfg.wait = j.offer.config.wait;
+                    cfg.loops = j.offer.config.loops;
                     crate::rundir::write_json(&cfg.out_dir.join(super::OFFER_FILE), &j.offer)?;
                     (j.vehicle, j.clock)
                 }
@@ -463,7 +556,6 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             (Peer::Ground(end), clock)
         }
     };
-    let key_of = |stream: &str| format!("{SERVICE_ROOT}/{}/{stream}", cfg.run_id);
     // Subscribers first. A two-machine ground asks for samples only once
     // its controller is ready (GRAPH-READY), then says hello: the vehicle
     // pairs, is ready, and its run starts.
@@ -473,13 +565,19 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
         (Site::Ground, true) => (&["command"], &[], &["sample"]),
         (Site::Ground, false) => (&["command"], &["sample"], &[]),
     };
-    let mut subs = Vec::new();
+    let loops = cfg.loops.count();
+    let mut jobs = Vec::new();
     for s in downs {
-        subs.push((*s, subscriber(&session, key_of(s))?));
+        jobs.push(Job::Down(
+            s,
+            subscriber(&session, zenoh_keys_of_every_loop(&cfg, s), loops)?,
+        ));
     }
-    let mut pubs = Vec::new();
     for s in ups {
-        pubs.push((*s, publisher(&session, key_of(s))?));
+        let publishers = (0..loops)
+            .map(|lane| publisher(&session, zenoh_key(&cfg, lane, s)))
+            .collect::<Result<Vec<_>, _>>()?;
+        jobs.push(Job::Up(s, publishers));
     }
     // The pairing: the streams run on its session key.
     let session_key = match &peer {
@@ -492,13 +590,9 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
     };
     let opened: Opened = Arc::new(AtomicUsize::new(0));
     let k = &session_key;
-    let mut threads: Vec<_> = pubs
+    let mut threads: Vec<_> = jobs
         .into_iter()
-        .map(|(s, p)| forward(Job::Up(s), Some(p), None, &cfg, &opened, clock, k))
-        .chain(
-            subs.into_iter()
-                .map(|(s, sub)| forward(Job::Down(s), None, Some(sub), &cfg, &opened, clock, k)),
-        )
+        .map(|job| forward(job, &cfg, &opened, clock, k))
         .collect();
     let mut n = threads.len();
     if await_opened(&opened, n, &threads) {
@@ -520,8 +614,8 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             Ok(ToNode::GraphReady) if waiting_for_graph => {
                 waiting_for_graph = false;
                 for s in later {
-                    let sub = subscriber(&session, key_of(s))?;
-                    threads.push(forward(Job::Down(s), None, Some(sub), &cfg, &opened, clock, k));
+                    let sub = subscriber(&session, zenoh_keys_of_every_loop(&cfg, s), loops)?;
+                    threads.push(forward(Job::Down(s, sub), &cfg, &opened, clock, k));
                     n += 1;
                 }
                 await_opened(&opened, n, &threads);
@@ -581,7 +675,7 @@ pub fn bridge_main(config_path: &Path) -> Result<(), BridgeError> {
             // written again below with what could not be sent).
             report.cpu_s = crate::clock::process_usage().cpu_s;
             crate::rundir::write_json(&report_path, &report)?;
-            report.peer_failures = g.send_files(&cfg.out_dir);
+            report.peer_failures = g.send_files(&cfg.out_dir, &cfg.loops);
         }
     }
     report.cpu_s = crate::clock::process_usage().cpu_s;

@@ -11,7 +11,7 @@ use super::remote::{self, purpose, ClockOffset, Control, Hello, CLOCK_PROBES, GR
 use super::{BridgeConfig, Offer};
 use crate::clock::now_ns;
 use crate::control::{say, FromNode};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -176,11 +176,12 @@ impl VehicleEnd {
                     .wait()
                     .map_err(zerr)?,
             );
-            let (arrived, dir, p, fails) = (
+            let (arrived, dir, p, fails, loops) = (
                 report_arrived.clone(),
                 cfg.out_dir.clone(),
                 pairing.clone(),
                 auth_failures.clone(),
+                cfg.loops,
             );
             queryables.push(
                 session
@@ -197,7 +198,7 @@ impl VehicleEnd {
                             fails.fetch_add(1, Ordering::Relaxed);
                         }
                         let stored = match body {
-                            Some(b) => store_file(&dir, &name, b),
+                            Some(b) => store_file(&dir, &loops, &name, b),
                             None => Err("its tag does not verify with the session key".to_string()),
                         };
                         let answer = match &stored {
@@ -290,11 +291,11 @@ impl VehicleEnd {
 }
 
 /// Only the ground's files, by name, into the run directory.
-fn store_file(dir: &Path, name: &str, bytes: Vec<u8>) -> Result<(), String> {
-    if !GROUND_FILES.contains(&name) {
+fn store_file(dir: &Path, loops: &crate::loops::LoopSpec, name: &str, bytes: Vec<u8>) -> Result<(), String> {
+    let Some(path) = remote::ground_file_path(dir, loops, name) else {
         return Err(format!("{name:?} is not one of the ground's files"));
-    }
-    std::fs::write(dir.join(name), bytes).map_err(|e| e.to_string())
+    };
+    std::fs::write(path, bytes).map_err(|e| e.to_string())
 }
 
 /// A two-machine ground's view of the vehicle before pairing.
@@ -468,12 +469,15 @@ impl GroundEnd {
         self.auth_failures.load(Ordering::Relaxed)
     }
 
-    /// Send [`GROUND_FILES`] that exist in `dir` to the vehicle, each
+    /// Send the ground's files ([`remote::ground_files`]) that exist in `dir` to the vehicle, each
     /// sealed and confirmed stored; returns the ones that were not, with why.
-    pub(super) fn send_files(&self, dir: &Path) -> Vec<String> {
+    pub(super) fn send_files(&self, dir: &Path, loops: &crate::loops::LoopSpec) -> Vec<String> {
         let mut failed = Vec::new();
-        for name in GROUND_FILES {
-            let path: PathBuf = dir.join(name);
+        for name in remote::ground_files(loops) {
+            let name = name.as_str();
+            let Some(path) = remote::ground_file_path(dir, loops, name) else {
+                continue;
+            };
             let Ok(bytes) = std::fs::read(&path) else { continue };
             let sealed = self.session_key.seal(&format!("{} {name}", purpose::FILE), &bytes);
             let key = remote::key(&self.run_id, &format!("file/{name}"));

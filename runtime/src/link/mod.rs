@@ -4,9 +4,10 @@
 //! Within a site every node still talks iceoryx2 zero-copy, unchanged; a
 //! **bridge** process per site (`selftrig node bridge`, like iceoryx2's own
 //! gateways) forwards the graph's services across Zenoh key expressions
-//! `selftrig/<run-id>/<service>`: `sample` vehicle to ground, `command` and
-//! `schedule` ground to vehicle, each message as one checked frame
-//! ([`wire`]). Each site has its own iceoryx2 service prefix,
+//! `selftrig/<run-id>/<service>`: `sample` vehicle to ground, `command`
+//! ground to vehicle, each message as one checked frame ([`wire`]); a graph
+//! of several loops (`--loops N`), `selftrig/<run-id>/loop<i>/<service>`,
+//! one bridge per site carrying every loop. Each site has its own iceoryx2 service prefix,
 //! `selftrig/<run-id>-<site>/`, so the only path between the sites is the
 //! bridge, even on one machine where both share /dev/shm.
 //!
@@ -184,6 +185,10 @@ pub struct BridgeConfig {
     pub remote: Option<RemoteBridge>,
     /// The link key's file ([`auth::LinkKey::load`]).
     pub key_file: PathBuf,
+    /// The graph's loops: the bridge forwards each loop's streams (a
+    /// two-machine ground learns them from the offer).
+    #[serde(default)]
+    pub loops: crate::loops::LoopSpec,
     /// The vehicle's pairing nonce, hex (a two-machine ground learns it
     /// from the offer).
     #[serde(default)]

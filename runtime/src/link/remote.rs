@@ -11,7 +11,7 @@
 //! | 4 | vehicle puts | `selftrig/<run>/control` | [`Control::Paired`] (session key) to the first ground, [`Control::Refused`] (link key) to any other; [`Control::Ask`] while it waits |
 //! | 5 | both | `selftrig/<run>/{sample,command}` | the graph's streams, authenticated frames ([`super::wire`]) |
 //! | 6 | vehicle puts | `selftrig/<run>/control` | [`Control::Start`] with the vehicle's t0, later [`Control::End`] (session key) |
-//! | 7 | ground asks with a payload, vehicle stores and answers | `selftrig/<run>/file/<name>` | each of [`GROUND_FILES`], sealed with the session key |
+//! | 7 | ground asks with a payload, vehicle stores and answers | `selftrig/<run>/file/<name>` | each of [`ground_files`] (every loop's, then [`GROUND_FILES`]), sealed with the session key |
 //!
 //! Both sites on one machine (`--link`) run steps 3 to 5 only. A sealed
 //! message is `tag (8 B) ‖ body`, the tag HMAC-SHA-256 over `purpose ‖ 0x00
@@ -55,6 +55,39 @@ pub const GROUND_FILES: [&str; 5] = [
     "bridge-ground.json",
     "controller.json",
 ];
+
+/// What the controller writes in each loop's directory of a graph of
+/// several loops, sent as `loop<i>-<file>` before [`GROUND_FILES`].
+pub const GROUND_LOOP_FILES: [&str; 3] = ["samples.csv", "controller.hlog", "controller.json"];
+
+/// The names the ground's files cross under, in sending order (each loop's
+/// first, the controller's merged report last).
+pub fn ground_files(loops: &crate::loops::LoopSpec) -> Vec<String> {
+    let per_loop = (!loops.is_single())
+        .then(|| (0..loops.count()).flat_map(|i| GROUND_LOOP_FILES.map(|f| format!("loop{i}-{f}"))))
+        .into_iter()
+        .flatten();
+    per_loop.chain(GROUND_FILES.map(String::from)).collect()
+}
+
+/// Where a ground's file of name `name` lives in a run directory: one of
+/// [`GROUND_FILES`] at its top, `loop<i>-<file>` in `loop<i>/` for a loop
+/// the run has; `None` for any other name (never a path of the sender's
+/// choosing).
+pub fn ground_file_path(
+    dir: &std::path::Path,
+    loops: &crate::loops::LoopSpec,
+    name: &str,
+) -> Option<std::path::PathBuf> {
+    if GROUND_FILES.contains(&name) {
+        return Some(dir.join(name));
+    }
+    let (lane, file) = name.strip_prefix("loop")?.split_once('-')?;
+    let i: usize = lane.parse().ok()?;
+    let canonical = format!("loop{i}-{file}") == name;
+    (canonical && !loops.is_single() && i < loops.count() && GROUND_LOOP_FILES.contains(&file))
+        .then(|| loops.dir(dir, i).join(file))
+}
 
 /// The Zenoh key of one of a run's control-plane channels.
 pub fn key(run_id: &str, what: &str) -> String {
@@ -192,6 +225,45 @@ fn shift(t: u64, by: i64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::loops::LoopSpec;
+    use std::path::Path;
+
+    #[test]
+    fn a_ground_file_goes_only_where_the_run_keeps_it() {
+        let (one, three) = (LoopSpec::default(), LoopSpec::new(3, None).unwrap());
+        let d = Path::new("/run");
+        assert_eq!(ground_files(&one), GROUND_FILES.map(String::from).to_vec());
+        let names = ground_files(&three);
+        assert_eq!(names.len(), 3 * GROUND_LOOP_FILES.len() + GROUND_FILES.len());
+        assert_eq!(
+            names.last().map(String::as_str),
+            Some("controller.json"),
+            "the report last"
+        );
+        for n in &names {
+            assert!(ground_file_path(d, &three, n).is_some(), "{n}");
+        }
+        assert_eq!(
+            ground_file_path(d, &three, "loop2-controller.json"),
+            Some(d.join("loop2").join("controller.json"))
+        );
+        for bad in [
+            "loop3-controller.json",
+            "loop02-controller.json",
+            "loop1-plant.json",
+            "loop1-../../etc/passwd",
+            "loop-controller.json",
+            "../controller.json",
+            "summary.json",
+        ] {
+            assert_eq!(ground_file_path(d, &three, bad), None, "{bad}");
+        }
+        assert_eq!(
+            ground_file_path(d, &one, "loop0-controller.json"),
+            None,
+            "one loop has no loop dirs"
+        );
+    }
 
     #[test]
     fn the_shortest_round_trip_gives_the_offset() {

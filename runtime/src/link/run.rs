@@ -191,6 +191,7 @@ impl LinkRun {
                         wait: spec.wait,
                         remote: None,
                         key_file: key_file.clone(),
+                        loops: spec.loops,
                         vehicle_nonce: Some(vehicle_nonce.clone()),
                         ground_nonce: Some(ground_nonce.clone()),
                     })
@@ -214,6 +215,7 @@ impl LinkRun {
                     }),
                 }),
                 key_file: r.key_file.clone(),
+                loops: spec.loops,
                 vehicle_nonce: Some(vehicle_nonce.clone()),
                 ground_nonce: None,
             }],
@@ -250,6 +252,8 @@ impl LinkRun {
                 offer: None,
             }),
             key_file: remote.key_file.clone(),
+            // Learnt from the offer.
+            loops: Default::default(),
             vehicle_nonce: None,
             // Fixed for the run: a restarted ground bridge is the same ground.
             ground_nonce: Some(super::auth::to_hex(

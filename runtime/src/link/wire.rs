@@ -21,6 +21,10 @@
 //! The session key is HMAC-SHA-256(link key, `"selftrig-link-v2 session\0"`
 //! ‖ run id ‖ `0x00` ‖ vehicle nonce (16 B) ‖ ground nonce (16 B)), see
 //! [`super::auth`] and [`super::remote`] for the pairing that agrees on it.
+//! A graph of several loops (`--loops N`) carries loop `i` on the Zenoh keys
+//! `selftrig/<run-id>/loop<i>/<stream>` and tags its frames with the loop's
+//! key instead, HMAC-SHA-256(session key, `"selftrig-link-v2 loop\0"` ‖ `i`
+//! as u32): a frame copied onto another loop's key does not verify.
 //!
 //! Stamps travel as **ages**: u32 ns before the frame's `sent_ns`
 //! (`stamp = sent_ns - age`), so they need no clock translation;
@@ -667,6 +671,19 @@ mod tests {
             .command_into(AT.local_ns, &mut out)
             .unwrap();
         assert!(!out.is_valid(), "past f32's range");
+    }
+
+    #[test]
+    fn a_frame_of_one_loop_does_not_verify_as_another_loops() {
+        let session = key();
+        let (three, five) = (session.of_loop(3), session.of_loop(5));
+        let mut buf = [0u8; MAX_FRAME];
+        let n = encode_command(&command(7, 4), AT, &three, &mut buf).unwrap();
+        assert!(parse(&buf[..n], &three).is_ok());
+        assert_eq!(parse(&buf[..n], &five), Err(WireError::Auth), "copied onto loop 5");
+        assert_eq!(parse(&buf[..n], &session), Err(WireError::Auth), "as a single loop's");
+        // The same loop of the same session derives the same key.
+        assert!(parse(&buf[..n], &key().of_loop(3)).is_ok());
     }
 
     #[test]

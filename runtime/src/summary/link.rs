@@ -49,7 +49,7 @@ pub struct BridgeStream {
 pub struct BridgeReport {
     /// `vehicle` or `ground`.
     pub site: String,
-    /// Per stream (`sample`, `command`, `schedule`).
+    /// Per stream (`sample`, `command`), over every loop it carries.
     pub streams: BTreeMap<String, BridgeStream>,
     /// Bridge-to-bridge latency of each stream this bridge received, ns:
     /// the receiving bridge's CLOCK_MONOTONIC at receipt minus the sending
