@@ -12,7 +12,10 @@ use common::*;
 use serde_json::Value;
 use std::path::Path;
 
-const NEEDS_NETNS: &[&str] = &["bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight"];
+const NEEDS_NETNS: &[&str] = &[
+    "bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight",
+    "bench_link_vehicles_ramps_until_a_flight_fails_and_judges_each_vehicle",
+];
 
 #[test]
 fn no_network_baseline_test_is_skipped() {
@@ -68,6 +71,11 @@ fn bad_policy_specs_and_ranges_are_refused_in_one_line() {
         (&["--min-rate", "--rate-range", "8mbit,32kbit"], "lowest first"),
         (&["--min-rate", "--seeds", "0"], "--seeds 0"),
         (&["--min-rate", "--bisect-steps", "99"], "--bisect-steps 99"),
+        (&["--vehicles", "--min-rate"], "two benches"),
+        (&["--vehicles", "unlimited"], "finite rate"),
+        (&["--vehicles", "--max-vehicles", "0"], "--max-vehicles 0"),
+        (&["--vehicles", "--max-vehicles", "100000"], "--max-vehicles 100000"),
+        (&["--loops", "3"], "--vehicles ramps"),
     ] {
         let mut all = vec!["bench", "link"];
         all.extend_from_slice(args);
@@ -135,4 +143,75 @@ fn bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight() {
     let csv = std::fs::read_to_string(dir.path().join("link-bench.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(dir.path().join("link-bench.png").exists());
+}
+
+/// `--vehicles`: N vehicles share one link, N doubling; each N is flown on
+/// the unlimited link too and judged vehicle by vehicle against it. At
+/// 500 kbit/s periodic every tick cannot fly two (one takes ~200 kB/s), so
+/// the ramp must stop, and say why.
+#[test]
+fn bench_link_vehicles_ramps_until_a_flight_fails_and_judges_each_vehicle() {
+    if skipped(NEEDS_NETNS[1], cannot_netns()) {
+        return;
+    }
+    let _turn = wall_clock_turn();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    let out = spawn_selftrig(&[
+        "bench",
+        "link",
+        "--out",
+        d,
+        "--vehicles",
+        "500kbit",
+        "--max-vehicles",
+        "4",
+        "--policies",
+        "periodic:1",
+        "--no-equal-rate",
+        "--duration",
+        "3",
+    ])
+    .on_drop(|| {
+        if let Ok(Some(line)) = selftrig_runtime::link::netns::remove_leftovers() {
+            eprintln!("{line}");
+        }
+    })
+    .wait(DEFAULT_LIMIT);
+    let stdout = ok(&out);
+    let counts = read_json(&dir.path().join("vehicles.json"));
+    let c = &counts.as_array().unwrap()[0];
+    assert_eq!(c["policy"], "periodic-1", "{c}");
+    let tried = c["tried"].as_array().unwrap();
+    let n = c["vehicles"].as_u64().unwrap();
+    assert!(
+        n < 4,
+        "periodic every tick cannot put 4 vehicles through 500 kbit/s: {c}"
+    );
+    // The ramp went on while flights flew and stopped at one that failed.
+    let last = tried.last().unwrap();
+    assert_eq!(last[1]["verdict"], "fails", "{c}");
+    assert!(last[1]["why"].as_str().unwrap().contains("vehicle "), "{c}");
+    for t in tried {
+        let flew = t[1]["verdict"] == "flies";
+        assert_eq!(flew, t[0].as_u64().unwrap() <= n, "{c}");
+    }
+    // Each N flew twice, the unlimited link first, with N vehicles' traffic.
+    let rows = read_json(&dir.path().join("link-bench.json"));
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2 * tried.len(), "{rows:?}");
+    for pair in rows.chunks(2) {
+        assert_eq!(pair[0]["rate"], "unlimited");
+        assert_eq!(pair[1]["rate"], "500kbit");
+        assert_eq!(pair[0]["vehicles"], pair[1]["vehicles"]);
+    }
+    let two = rows.iter().find(|r| r["vehicles"] == 2 && r["rate"] == "unlimited");
+    let one = rows.iter().find(|r| r["vehicles"] == 1 && r["rate"] == "unlimited");
+    if let (Some(two), Some(one)) = (two, one) {
+        assert!(
+            two["samples"].as_u64() > one["samples"].as_u64(),
+            "two vehicles sample twice"
+        );
+    }
+    assert!(stdout.contains("vehicles that fly at 500kbit"), "{stdout}");
 }

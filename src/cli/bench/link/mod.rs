@@ -10,6 +10,7 @@
 mod min_rate;
 mod plot;
 mod row;
+mod vehicles;
 
 use crate::cli::common::{CliError, LoopOpts};
 use crate::cli::policy_choice::PolicyChoice;
@@ -53,6 +54,15 @@ there its seeds are repeat flights), prints min and median per policy and
 each policy's median as a ratio to that of the best periodic policy of the
 set whose unlimited-link error is no worse than the policy's.
 
+--vehicles [RATE] instead counts how many vehicles fly through one link of
+RATE (default 1mbit), per policy: N vehicles (loops of one graph, each its
+own gust draw and start offset from --loops-seed, default 1, so they are
+not in phase) share one bridge per site; N doubles from 1, then is
+bisected. N vehicles fly when every one of them flies against the same N on
+the unlimited link. Printed beside it: the ratio to the best periodic
+policy at equal error (as for --min-rate, the error of one vehicle on the
+unlimited link).
+
 Writes DIR/link-bench.{csv,json,png,svg} (and DIR/min-rate.json). Needs
 root, iproute2 and a build with --features link. Takes (duration + ~3 s)
 per flight.";
@@ -85,6 +95,14 @@ pub struct LinkBenchArgs {
     /// Bisect each policy's lowest rate that flies instead of the table of --rates.
     #[arg(long)]
     pub min_rate: bool,
+    /// How many vehicles fly through one link of this rate, per policy:
+    /// ramp their number (each its own gust draw and start, from
+    /// --loops-seed, default 1) until a flight fails [default rate: 1mbit].
+    #[arg(long, value_name = "RATE", num_args = 0..=1, default_missing_value = "1mbit")]
+    pub vehicles: Option<LinkRate>,
+    /// --vehicles: the most vehicles tried.
+    #[arg(long, default_value_t = 24, value_name = "N")]
+    pub max_vehicles: usize,
     /// --min-rate: seeds per policy (gust draws 0..N of the scenario).
     #[arg(long, default_value_t = 3, value_name = "N")]
     pub seeds: u64,
@@ -135,12 +153,25 @@ impl Bench<'_> {
     }
 
     fn fly(&self, rate: LinkRate, choice: &PolicyChoice, seed: Option<u64>) -> Result<Flown, CliError> {
+        self.fly_loops(rate, choice, seed, LoopSpec::default())
+    }
+
+    /// `loops` vehicles through one link (each flies its own draw of the
+    /// scenario, [`LoopSpec::scenario_of`]); `seed` only for one loop.
+    fn fly_loops(
+        &self,
+        rate: LinkRate,
+        choice: &PolicyChoice,
+        seed: Option<u64>,
+        loops: LoopSpec,
+    ) -> Result<Flown, CliError> {
         let scenario = self.scenario_of(seed)?;
         let policy = choice.apply(&self.a.closed_loop.policy).resolve(&scenario)?;
         let flight = Flight {
             rate,
             policy: policy.label(),
-            seed,
+            seed: seed.or(loops.seed),
+            vehicles: loops.count(),
             late_commands: scenario.graph.late_commands.name(),
         };
         let o = GraphOptions {
@@ -151,15 +182,17 @@ impl Bench<'_> {
             quiet: self.a.json,
             machine: None,
             link: Some(LinkSpec::Shaped(rate)),
-            // The bridges forward one loop's services.
-            loops: Default::default(),
+            loops,
             record: true,
-            // The recorder sees one machine's shared memory: link runs are not recorded.
+            // Not recorded for replay: the recorder's CPU is not the link's.
             record_run: false,
         };
         let mut dir = self.root.clone();
         if let Some(s) = seed {
             dir.push(format!("seed{s}"));
+        }
+        if !loops.is_single() {
+            dir.push(format!("vehicles{}", loops.count()));
         }
         let dir = dir.join(rate.to_string()).join(&flight.policy);
         // A policy that cannot fly a rate is a result, not the end of the bench.
@@ -220,8 +253,27 @@ fn check_args(a: &LinkBenchArgs) -> Result<(), CliError> {
     }
     if a.closed_loop.loops.loops.is_some_and(|n| n != 1) {
         return Err(CliError::Usage(
-            "bench link carries one loop: the bridges forward a single loop's services (drop --loops)".into(),
+            "bench link flies one vehicle per flight; --vehicles ramps their number (drop --loops)".into(),
         ));
+    }
+    if a.min_rate && a.vehicles.is_some() {
+        return Err(CliError::Usage(
+            "--min-rate and --vehicles are two benches: give one".into(),
+        ));
+    }
+    if let Some(rate) = a.vehicles {
+        if rate.bps().is_none() {
+            return Err(CliError::Usage(
+                "--vehicles takes a finite rate (e.g. 1mbit): on an unlimited link only the CPU limits them".into(),
+            ));
+        }
+        if !(1..=vehicles::MAX_VEHICLES).contains(&a.max_vehicles) {
+            return Err(CliError::Usage(format!(
+                "--max-vehicles {}: must lie in 1..={}",
+                a.max_vehicles,
+                vehicles::MAX_VEHICLES
+            )));
+        }
     }
     if a.rates.is_empty() || a.policies.is_empty() {
         return Err(CliError::Usage(
@@ -273,6 +325,19 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
         .unwrap_or_else(|| super::super::common::default_out_dir("link-bench"));
     std::fs::create_dir_all(&root).map_err(CliError::io("creating the output directory"))?;
     let bench = Bench { a: &a, scenario, root };
+    if let Some(rate) = a.vehicles {
+        let rows = vehicles::run(&bench, rate)?;
+        write_rows(&bench.root, &rows)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&rows).expect("rows serialise"));
+        } else {
+            println!(
+                "written: {}/{{link-bench.csv,link-bench.json,vehicles.json}}",
+                bench.root.display()
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let (rows, min_rates) = if a.min_rate {
         let result = min_rate::run(&bench)?;
         let medians = result.medians();

@@ -19,8 +19,11 @@ pub struct Row {
     pub rate: String,
     pub rate_bps: Option<u64>,
     pub policy: String,
-    /// The gust seed of `--min-rate` flights (`None`: the scenario as it is).
+    /// The gust seed of `--min-rate` flights, the loops seed of
+    /// `--vehicles` ones (`None`: the scenario as it is).
     pub seed: Option<u64>,
+    /// Vehicles through the link (loops of the graph; 1 but for `--vehicles`).
+    pub vehicles: usize,
     /// `graph.late_commands` of the flight.
     pub late_commands: String,
     /// Why the run failed, if it did (the other fields are then empty).
@@ -76,17 +79,23 @@ impl Verdict {
         if let Some(e) = &row.error {
             return Verdict::Fails(format!("run failed: {e}"));
         }
-        if row.failsafe_s >= MAX_FAILSAFE_S {
-            return Verdict::Fails(format!("failsafe {:.2} s", row.failsafe_s));
+        let reference = reference.filter(|r| r.error.is_none()).map(|r| r.perturbed_pos_rms_mm);
+        Verdict::of(row.failsafe_s, row.perturbed_pos_rms_mm, reference)
+    }
+
+    /// The verdict of one vehicle's figures: its failsafe time, its
+    /// perturbed position RMS and, if it flew, the same vehicle's RMS on the
+    /// unlimited link (mm).
+    pub fn of(failsafe_s: f64, rms_mm: f64, unlimited_rms_mm: Option<f64>) -> Verdict {
+        if failsafe_s >= MAX_FAILSAFE_S {
+            return Verdict::Fails(format!("failsafe {failsafe_s:.2} s"));
         }
-        let Some(reference) = reference.filter(|r| r.error.is_none()) else {
+        let Some(reference) = unlimited_rms_mm else {
             return Verdict::Fails("no unlimited-link flight to compare with".into());
         };
-        let limit = MAX_RMS_VS_UNLIMITED * reference.perturbed_pos_rms_mm;
-        if row.perturbed_pos_rms_mm > limit {
+        if rms_mm > MAX_RMS_VS_UNLIMITED * reference {
             return Verdict::Fails(format!(
-                "RMS {:.2} mm > {MAX_RMS_VS_UNLIMITED}x unlimited's {:.2} mm",
-                row.perturbed_pos_rms_mm, reference.perturbed_pos_rms_mm
+                "RMS {rms_mm:.2} mm > {MAX_RMS_VS_UNLIMITED}x unlimited's {reference:.2} mm"
             ));
         }
         Verdict::Flies
@@ -108,6 +117,7 @@ pub struct Flight {
     pub rate: LinkRate,
     pub policy: String,
     pub seed: Option<u64>,
+    pub vehicles: usize,
     pub late_commands: &'static str,
 }
 
@@ -160,6 +170,7 @@ impl Row {
             rate_bps: f.rate.bps(),
             policy: f.policy.clone(),
             seed: f.seed,
+            vehicles: f.vehicles,
             late_commands: f.late_commands.to_string(),
             error: None,
             samples: 0,
@@ -186,16 +197,17 @@ impl Row {
     }
 }
 
-pub const CSV_HEADER: &str = "rate,rate_bps,policy,seed,late_commands,error,samples,bytes_to_ground,bytes_to_vehicle,util_to_ground,util_to_vehicle,drops,seq_gaps,stale_commands,stale_samples,to_ground_p50_us,to_ground_p99_us,to_vehicle_p50_us,to_vehicle_p99_us,e2e_p50_us,e2e_p99_us,perturbed_pos_rms_mm,perturbed_pos_max_mm,failsafe_s,bounded,verdict";
+pub const CSV_HEADER: &str = "rate,rate_bps,policy,seed,vehicles,late_commands,error,samples,bytes_to_ground,bytes_to_vehicle,util_to_ground,util_to_vehicle,drops,seq_gaps,stale_commands,stale_samples,to_ground_p50_us,to_ground_p99_us,to_vehicle_p50_us,to_vehicle_p99_us,e2e_p50_us,e2e_p99_us,perturbed_pos_rms_mm,perturbed_pos_max_mm,failsafe_s,bounded,verdict";
 
 pub fn csv_line(r: &Row) -> String {
     let opt = |x: Option<f64>| x.map(|v| format!("{v:.4}")).unwrap_or_default();
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.4},{:.4},{:.3},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.4},{:.4},{:.3},{},{}",
         r.rate,
         r.rate_bps.map(|b| b.to_string()).unwrap_or_default(),
         r.policy,
         r.seed.map(|s| s.to_string()).unwrap_or_default(),
+        r.vehicles,
         r.late_commands,
         r.error.as_deref().unwrap_or("").replace([',', '\n'], ";"),
         r.samples,
@@ -268,6 +280,7 @@ mod tests {
             rate: LinkRate::Bps(500_000),
             policy: "periodic-1".into(),
             seed: None,
+            vehicles: 1,
             late_commands: "refuse",
         }
     }
