@@ -75,6 +75,13 @@ const RECEIVER: &str = "plant command receiver";
 /// After the last tick, how long the command stream must be quiet before
 /// the receiver stops (a late answer to the last samples still counts).
 const END_DRAIN: Duration = Duration::from_millis(50);
+/// The longest the receiver drains after the last tick: a congested link
+/// can deliver its backlog for seconds (Zenoh's and TCP's send buffers);
+/// what arrives later is the bridge's to count, not the plant's.
+const END_DRAIN_MAX: Duration = Duration::from_secs(2);
+/// How often the physics thread, waiting for the receiver to drain, says
+/// it is alive (the supervisor's hang watchdog is `graph.hang_timeout_s`).
+const ALIVE_EVERY: Duration = Duration::from_millis(250);
 
 impl CommandReceiver {
     pub(super) fn spawn(cfg: &NodeConfig, physics_priority: Option<u8>, dt_ns: u64) -> Result<Self, IpcError> {
@@ -173,7 +180,8 @@ impl CommandReceiver {
                 // command is accounted for (taken, stale or a gap), none
                 // silently left in a buffer.
                 take(&mut stats, &mut interval, true)?;
-                loop {
+                let drain_until = now_ns() + END_DRAIN_MAX.as_nanos() as u64;
+                while now_ns() < drain_until {
                     wake.timed_wait(END_DRAIN)?;
                     if take(&mut stats, &mut interval, true)? == 0 {
                         break;
@@ -202,6 +210,15 @@ impl CommandReceiver {
     /// last tick.
     pub(super) fn finish(self) -> Result<(Vec<ReceiverStats>, Vec<Arrival>), IpcError> {
         self.done.store(true, Ordering::Relaxed);
+        // Alive while the receiver drains (up to END_DRAIN_MAX).
+        let mut said = std::time::Instant::now();
+        while !self.handle.is_finished() {
+            if said.elapsed() >= ALIVE_EVERY {
+                say(&FromNode::Writing);
+                said = std::time::Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
         let stats = self
             .handle
             .join()
