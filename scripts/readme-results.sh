@@ -9,7 +9,7 @@
 # README's headline table quotes some of these figures: update it from
 # the new page.
 #
-#   scripts/readme-results.sh      # about 20 minutes (root: bench link)
+#   scripts/readme-results.sh      # about 90 minutes (root: bench link, its min-rate and vehicles)
 #
 # Environment: OUT=DIR keeps the run directories there (default: a fresh
 # temporary directory, kept and named at the end); SOAK_S=N soak length in
@@ -106,6 +106,12 @@ cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 # Two sites over a shaped link (root, iproute2): each policy at each rate.
 run link "$OUT/link.txt" bench link --out "$OUT/link"
 cp "$OUT/link/link-bench.png" docs/img/link-bench.png
+# The lowest rate each policy flies on (issue 20's headline), and how many
+# vehicles fly through one 1 Mbit/s link; 10 s flights on gusty-hover, with
+# a ladder of periodic baselines for "the best periodic at equal error".
+LINK_POLICIES=periodic:1,periodic:2,periodic:4:horizon=10,periodic:1:horizon=10,self-triggered,self-triggered:horizon=10,adaptive:tol=0.5mm,adaptive:tol=0.5mm:horizon=10
+run link_min_rate "$OUT/link-min-rate.txt" bench link --min-rate --seeds 3 --scenario gusty-hover --duration 10 --policies "$LINK_POLICIES" --out "$OUT/link-min-rate"
+run link_vehicles "$OUT/link-vehicles.txt" bench link --vehicles 1mbit --max-vehicles 16 --scenario gusty-hover --duration 10 --policies "$LINK_POLICIES" --out "$OUT/link-vehicles"
 
 # Two launchers, one per site, meeting over Zenoh TCP on loopback: the
 # handshake and clock-offset estimate of two machines (the true offset here
@@ -356,6 +362,15 @@ if "link" in cmds and os.path.exists(os.path.join(out, "link.txt")) and os.path.
     print("![link bench: tracking error and wire load against the link rate, per policy](docs/img/link-bench.png)\n")
 else:
     print("Not in this run (`selftrig bench link` did not complete).\n")
+
+for name, title in [("link_min_rate", "The lowest rate each policy flies on"), ("link_vehicles", "Vehicles through one 1 Mbit/s link")]:
+    path = os.path.join(out, name.replace("_", "-") + ".txt")
+    print("### " + title + "\n")
+    if name in cmds and os.path.exists(path) and os.path.getsize(path) > 0:
+        cmd(name)
+        code(open(path).read())
+    else:
+        print("Not in this run (`selftrig bench link` did not complete).\n")
 
 # Two launchers.
 print("### Two launchers, one per site (loopback)\n")

@@ -112,6 +112,10 @@ pub struct LinkBenchArgs {
     /// --min-rate: bisection steps (each halves the range on a log scale).
     #[arg(long, default_value_t = 5, value_name = "N")]
     pub bisect_steps: u32,
+    /// Seconds of the machine probe before the first flight (its wake-up
+    /// floor is printed first, beside every figure of the run).
+    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    pub probe_s: f64,
     #[command(flatten)]
     pub rt: RtArgs,
     /// Output directory [default: runs/link-bench-<unix time>].
@@ -275,6 +279,12 @@ fn check_args(a: &LinkBenchArgs) -> Result<(), CliError> {
             )));
         }
     }
+    if !(a.probe_s.is_finite() && (0.1..=60.0).contains(&a.probe_s)) {
+        return Err(CliError::Usage(format!(
+            "invalid --probe-s {}: between 0.1 and 60 seconds",
+            a.probe_s
+        )));
+    }
     if a.rates.is_empty() || a.policies.is_empty() {
         return Err(CliError::Usage(
             "bench link needs at least one rate and one policy".into(),
@@ -324,6 +334,17 @@ pub fn run_link_bench(a: LinkBenchArgs) -> Result<ExitCode, CliError> {
         .clone()
         .unwrap_or_else(|| super::super::common::default_out_dir("link-bench"));
     std::fs::create_dir_all(&root).map_err(CliError::io("creating the output directory"))?;
+    let rt = crate::cli::run::rt_requests_for(&a.rt, &scenario.graph, Clock::Wall, WaitMode::Block)?;
+    let floor = crate::cli::run::probe_machine(
+        &rt,
+        scenario.control.dt_s,
+        std::time::Duration::from_secs_f64(a.probe_s),
+    )?;
+    selftrig_runtime::rundir::write_json(&root.join("machine.json"), &floor)
+        .map_err(CliError::io("writing machine.json"))?;
+    if !a.json {
+        println!("{}", floor.describe());
+    }
     let bench = Bench { a: &a, scenario, root };
     if let Some(rate) = a.vehicles {
         let rows = vehicles::run(&bench, rate)?;
