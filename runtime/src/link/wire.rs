@@ -1,4 +1,4 @@
-//! The link's wire encoding, version 2: one authenticated frame per
+//! The link's wire encoding, version 3: one authenticated frame per
 //! forwarded message, pure and allocation-free (frames are written into and
 //! read from caller buffers). Enough here to write a client in another
 //! language: every field, its type, and what the receiver checks.
@@ -8,7 +8,7 @@
 //!
 //! | offset | size | type | field |
 //! |---:|---:|---|---|
-//! | 0 | 1 | u8 | [`WIRE_VERSION`] (2; byte 0 is the version in every version) |
+//! | 0 | 1 | u8 | [`WIRE_VERSION`] (3; byte 0 is the version in every version) |
 //! | 1 | 1 | u8 | [`Kind`]: 1 sample, 2 command (3 was v1's schedule frame) |
 //! | 2 | 2 | u16 | payload length `L` |
 //! | 4 | 4 | u32 | epoch of the message's publisher |
@@ -43,7 +43,8 @@
 //! | 72 | 24 | f32 × 6 | measured output acceleration y'' |
 //! | 96 | 24 | f32 × 6 | the force applied at the read |
 //!
-//! Command payload (`L` = 42 + 12 n, n = 0..=64 ticks):
+//! Command payload (`L` = 43 + 12 n with coding 0, 55 + 6 n with coding 1;
+//! n = 0..=64 ticks):
 //!
 //! | offset | size | type | field |
 //! |---:|---:|---|---|
@@ -53,13 +54,20 @@
 //! | 12 | 4 | u32 | age of `sent_ns` (the controller's publish) |
 //! | 16 | 1 | u8 | n, the ticks of forces (0: the answer to a refused sample, forces none) |
 //! | 17 | 1 | u8 | h, ticks from the first force to the next sensor read, 1..=64 |
-//! | 18 | 24 | f32 × 6 | per-axis scale `s_a` |
-//! | 42 | 12 n | i16 × 6 × n | forces, tick-major: `f = q * s_a / 32767` |
+//! | 18 | 1 | u8 | [`ForceCoding`] of the forces: 0 raw, 1 second differences (n >= 3 only) |
+//! | 19 | 24 | f32 × 6 | per-axis scale `s_a` |
+//! | 43 | 12 n | i16 × 6 × n | coding 0: `q[t][a]`, tick-major |
+//! | 43 | 24 + 6 (n - 2) | i16 × 6 × 2, i8 × 6 × (n - 2) | coding 1: `q[0]`, `q[1]`, then `d[t] = q[t] - 2 q[t-1] + q[t-2]` for t = 2..n |
 //!
-//! Forces are fixed point per axis: `s_a` is the largest |force| on axis
-//! `a` over the horizon, so the error is at most `s_a / 65534` (plus f32
-//! rounding of `s_a`, 2^-24 relative): 15 ppm of the horizon's largest
-//! force on that axis. A non-finite force makes its axis' scale non-finite,
+//! Forces are fixed point per axis, `f = q * s_a / 32767`: `s_a` is the
+//! largest |force| on axis `a` over the horizon, so the error is at most
+//! `s_a / 65534` (plus f32 rounding of `s_a`, 2^-24 relative): 15 ppm of the
+//! horizon's largest force on that axis. A horizon's forces follow the
+//! reference smoothly, so their second differences are small: when every
+//! one fits an i8 the sender uses coding 1, which carries the same `q`
+//! (lossless against coding 0) in half the bytes per tick; otherwise
+//! coding 0. The receiver rebuilds `q[t] = 2 q[t-1] - q[t-2] + d[t]` and
+//! refuses a `q` outside the i16 range. A non-finite force makes its axis' scale non-finite,
 //! so the receiving plant refuses the command as it would the original.
 //! States, outputs and applied forces are f32 (24-bit mantissa: 1 um at
 //! 10 m). There is no schedule frame: the command carries the next read
@@ -71,12 +79,16 @@
 //! number), the length, the CRC (corruption), the tag (forgery, tampering,
 //! another pairing), the kind and payload shape; then the bridge checks
 //! freshness ([`super::auth::ReplayWindow`], [`super::auth::in_time`]).
+//!
+//! Versions: 1 (f64 frames, a schedule frame, no tag), 2 (the compact,
+//! authenticated frame), 3 (this: the command's force coding byte and
+//! second differences). Each refuses the others by number.
 
 use super::auth::{LinkKey, TAG_LEN};
 use crate::messages::{Command, Sample, LAYOUT_VERSION, MAX_HORIZON};
 
 /// Version of the frame layout; a receiver refuses any other.
-pub const WIRE_VERSION: u8 = 2;
+pub const WIRE_VERSION: u8 = 3;
 
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 20;
@@ -86,9 +98,30 @@ pub const TRAILER_LEN: usize = TAG_LEN + 4;
 /// Sample payload bytes.
 pub const SAMPLE_LEN: usize = 4 + 8 + 2 * 4 + 25 * 4;
 /// Command payload bytes before the forces.
-pub const COMMAND_FIXED_LEN: usize = 4 * 4 + 2 + 6 * 4;
-/// Command payload bytes per tick of forces.
+pub const COMMAND_FIXED_LEN: usize = 4 * 4 + 3 + 6 * 4;
+/// Command payload bytes per tick of forces, raw (coding 0).
 pub const FORCE_LEN: usize = 6 * 2;
+
+/// How a command's fixed-point forces are laid out (payload byte 18).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ForceCoding {
+    /// `q[t][a]` as i16, tick-major.
+    Raw = 0,
+    /// `q[0]` and `q[1]` as i16, then each later tick's second difference
+    /// `q[t] - 2 q[t-1] + q[t-2]` as i8: the same `q` in half the bytes.
+    SecondDifference = 1,
+}
+
+impl ForceCoding {
+    /// Force bytes of `n` ticks in this coding.
+    pub fn len(self, n: usize) -> usize {
+        match self {
+            ForceCoding::Raw => n * FORCE_LEN,
+            ForceCoding::SecondDifference => 2 * FORCE_LEN + n.saturating_sub(2) * 6,
+        }
+    }
+}
 
 /// The longest frame: a command of [`MAX_HORIZON`] ticks.
 pub const MAX_FRAME: usize = HEADER_LEN + COMMAND_FIXED_LEN + MAX_HORIZON * FORCE_LEN + TRAILER_LEN;
@@ -330,19 +363,42 @@ pub fn encode_command(c: &Command, at: PutAt, key: &LinkKey, buf: &mut [u8; MAX_
         .ok_or(WireError::Range("the next read (1..=64 ticks after the first force)"))? as u8;
     let max: [f64; 6] = std::array::from_fn(|a| forces.iter().map(|f| f[a].abs()).fold(0.0, f64::max));
     let scale = finite_scale(forces, max.map(|m| m as f32));
-    let len = COMMAND_FIXED_LEN + n * FORCE_LEN;
+    let mut q = [[0i16; 6]; MAX_HORIZON];
+    for (qt, f) in q.iter_mut().zip(forces) {
+        *qt = std::array::from_fn(|a| quantise(f[a], scale[a]));
+    }
+    let q = &q[..n];
+    let second_difference =
+        |t: usize, a: usize| i32::from(q[t][a]) - 2 * i32::from(q[t - 1][a]) + i32::from(q[t - 2][a]);
+    let fits = |t: usize| (0..6).all(|a| i8::try_from(second_difference(t, a)).is_ok());
+    let coding = if n >= 3 && (2..n).all(fits) {
+        ForceCoding::SecondDifference
+    } else {
+        ForceCoding::Raw
+    };
+    let len = COMMAND_FIXED_LEN + coding.len(n);
     frame(buf, key, Kind::Command, c.epoch, c.seq, at, len, |w| {
         w.u32(sample_seq);
         w.u32(first_tick);
         w.u32(age(c.sample_read_ns, at.local_ns));
         w.u32(age(c.sent_ns, at.local_ns));
-        w.bytes(&[n as u8, hold]);
+        w.bytes(&[n as u8, hold, coding as u8]);
         for s in scale {
             w.bytes(&s.to_le_bytes());
         }
-        for f in forces {
-            for (x, s) in f.iter().zip(scale) {
-                w.bytes(&quantise(*x, s).to_le_bytes());
+        let raw = match coding {
+            ForceCoding::Raw => n,
+            ForceCoding::SecondDifference => 2,
+        };
+        for qt in &q[..raw] {
+            for x in qt {
+                w.bytes(&x.to_le_bytes());
+            }
+        }
+        for t in raw..n {
+            for a in 0..6 {
+                // Fits: checked above.
+                w.bytes(&[second_difference(t, a) as i8 as u8]);
             }
         }
     })
@@ -463,32 +519,55 @@ impl Frame<'_> {
     /// partly written and must not be sent. Entries past `ticks` keep
     /// whatever they held (nothing reads them).
     pub fn command_into(&self, at_ns: u64, out: &mut Command) -> Result<(), WireError> {
-        let n = self
-            .payload
-            .len()
-            .checked_sub(COMMAND_FIXED_LEN)
-            .filter(|rest| rest % FORCE_LEN == 0)
-            .map(|rest| rest / FORCE_LEN);
-        let shape_ok = matches!(n, Some(n) if n <= MAX_HORIZON);
-        let mut r = self.reader(Kind::Command, shape_ok)?;
-        let n = n.expect("checked above");
-        out.sample_seq = u64::from(r.u32());
-        out.first_tick = u64::from(r.u32());
-        out.sample_read_ns = stamp(r.u32(), at_ns);
-        out.sent_ns = stamp(r.u32(), at_ns);
-        let [ticks, hold] = r.take::<2>();
-        if usize::from(ticks) != n || !(1..=MAX_HORIZON).contains(&usize::from(hold)) {
-            return Err(WireError::Payload {
-                kind: Kind::Command,
-                len: self.payload.len(),
-            });
+        let malformed = WireError::Payload {
+            kind: Kind::Command,
+            len: self.payload.len(),
+        };
+        let mut r = self.reader(Kind::Command, self.payload.len() >= COMMAND_FIXED_LEN)?;
+        let sample_seq = u64::from(r.u32());
+        let first_tick = u64::from(r.u32());
+        let (read_age, sent_age) = (r.u32(), r.u32());
+        let [ticks, hold, coding] = r.take::<3>();
+        let n = usize::from(ticks);
+        let coding = match coding {
+            0 => ForceCoding::Raw,
+            1 if n >= 3 => ForceCoding::SecondDifference,
+            _ => return Err(malformed),
+        };
+        if n > MAX_HORIZON
+            || !(1..=MAX_HORIZON).contains(&usize::from(hold))
+            || self.payload.len() != COMMAND_FIXED_LEN + coding.len(n)
+        {
+            return Err(malformed);
         }
         let scale: [f32; 6] = std::array::from_fn(|_| r.f32());
-        for f in &mut out.forces[..n] {
-            for (x, s) in f.iter_mut().zip(scale) {
-                *x = dequantise(i16::from_le_bytes(r.take()), s);
+        let raw = match coding {
+            ForceCoding::Raw => n,
+            ForceCoding::SecondDifference => 2,
+        };
+        let mut q = [[0i32; 6]; MAX_HORIZON];
+        for qt in &mut q[..raw] {
+            *qt = std::array::from_fn(|_| i32::from(i16::from_le_bytes(r.take())));
+        }
+        for t in raw..n {
+            let (before, now) = (q[t - 2], q[t - 1]);
+            for (a, qa) in q[t].iter_mut().enumerate() {
+                let [d] = r.take::<1>();
+                *qa = 2 * now[a] - before[a] + i32::from(d as i8);
+                if i16::try_from(*qa).is_err() {
+                    return Err(malformed);
+                }
             }
         }
+        for (f, qt) in out.forces[..n].iter_mut().zip(&q) {
+            for ((x, &qa), s) in f.iter_mut().zip(qt).zip(scale) {
+                *x = dequantise(qa as i16, s);
+            }
+        }
+        out.sample_seq = sample_seq;
+        out.first_tick = first_tick;
+        out.sample_read_ns = stamp(read_age, at_ns);
+        out.sent_ns = stamp(sent_age, at_ns);
         out.layout = LAYOUT_VERSION;
         out.ticks = n as u32;
         out.epoch = self.epoch;
@@ -620,7 +699,8 @@ mod tests {
         let c = command(9, 3);
         let mut buf = [0u8; MAX_FRAME];
         let n = encode_command(&c, AT, &key(), &mut buf).unwrap();
-        assert_eq!(n, HEADER_LEN + COMMAND_FIXED_LEN + 3 * FORCE_LEN + TRAILER_LEN);
+        // Smooth forces: the second-difference coding.
+        assert_eq!(n, HEADER_LEN + COMMAND_FIXED_LEN + 2 * FORCE_LEN + 6 + TRAILER_LEN);
         let mut out = Command::default();
         parse(&buf[..n], &key())
             .unwrap()
@@ -650,6 +730,80 @@ mod tests {
             (c.epoch, c.seq, c.sample_seq, c.first_tick, c.sample_read_ns, c.sent_ns)
         );
         assert_eq!(out.next_tick, c.next_tick, "the next read crosses with the command");
+    }
+
+    /// Forces of a command decoded from its frame, and the frame's coding.
+    fn through(c: &Command) -> (Command, ForceCoding, usize) {
+        let mut buf = [0u8; MAX_FRAME];
+        let n = encode_command(c, AT, &key(), &mut buf).unwrap();
+        let coding = match buf[HEADER_LEN + 18] {
+            0 => ForceCoding::Raw,
+            _ => ForceCoding::SecondDifference,
+        };
+        let mut out = Command::default();
+        parse(&buf[..n], &key())
+            .unwrap()
+            .command_into(AT.local_ns, &mut out)
+            .unwrap();
+        (out, coding, n)
+    }
+
+    #[test]
+    fn smooth_forces_cross_in_half_the_bytes_and_rough_ones_raw_with_the_same_error() {
+        // A horizon along a smooth reference, 50 ticks.
+        let mut smooth = command(4, 50);
+        for (j, f) in smooth.forces.iter_mut().enumerate().take(50) {
+            let t = j as f64 * 0.002;
+            *f = std::array::from_fn(|a| 60.0 * (2.0 * t + a as f64).sin() + 3.0 * a as f64);
+        }
+        let (out, coding, len) = through(&smooth);
+        assert_eq!(coding, ForceCoding::SecondDifference);
+        assert_eq!(
+            len,
+            HEADER_LEN + COMMAND_FIXED_LEN + 2 * FORCE_LEN + 48 * 6 + TRAILER_LEN
+        );
+        // Rough forces (a new random value each tick) do not fit an i8.
+        let mut rough = smooth;
+        for (j, f) in rough.forces.iter_mut().enumerate().take(50) {
+            *f = std::array::from_fn(|a| if (j * 7 + a * 3) % 5 < 2 { -80.0 } else { 75.0 });
+        }
+        let (back, rough_coding, rough_len) = through(&rough);
+        assert_eq!(rough_coding, ForceCoding::Raw);
+        assert_eq!(rough_len, HEADER_LEN + COMMAND_FIXED_LEN + 50 * FORCE_LEN + TRAILER_LEN);
+        // Either way, the same bound as the raw fixed point.
+        for (sent, got) in [(&smooth, &out), (&rough, &back)] {
+            for a in 0..6 {
+                let s = sent.forces[..50].iter().map(|f| f[a].abs()).fold(0.0, f64::max);
+                for j in 0..50 {
+                    let err = (got.forces[j][a] - sent.forces[j][a]).abs();
+                    assert!(
+                        err <= s / 65534.0 + s * 2f64.powi(-23),
+                        "axis {a} tick {j}: {err} of {s}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_coding_that_cannot_be_is_refused() {
+        let mut buf = [0u8; MAX_FRAME];
+        let n = encode_command(&command(2, 2), AT, &key(), &mut buf).unwrap();
+        assert_eq!(buf[HEADER_LEN + 18], 0, "two ticks go raw");
+        // Re-tag the frame as the documented client would, with coding 1 or 7.
+        for bad in [1u8, 7] {
+            let mut f = buf;
+            f[HEADER_LEN + 18] = bad;
+            let tag = key().tag(&[&f[..n - TRAILER_LEN]]);
+            f[n - TRAILER_LEN..n - 4].copy_from_slice(&tag);
+            let crc = crc32fast::hash(&f[..n - 4]);
+            f[n - 4..n].copy_from_slice(&crc.to_le_bytes());
+            let frame = parse(&f[..n], &key()).unwrap();
+            assert!(matches!(
+                frame.command_into(0, &mut Command::default()),
+                Err(WireError::Payload { .. })
+            ));
+        }
     }
 
     #[test]
@@ -708,13 +862,15 @@ mod tests {
             Err(WireError::Auth),
             "another key"
         );
-        // Version 1 is refused by number, whatever follows.
-        let mut v1 = buf;
-        v1[0] = 1;
-        assert_eq!(parse(&v1[..n], &key()), Err(WireError::Version(1)));
-        assert!(WireError::Version(1)
+        // Versions 1 and 2 are refused by number, whatever follows.
+        for old in [1u8, 2] {
+            let mut v = buf;
+            v[0] = old;
+            assert_eq!(parse(&v[..n], &key()), Err(WireError::Version(old)));
+        }
+        assert!(WireError::Version(2)
             .to_string()
-            .contains("frame version 1, this build reads 2"));
+            .contains("frame version 2, this build reads 3"));
         let f = parse(&buf[..n], &key()).unwrap();
         assert!(matches!(
             f.command_into(0, &mut Command::default()),
@@ -769,6 +925,23 @@ mod tests {
             f.command_into(sent, &mut out).unwrap();
             prop_assert_eq!(out.ticks, ticks);
             prop_assert!(out.is_valid());
+        }
+
+        #[test]
+        fn both_codings_carry_the_same_fixed_point(ticks in 3usize..=MAX_HORIZON, forces in proptest::collection::vec(-100.0f64..100.0, 6), jitter in 0.0f64..2.0) {
+            // Smooth with some roughness: near the i8 limit either way.
+            let mut c = command(1, ticks as u32);
+            for (j, f) in c.forces.iter_mut().enumerate().take(ticks) {
+                *f = std::array::from_fn(|a| forces[a] * (0.05 * j as f64).cos() + jitter * ((j * 31 + a * 17) % 7) as f64);
+            }
+            let (out, _, _) = through(&c);
+            for a in 0..6 {
+                let s = c.forces[..ticks].iter().map(|f| f[a].abs()).fold(0.0, f64::max) as f32;
+                for j in 0..ticks {
+                    // Exactly the raw coding's value.
+                    prop_assert_eq!(out.forces[j][a], dequantise(quantise(c.forces[j][a], s), s));
+                }
+            }
         }
 
         #[test]
