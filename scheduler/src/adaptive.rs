@@ -28,45 +28,80 @@
 //! recently needed, a steady interval, rather than alternating 1-3 ticks,
 //! which tracks worse than periodic sampling at the same mean rate.
 //!
-//! # A drift that keeps binding: a steady interval (issue 24)
+//! # A drift that keeps binding: periodic at its interval (issue 24)
 //!
-//! On a continuously disturbed flight (the paper helix's oscillating mass,
-//! rotor drag) the drift rule's holds follow the drift's oscillation, 2 to
-//! 6 ticks at an 8 mm budget, and such a mix needs more samples than the
-//! periodic interval that reaches the same error (equal-error ratio 0.66
-//! to 0.97 at 8 and 16 mm on training seeds). And the rule undershoots the
-//! budget: it flies at 1.6 mm with an 8 mm budget. So once the drift has
-//! bound for [`SUSTAIN_S`] (binding: it allows less than [`BIND_WATCHDOGS`]
-//! watchdog holds) and its hold is at least [`LOCK_MIN`] ticks, the policy
-//! becomes periodic: it locks the hold to that interval, and servos it on
-//! the error it reaches, the RMS over the budget of the error at the
-//! samples (position and attitude, the larger, decaying over
-//! [`ERROR_MEMORY_S`]): at most one tick every [`LOCK_DWELL_S`], longer
-//! while under [`LENGTHEN_BELOW`], shorter while over 1, one tick shorter
-//! at each sample beyond [`FALLBACK_AT`] budgets. The lock ends when the
-//! drift stops binding. The gust families never lock (their drift stops
-//! between gusts), so their figures are unchanged.
+//! On a continuously disturbed flight (the paper helix's swinging mass,
+//! rotor drag, a slung payload) periodic sampling is close to the best a
+//! trigger can do: the error grows with the interval and its square is
+//! convex in it, so a mix of holds needs more samples than the one
+//! interval reaching the same error. So once the drift has bound for
+//! [`SUSTAIN_S`] (binding: it allows less than [`BIND_WATCHDOGS`] watchdog
+//! holds), the policy locks the hold to the drift rule's hold at that
+//! moment and is periodic. Three things keep it from costing more samples
+//! than periodic sampling at that interval over the flight:
 //!
-//! Training seeds 0-15 of `gusty-paper-helix` and `gusty-drag-helix`
+//! - **a debt**: the samples the drift rule took beyond periodic sampling
+//!   at the locked interval since the drift began to bind (a step's or a
+//!   gust's short holds before the lock) are paid back with holds one tick
+//!   longer until the count is even ([`DEBT_SLACK`]);
+//! - **a step releases its peak**: a drift that halves or more per sample
+//!   within [`STEP_WINDOW_S`] of its peak is a step's transient (the paper
+//!   helix's change of inertia: 364, 174, 76, 38, 15 m/s^3 tick by tick),
+//!   not a gust's (a half-sine of 0.25 s cannot halve its drift in 20 ms),
+//!   so the peak follows it down instead of decaying over [`MEMORY_S`]:
+//!   the step cost 70-110 samples every tick before;
+//! - **no error servo**: the interval moves only up, by one tick once the
+//!   drift rule has allowed a longer hold at every sample for
+//!   [`LENGTHEN_AFTER_S`], and down only when the error is beyond
+//!   [`FALLBACK_AT`] budgets. The first lock's servo on the error reached
+//!   hunted (4, 3, 2, unlock, relock at 4, ... on `mismatch-helix`, where
+//!   the 2 s RMS over the budget crossed 1 at every swing).
+//!
+//! The lock ends when the drift stops binding. Root causes found on the
+//! training seeds (per-seed rows of `selftrig eval --seeds 0..40 --policy
+//! adaptive --tol-grid 0.5,1,2,4,8,16`): every cell below 1 at 4-16 mm was
+//! a mean interval 0.2-0.7 ticks below the periodic interval it matched
+//! (1846 samples against periodic 4's 1750 at 8 mm), from the step's
+//! 1-tick run, the drift rule's 1-2 tick mix before the lock (LOCK_MIN 3
+//! left it unlocked for 6 s at 4 mm) and the servo's moves; the cells at
+//! 0.50 at 0.5-2 mm are the step seen 8-9 ticks late by the 10-tick
+//! watchdog (0-2 ticks late: ratio 1.00), after which adaptive samples
+//! every tick and flies 1.02 mm against periodic 2's 1.02 mm, which sees
+//! the step at its tick (6 s is on every periodic grid dividing 3000).
+//!
+//! Training seeds 0-19 of `gusty-paper-helix` / `gusty-drag-helix`
 //! (`selftrig eval --family gusty-paper-helix --family gusty-drag-helix
-//! --seeds 0..16 --policy adaptive --tol-grid 1,2,4,8,16`), median / minimum
-//! ratio at equal position RMS, per budget 1 / 2 / 4 / 8 / 16 mm:
+//! --seeds 0..20 --policy adaptive --tol-grid 0.5,1,2,4,8,16`), median /
+//! minimum ratio at equal position RMS per budget 0.5 / 1 / 2 / 4 / 8 / 16 mm:
 //!
 //! | variant | gusty-paper-helix | gusty-drag-helix |
 //! |---|---|---|
-//! | before (no lock) | 1.00 1.00 1.26 0.97 0.95 / 1.00 1.00 1.22 0.75 0.90 | 1.00 1.00 1.25 0.91 0.94 / 1.00 1.00 0.61 0.66 0.85 |
-//! | **lock, LOCK_MIN 3** | 1.00 1.00 1.01 1.05 1.00 / 1.00 0.50 0.75 0.94 0.92 | 1.02 1.03 0.96 1.05 1.00 / 1.00 1.03 0.76 0.95 0.92 |
+//! | the first lock (LOCK_MIN 3, error servo) | 1.00 1.00 1.00 1.06 1.05 1.00 / 0.50 1.00 0.50 0.75 0.94 0.92 | 1.00 1.02 1.03 0.96 1.05 1.00 / 1.00 1.00 1.03 0.76 0.89 0.92 |
+//! | debt, no servo, LOCK_MIN 3 | 1.00 1.00 1.00 0.94 1.00 0.97 / 0.50 1.00 1.00 0.70 1.00 0.90 | 1.00 1.10 1.25 1.00 1.00 0.97 / 1.00 0.70 1.00 0.75 0.87 0.89 |
+//! | the same, a lock at any hold | 1.00 1.00 1.00 1.00 1.00 0.97 / 0.50 1.00 1.00 1.00 1.00 0.90 | 1.00 2.00 1.25 1.00 1.00 0.97 / 1.00 1.00 1.00 0.50 0.87 0.89 |
+//! | the same, paid back with holds `lock + ceil(lock / 4)` | 1.00 1.00 1.00 1.00 1.00 0.91 / 1.00 1.00 1.00 1.00 1.00 0.89 | 1.00 2.00 1.25 1.00 1.00 0.91 / 1.00 1.00 1.00 0.99 0.87 0.89 |
+//! | any hold, `lock + 1`, a step releases its peak | 1.00 1.00 1.00 1.00 1.00 1.00 / 1.00 1.00 1.00 1.00 1.00 1.00 | 1.00 2.00 1.25 1.00 1.00 1.00 / 1.00 1.00 1.00 0.50 1.00 0.98 |
+//! | **the same, lengthening after 2 s** (1 s: drag minimum 0.56 at 2 mm) | the same | the same |
+//! | the same, and a lock yields to a drift rule asking for a third of it (seeds 0-39) | 1.00 everywhere | 1.00 2.00 1.00 1.00 1.00 1.00 / 1.00 1.00 1.00 0.50 0.81 0.98 |
 //!
-//! On seeds 0-3 (and 4-15 for the first), rejected: a servo that also
-//! scales by the error (up to 2x per step, every 0.3 s, memory 0.5 s)
-//! hunted between 2 and 5 ticks (minimum 0.37 at 8 mm); locking at any
-//! hold (LOCK_MIN 1) lost the 4 mm medians (0.80); a lock that never moves
-//! stayed at 0.90-0.98. The minimum 0.50 at 2 mm is two seeds (2, 7) where a lock
-//! before the onset moves where the paper helix's step (at 6 s) falls
-//! between two samples: the window's 1-tick sampling then flies at 1.02 mm,
-//! just above periodic 2's 1.02 mm (a knife edge of the metric: half the
-//! samples for 0.4 % more error). The lock trades the 4 mm figures (median
-//! 1.26 to 1.01) for 8 and 16 mm (minimum 0.66-0.90 to 0.92-0.95).
+//! The bold row on all training seeds 0-99 (`--seeds train`), median /
+//! minimum per budget: gusty-hover 4.54 2.84 1.75 1.22 1.11 1.11 / 1.67
+//! 1.76 1.40 1.08 1.10 1.00; gusty-slow-helix 4.51 2.36 1.67 1.20 1.10 1.00
+//! / 1.81 1.70 1.21 0.99 1.00 1.00; gusty-paper-helix 1.00 at every budget
+//! and seed; mismatch-helix 1.08 1.10 1.00 1.00 1.11 1.00 / 0.99 1.00 1.00
+//! 1.00 1.00 1.00; gusty-drag-helix 1.00 1.10 1.25 1.00 1.00 1.00 / 1.00
+//! 0.51 1.00 0.50 1.00 0.98 (two decimals: the exact minima are 0.9986 on
+//! gusty-paper-helix, 0.9905 on mismatch-helix, 0.9907 on
+//! gusty-slow-helix: one to three samples over periodic's count, from the
+//! watchdog's phase at the window's start). On seeds 0-39, against the
+//! first lock: the gust families' 0.5 mm medians 4.25 and 4.26 became 4.54
+//! and 4.60, the minimum over every budget of gusty-paper-helix 0.50
+//! became 0.9986, of mismatch-helix 0.77 became 0.99, of gusty-drag-helix
+//! 0.76 became 0.50. What stays below 0.99 (gusty-drag-helix only, 24 of
+//! 600 cells): a lock set on the rotor drag before the onset that holds
+//! through the step (0.51-0.82 at 1 mm: locked at 3 from 4 s to 12 s, then
+//! every tick), the step seen 9 ticks late (0.50 at 4 mm, seeds 9 and 70),
+//! and a sample or two over periodic at 4 and 16 mm (0.98-0.99).
 //!
 //! The estimate is unreliable when the residual is not finite or when the
 //! error at the sample is already beyond the budget (a disturbance larger
@@ -200,20 +235,20 @@ pub const MAX_WATCH_S: f64 = 0.02;
 /// A drift counts as binding while the hold it allows is below this many
 /// watchdog holds (issue 24, frozen on training seeds).
 pub const BIND_WATCHDOGS: f64 = 2.0;
-/// The shortest steady interval, ticks: a drift that binds at 1-2 ticks
-/// is left to the drift rule, whose mix of 1 and 2 ticks beat periodic
-/// sampling at 1-4 mm on training seeds (issue 24, frozen on training seeds).
-pub const LOCK_MIN: u32 = 3;
-/// The steady interval changes by one tick at most this often, s (issue
-/// 24, frozen on training seeds).
-pub const LOCK_DWELL_S: f64 = 2.0;
-/// Decay time of the mean square error over the budget, s (issue 24,
-/// frozen on training seeds): about the paper helix's mass oscillation
-/// period (2.8 s); 0.5 and 1 s followed the oscillation and hunted.
-pub const ERROR_MEMORY_S: f64 = 2.0;
-/// The steady interval lengthens while the error's RMS over the budget is
-/// below this, and shortens above 1 (issue 24, frozen on training seeds).
-pub const LENGTHEN_BELOW: f64 = 0.5;
+/// A locked interval lengthens by one tick once the drift rule has allowed
+/// a longer hold at every sample for this long, s (issue 24, frozen on
+/// training seeds).
+pub const LENGTHEN_AFTER_S: f64 = 2.0;
+/// A drift that falls to this fraction or less of the last sample's within
+/// [`STEP_WINDOW_S`] of its peak is a step's transient, not a gust's: the
+/// peak follows it down (issue 24, frozen on training seeds).
+pub const STEP_FALL: f64 = 0.5;
+/// See [`STEP_FALL`], s: a half-sine gust of the families (0.25 s or
+/// longer) cannot halve its drift this soon after its peak drift.
+pub const STEP_WINDOW_S: f64 = 0.02;
+/// The steady interval's debt, samples, below which no longer hold is
+/// added (rounding only: a debt is paid back in full).
+pub const DEBT_SLACK: f64 = 1e-6;
 /// The hold while the estimate is unreliable, ticks (frozen on training seeds).
 pub const FALLBACK_TICKS: u32 = 1;
 /// An error at the sample beyond this many budgets marks the estimate
@@ -248,14 +283,36 @@ pub struct Adaptive {
     j_att: f64,
     peak_pos: f64,
     peak_att: f64,
+    /// When `peak_pos` / `peak_att` were last raised, s.
+    peak_t_pos: f64,
+    peak_t_att: f64,
     /// Since when the drift has bound every hold (NaN: the last hold was the watchdog's).
     busy_since: f64,
-    /// The steady interval of the budget servo, ticks (0: not locked).
+    /// Samples since `busy_since` (this one included).
+    busy_n: u32,
+    /// The steady interval, ticks (0: not locked).
     lock: u32,
-    /// When `lock` last changed, s.
-    lock_t: f64,
-    /// Mean square of the error at the samples over the budget (time-weighted, decaying).
-    err_ms: f64,
+    /// Samples taken beyond what periodic sampling at `lock` would have
+    /// taken since the drift began to bind (never below 0): paid back with
+    /// holds of `lock + 1`.
+    debt: f64,
+    /// Since when the drift rule has allowed a longer hold than `lock`, s (NaN: not now).
+    longer_since: f64,
+}
+
+/// The held drift peak: raised to `pred` (and its time to `t`) when
+/// `pred` is above the decayed peak, set to `pred` after a step (`fast`,
+/// keeping the peak's time), else decayed by `keep`.
+#[inline]
+fn hold_peak(peak: &mut f64, peak_t: &mut f64, pred: f64, fast: bool, keep: f64, t: f64) {
+    if fast {
+        *peak = pred;
+    } else if pred >= *peak * keep {
+        *peak = pred;
+        *peak_t = t;
+    } else {
+        *peak *= keep;
+    }
 }
 
 #[inline]
@@ -308,10 +365,13 @@ impl Adaptive {
             j_att: 0.0,
             peak_pos: 0.0,
             peak_att: 0.0,
+            peak_t_pos: f64::NAN,
+            peak_t_att: f64::NAN,
             busy_since: f64::NAN,
+            busy_n: 0,
             lock: 0,
-            lock_t: f64::NAN,
-            err_ms: 0.0,
+            debt: 0.0,
+            longer_since: f64::NAN,
         })
     }
 
@@ -362,18 +422,25 @@ impl TriggerPolicy for Adaptive {
         let keep = (-elapsed / memory).exp();
         let pred_p = jp + TREND * (jp - self.j_pos).max(0.0);
         let pred_q = jq + TREND * (jq - self.j_att).max(0.0);
+        // A step (the paper helix's change of mass and inertia) shows as a
+        // drift that halves or more per sample right after its peak; a
+        // gust's drift changes smoothly over its length. Then the peak
+        // follows the drift down instead of decaying over MEMORY_S, so a
+        // step does not cost a tenth of a second of samples every tick.
+        let fast_p = input.t - self.peak_t_pos <= STEP_WINDOW_S && jp <= STEP_FALL * self.j_pos;
+        let fast_q = input.t - self.peak_t_att <= STEP_WINDOW_S && jq <= STEP_FALL * self.j_att;
         self.j_pos = jp;
         self.j_att = jq;
-        self.peak_pos = pred_p.max(self.peak_pos * keep);
-        self.peak_att = pred_q.max(self.peak_att * keep);
-        let n2 = (e_pos / self.tol_pos).powi(2).max((e_att / self.tol_att).powi(2));
-        let w = 1.0 - (-elapsed / ERROR_MEMORY_S).exp();
-        self.err_ms += w * (n2 - self.err_ms);
+        hold_peak(&mut self.peak_pos, &mut self.peak_t_pos, pred_p, fast_p, keep, input.t);
+        hold_peak(&mut self.peak_att, &mut self.peak_t_att, pred_q, fast_q, keep, input.t);
         if e_pos > FALLBACK_AT * self.tol_pos || e_att > FALLBACK_AT * self.tol_att {
+            if !self.busy_since.is_nan() {
+                self.busy_n += 1;
+            }
             if self.lock > 1 {
                 // Locked and far beyond the budget: the steady interval is too long.
                 self.lock -= 1;
-                self.lock_t = input.t;
+                self.debt = 0.0;
                 return Decision {
                     m: self.lock,
                     v,
@@ -396,33 +463,52 @@ impl TriggerPolicy for Adaptive {
         // the watchdog still sees a continuous drift as one).
         if ticks >= BIND_WATCHDOGS * f64::from(self.watch) {
             self.busy_since = f64::NAN;
+            self.busy_n = 0;
         } else if self.busy_since.is_nan() {
             self.busy_since = input.t;
+            self.busy_n = 1;
+        } else {
+            self.busy_n += 1;
         }
         let sustained = input.t - self.busy_since > SUSTAIN_S;
-        // A drift that keeps binding calls for periodic sampling: lock the
-        // hold to a steady interval and servo it on the error reached.
-        if self.lock != 0 && self.lock < LOCK_MIN {
+        let m = if !sustained {
+            // Not (or no longer) a drift that keeps binding: the drift rule.
             self.lock = 0;
-        }
-        let m = if sustained && (self.lock != 0 || m >= LOCK_MIN) {
+            self.debt = 0.0;
+            self.longer_since = f64::NAN;
+            m
+        } else {
+            // A drift that keeps binding calls for periodic sampling: lock
+            // the hold to a steady interval. The samples the drift rule
+            // took beyond that interval since the drift began to bind are
+            // a debt, paid back with holds one tick longer, so that the
+            // flight as a whole needs no more samples than periodic
+            // sampling at the interval.
             if self.lock == 0 {
                 self.lock = m;
-                self.lock_t = input.t;
-            } else if input.t - self.lock_t >= LOCK_DWELL_S {
-                let rms = self.err_ms.sqrt();
-                if rms > 1.0 && self.lock > 1 {
-                    self.lock -= 1;
-                    self.lock_t = input.t;
-                } else if rms < LENGTHEN_BELOW && self.lock < self.m_max {
-                    self.lock += 1;
-                    self.lock_t = input.t;
+                let periodic = (input.t - self.busy_since) / (f64::from(m) * self.dt) + 1.0;
+                self.debt = (f64::from(self.busy_n) - periodic).max(0.0);
+                self.longer_since = f64::NAN;
+            } else {
+                self.debt = (self.debt + 1.0 - elapsed / (f64::from(self.lock) * self.dt)).max(0.0);
+                // The drift rule has allowed a longer hold for a while: one tick longer.
+                if m > self.lock && self.lock < self.m_max {
+                    if self.longer_since.is_nan() {
+                        self.longer_since = input.t;
+                    } else if input.t - self.longer_since >= LENGTHEN_AFTER_S {
+                        self.lock += 1;
+                        self.debt = 0.0;
+                        self.longer_since = f64::NAN;
+                    }
+                } else {
+                    self.longer_since = f64::NAN;
                 }
             }
-            self.lock
-        } else {
-            self.lock = 0;
-            m
+            if self.debt > DEBT_SLACK && self.lock < self.m_max {
+                self.lock + 1
+            } else {
+                self.lock
+            }
         };
         let hold = f64::from(m) * self.dt;
         let used = (self.peak_pos * hold / self.budget_pos).max(self.peak_att * hold / self.budget_att);
@@ -443,10 +529,13 @@ impl TriggerPolicy for Adaptive {
         self.j_att = 0.0;
         self.peak_pos = 0.0;
         self.peak_att = 0.0;
+        self.peak_t_pos = f64::NAN;
+        self.peak_t_att = f64::NAN;
         self.busy_since = f64::NAN;
+        self.busy_n = 0;
         self.lock = 0;
-        self.lock_t = f64::NAN;
-        self.err_ms = 0.0;
+        self.debt = 0.0;
+        self.longer_since = f64::NAN;
     }
 }
 
@@ -532,58 +621,162 @@ mod tests {
             let start = t;
             while m < p.watchdog_ticks() {
                 t += f64::from(m) * 0.002;
-                m = p.decide(&input(t, 0.0)).m;
+                // The drift falls to 0 over 0.1 s (smoothly: not a step).
+                let j = (3.0 * (1.0 - (t - start) / 0.1)).max(0.0);
+                m = p.decide(&input(t, j * f64::from(m) * 0.002)).m;
             }
             t - start
         };
         let burst = recovery(0.5 * SUSTAIN_S);
         let sustained = recovery(2.0 * SUSTAIN_S);
         // The peak 3 (x2 with the trend) decays to the watchdog's 1.26 m/s^3:
-        // about 1.6 memory times.
-        assert!(burst < 3.0 * MEMORY_S, "{burst}");
+        // about 1.6 memory times after the drift has gone.
+        assert!(burst < 0.1 + 3.0 * MEMORY_S, "{burst}");
         assert!(sustained > 0.5 * LONG_MEMORY_S, "{sustained}");
     }
 
-    /// A steady drift that binds for longer than SUSTAIN_S locks the hold:
-    /// the interval then lengthens a tick per LOCK_DWELL_S while the error
-    /// is under half the budget (where the drift rule alone would stay at
-    /// its 5 ticks), shortens while it is over, and the lock ends with the
-    /// drift.
+    /// Flies `p` from `t0` to `until` with the drift `j(t)` (m/s^3; the
+    /// residual over a hold is `j * hold`), returning each sample's time
+    /// and hold.
+    fn fly(p: &mut Adaptive, t0: f64, until: f64, j: impl Fn(f64) -> f64) -> Vec<(f64, u32)> {
+        let mut t = t0;
+        let mut m = p.decide(&input(t, 0.0)).m;
+        let mut holds = vec![(t, m)];
+        while t < until {
+            let hold = f64::from(m) * 0.002;
+            t += hold;
+            m = p.decide(&input(t, j(t) * hold)).m;
+            holds.push((t, m));
+        }
+        holds
+    }
+
+    /// A continuous, oscillating drift (the paper helix's swinging mass):
+    /// the drift rule alone follows the oscillation (holds of 3 to 10 ticks
+    /// at 1 mm); once it has bound for SUSTAIN_S the policy is periodic,
+    /// at one steady interval (plus one while paying back samples).
     #[test]
-    fn a_drift_that_keeps_binding_locks_a_steady_interval_servoed_on_the_error() {
+    fn a_continuously_drifting_flight_settles_on_a_steady_interval() {
+        let d = LinearDesign::default();
+        let drift = |t: f64| 1.2 * (1.0 + 0.6 * (2.2 * t).sin());
+        let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+        let h = fly(&mut p, 0.0, 20.0, drift);
+        let late: Vec<u32> = h.iter().filter(|&&(t, _)| t > 10.0).map(|&(_, m)| m).collect();
+        let (lo, hi) = (*late.iter().min().unwrap(), *late.iter().max().unwrap());
+        assert!(hi - lo <= 1, "holds {lo}..={hi} after 10 s: {h:?}");
+        assert!(lo >= 2, "{h:?}");
+        // The drift rule alone (no lock: a burst memory and no sustain) varies.
+        let early: Vec<u32> = h.iter().filter(|&&(t, _)| t < SUSTAIN_S).map(|&(_, m)| m).collect();
+        let spread = early.iter().max().unwrap() - early.iter().min().unwrap();
+        assert!(spread >= 2, "{early:?}");
+    }
+
+    /// A step (a residual that halves every tick after a jump), then a
+    /// continuous drift: over the whole drifting flight the policy takes no
+    /// more samples than periodic sampling at the interval it settles on.
+    #[test]
+    fn never_more_samples_than_periodic_at_the_interval_it_settles_on() {
+        let d = LinearDesign::default();
+        for (tol, j) in [(0.001, 1.0), (0.004, 2.0), (0.016, 12.0), (0.002, 6.0)] {
+            let mut p = Adaptive::new(&d, 50, tol, 1.5 * tol).unwrap();
+            // Quiet until 1 s, the step at 1 s (a transient falling to 0.4
+            // a tick, from 200 m/s^3), the drift j from then on.
+            let drift = |t: f64| {
+                if t < 1.0 {
+                    0.0
+                } else {
+                    j + 200.0 * 0.4f64.powf((t - 1.0) / 0.002)
+                }
+            };
+            let h = fly(&mut p, 0.0, 15.0, drift);
+            let settled = h.last().unwrap().1;
+            let n = h.iter().filter(|&&(t, _)| t >= 1.0).count() as f64;
+            let periodic = 14.0 / (f64::from(settled) * 0.002);
+            // Within the half sample of debt left and the first sample's rounding.
+            assert!(
+                n <= periodic + 2.0,
+                "tol {tol}: {n} samples, periodic every {settled}: {periodic}"
+            );
+            // And it settles where the drift rule puts the budget: 2 K_p tol / j.
+            let rule = (2.0 * 6.3 * tol / j / 0.002 + 1e-9)
+                .floor()
+                .min(f64::from(p.watchdog_ticks())) as u32;
+            assert!(settled == rule || settled == rule + 1, "tol {tol}: {settled} vs {rule}");
+        }
+    }
+
+    /// A step's transient (the drift halves per sample right after its
+    /// peak) releases the peak at once; a gust's smooth drift does not: at
+    /// its crest, where the drift is near zero, the hold stays short.
+    #[test]
+    fn a_steps_transient_releases_the_peak_a_gusts_crest_does_not() {
         let d = LinearDesign::default();
         let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
-        // J = 1.2 m/s^3 at a 1 mm budget: 2 * 6.3 * 0.001 / 1.2 = 10.5 ms, 5 ticks.
-        let j = 1.2;
-        let mut t = 0.0;
-        let mut m = p.decide(&input(t, 0.0)).m;
-        let mut run = |p: &mut Adaptive, until: f64, drift: f64, e_pos: f64, holds: &mut Vec<(f64, u32)>| {
-            while t < until {
-                t += f64::from(m) * 0.002;
-                let mut i = input(t, drift * f64::from(m) * 0.002);
-                i.xi[6] = e_pos;
-                m = p.decide(&i).m;
-                holds.push((t, m));
+        let step = |t: f64| {
+            if t < 1.0 {
+                0.0
+            } else {
+                0.3 + 300.0 * 0.4f64.powf((t - 1.0) / 0.002)
             }
         };
-        let mut h = Vec::new();
-        run(&mut p, 2.9, j, 0.0, &mut h);
-        assert!(h.iter().filter(|&&(t, _)| t > 0.1).all(|&(_, m)| m == 5), "{h:?}");
-        // Error 0 (under half the budget): one tick longer after the dwell.
-        h.clear();
-        run(&mut p, 5.5, j, 0.0, &mut h);
-        assert!(h.iter().any(|&(_, m)| m == 6), "{h:?}");
-        assert!(h.iter().all(|&(_, m)| (5..=7).contains(&m)), "{h:?}");
-        let longest = h.last().unwrap().1;
-        assert!(longest > 5);
-        // Error at twice the budget (below the fallback's four): shorter.
-        h.clear();
-        run(&mut p, 10.0, j, 0.002, &mut h);
-        assert!(h.last().unwrap().1 < longest, "{h:?}");
-        // The drift stops: the lock ends, the watchdog's hold returns.
-        h.clear();
-        run(&mut p, 13.0, 0.0, 0.0, &mut h);
-        assert_eq!(h.last().unwrap().1, p.watchdog_ticks(), "{h:?}");
+        let h = fly(&mut p, 0.0, 1.2, step);
+        // 0.3 m/s^3 alone allows 42 ticks: the watchdog's 10 within 10 samples of the step.
+        let after: Vec<u32> = h.iter().filter(|&&(t, _)| t >= 1.0).map(|&(_, m)| m).collect();
+        assert!(after.iter().skip(10).all(|&m| m == p.watchdog_ticks()), "{after:?}");
+        // A half-sine gust of 0.25 s and 0.8 m/s^2 from 1 s: drift pi A / L cos(...).
+        let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+        let gust = |t: f64| {
+            let x = (t - 1.0) / 0.25;
+            if (0.0..1.0).contains(&x) {
+                (std::f64::consts::PI * 0.8 / 0.25 * (std::f64::consts::PI * x).cos()).abs()
+            } else {
+                0.0
+            }
+        };
+        let h = fly(&mut p, 0.0, 1.25, gust);
+        // At the crest (1.125 s) the drift is near zero; the peak, decaying
+        // over MEMORY_S from 10 m/s^3, still allows less than the watchdog.
+        let crest: Vec<u32> = h
+            .iter()
+            .filter(|&&(t, _)| (1.1..1.13).contains(&t))
+            .map(|&(_, m)| m)
+            .collect();
+        assert!(
+            !crest.is_empty() && crest.iter().all(|&m| m < p.watchdog_ticks()),
+            "{h:?}"
+        );
+    }
+
+    /// A locked interval lengthens by one tick once the drift rule has
+    /// allowed longer holds for LENGTHEN_AFTER_S, and the lock ends with
+    /// the drift.
+    #[test]
+    fn the_lock_follows_a_weaker_drift_up_and_ends_with_it() {
+        let d = LinearDesign::default();
+        let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+        // 1.05 m/s^3: 2 * 6.3 * 1 mm / 1.05 = 12 ms, 6 ticks; from 4 s
+        // 0.75 m/s^3: 8 ticks; from 12 s none.
+        let drift = |t: f64| {
+            if t < 4.0 {
+                1.05
+            } else if t < 12.0 {
+                0.75
+            } else {
+                0.0
+            }
+        };
+        let h = fly(&mut p, 0.0, 14.0, drift);
+        let at = |a: f64, b: f64| -> Vec<u32> {
+            h.iter()
+                .filter(|&&(t, _)| (a..b).contains(&t))
+                .map(|&(_, m)| m)
+                .collect()
+        };
+        assert!(at(2.0, 4.0).iter().all(|&m| m == 6), "{:?}", at(2.0, 4.0));
+        let later = at(6.5, 12.0);
+        assert!(later.iter().all(|&m| m == 7 || m == 8), "{later:?}");
+        assert!(later.iter().any(|&m| m == 8), "{later:?}");
+        assert!(at(13.0, 14.0).iter().all(|&m| m == p.watchdog_ticks()));
     }
 
     #[test]
