@@ -6,34 +6,30 @@
 mod common;
 
 use common::{ok, selftrig};
-use selftrig_runtime::family::{generate, generate_toml, Family, DRAG_TEST_SEEDS, TEST_SEEDS, TRAIN_SEEDS};
+use selftrig_runtime::family::{generate, generate_toml, Family, RETIRED_SEEDS, TEST_SEEDS, TRAIN_SEEDS};
 use selftrig_runtime::inproc;
 use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use std::collections::HashMap;
 
-/// Every family's test seeds are disjoint from the training seeds (and
-/// from the retired 1000-1019); `gusty-drag-helix` (issue 24) has new ones,
-/// disjoint from the other families' too, and 3000-3019 (run by a lost
-/// attempt at that family) are not among them.
+/// Every family's test seeds are disjoint from the training seeds and
+/// from the retired ones (1000-1019, 2000-2019, 3000-3019, 4000-4019:
+/// looked at in earlier rounds); since issue 24 changed `adaptive`, every
+/// family reports on the new 5000-5019.
 #[test]
 fn seeds_split_into_training_and_test() {
     assert_eq!(TRAIN_SEEDS, 0..100);
-    assert_eq!(TEST_SEEDS, 2000..2020);
-    assert_eq!(DRAG_TEST_SEEDS, 4000..4020);
-    let retired = 1000..1020;
+    assert_eq!(TEST_SEEDS, 5000..5020);
     for f in Family::ALL {
         let test = f.test_seeds();
-        assert!(!test.is_empty(), "{f}");
+        assert_eq!(test, TEST_SEEDS, "{f}");
         for seed in test.clone() {
             assert!(!TRAIN_SEEDS.contains(&seed), "{f}: test seed {seed} is a training seed");
-            assert!(!retired.contains(&seed), "{f}: test seed {seed} is retired");
+            for retired in RETIRED_SEEDS {
+                assert!(!retired.contains(&seed), "{f}: test seed {seed} is retired");
+            }
         }
     }
-    for seed in DRAG_TEST_SEEDS {
-        assert!(!TEST_SEEDS.contains(&seed) && !(3000..3020).contains(&seed), "{seed}");
-    }
-    assert_eq!(Family::GustyDragHelix.test_seeds(), DRAG_TEST_SEEDS);
 }
 
 /// Through the CLI: the same bytes for the same seed, a file that passes
@@ -102,7 +98,7 @@ fn every_generated_scenario_runs_under_every_policy() {
     }
 }
 
-/// A short `selftrig eval` of adaptive on test seeds 2000 and 2001, 10 s
+/// A short `selftrig eval` of adaptive on the retired test seeds 2000 and 2001, 10 s
 /// runs, one tolerance: the temporary output directory and eval.csv's rows,
 /// each a map from column name to value.
 fn short_eval(families: &[&str], tol_mm: &str) -> (tempfile::TempDir, Vec<HashMap<String, String>>) {
@@ -223,9 +219,10 @@ fn mismatch_helix_scores_the_payload_and_adaptive_is_not_beaten_there() {
 /// On the dragged drifting helix at a loose budget the drift keeps
 /// binding, and adaptive becomes periodic at a steady interval: on
 /// training seeds 0 and 1 (not test seeds: this runs on every CI) at 8 mm
-/// it measured 1.05 on both; before the steady interval (issue 24) its
-/// holds followed the drift's oscillation, 2-6 ticks, and measured 0.81
-/// and 0.92.
+/// it measured 1.0000 on both (1400 samples, periodic 5's count: the
+/// step's extra samples paid back); before the steady interval (issue 24)
+/// its holds followed the drift's oscillation, 2-6 ticks, and measured
+/// 0.81 and 0.92, and with the first lock's error servo 1.05.
 #[test]
 fn adaptive_becomes_periodic_on_the_dragged_helix_and_is_not_beaten() {
     let (_dir, rows) = short_eval_with(&["gusty-drag-helix"], "8", "0..2", "20", &[]);

@@ -47,7 +47,7 @@ pub struct EvalArgs {
     /// Families to evaluate (repeatable) [default: all five].
     #[arg(long = "family", value_parser = parse_family)]
     pub families: Vec<Family>,
-    /// `test` (each family's: 2000-2019, gusty-drag-helix 4000-4019; 1000-1019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
+    /// `test` (5000-5019 for every family; 1000-1019, 2000-2019, 3000-3019 and 4000-4019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
     #[arg(long, default_value = "test")]
     pub seeds: String,
     /// Policies to evaluate (repeatable) [default: adaptive, drift-rate, self-triggered].
@@ -101,7 +101,7 @@ pub fn parse_seeds_for(s: &str, family: Family) -> Result<Vec<u64>, CliError> {
     parse_seeds(s)
 }
 
-/// The seeds of `--seeds` (`test`: the first families' [`family::TEST_SEEDS`]).
+/// The seeds of `--seeds` (`test`: [`family::TEST_SEEDS`]).
 pub fn parse_seeds(s: &str) -> Result<Vec<u64>, CliError> {
     let bad = || {
         CliError::Usage(format!(
@@ -909,7 +909,7 @@ mod tests {
     #[test]
     fn seeds_parse() {
         assert_eq!(parse_seeds("test").unwrap().len(), 20);
-        assert_eq!(parse_seeds("test").unwrap()[0], 2000);
+        assert_eq!(parse_seeds("test").unwrap()[0], 5000);
         assert_eq!(parse_seeds("train").unwrap(), (0..100).collect::<Vec<_>>());
         assert_eq!(parse_seeds("3..6").unwrap(), vec![3, 4, 5]);
         assert_eq!(parse_seeds("3..=6").unwrap(), vec![3, 4, 5, 6]);
