@@ -84,8 +84,11 @@
 //! | **the same, lengthening after 2 s** (1 s: drag minimum 0.56 at 2 mm) | the same | the same |
 //! | the same, and a lock yields to a drift rule asking for a third of it (seeds 0-39) | 1.00 everywhere | 1.00 2.00 1.00 1.00 1.00 1.00 / 1.00 1.00 1.00 0.50 0.81 0.98 |
 //!
-//! The bold row on all training seeds 0-99 (`--seeds train`), median /
-//! minimum per budget: gusty-hover 4.54 2.84 1.75 1.22 1.11 1.11 / 1.67
+//! The bold row on all training seeds 0-99 (`--seeds train`; run with a
+//! debt slack of half a sample, [`DEBT_SLACK`] came after: on seeds 0-39 of
+//! the three helix families it changed only mismatch-helix's medians at
+//! 0.5 and 1 mm, 1.11 and 1.07 to 1.07 and 1.05), median / minimum per
+//! budget: gusty-hover 4.54 2.84 1.75 1.22 1.11 1.11 / 1.67
 //! 1.76 1.40 1.08 1.10 1.00; gusty-slow-helix 4.51 2.36 1.67 1.20 1.10 1.00
 //! / 1.81 1.70 1.21 0.99 1.00 1.00; gusty-paper-helix 1.00 at every budget
 //! and seed; mismatch-helix 1.08 1.10 1.00 1.00 1.11 1.00 / 0.99 1.00 1.00
