@@ -778,7 +778,7 @@ mod tests {
         assert!(at(2.0, 4.0).iter().all(|&m| m == 6), "{:?}", at(2.0, 4.0));
         let later = at(6.5, 12.0);
         assert!(later.iter().all(|&m| m == 7 || m == 8), "{later:?}");
-        assert!(later.iter().any(|&m| m == 8), "{later:?}");
+        assert!(later.contains(&8), "{later:?}");
         assert!(at(13.0, 14.0).iter().all(|&m| m == p.watchdog_ticks()));
     }
 
