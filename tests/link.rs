@@ -6,7 +6,7 @@
 mod common;
 
 use common::*;
-use selftrig_runtime::link::netns::{interface_exists, netns_exists, remove_leftovers};
+use selftrig_runtime::link::netns::{interface_exists, netns_exists};
 use serde_json::Value;
 use std::path::Path;
 use std::time::Duration;
@@ -44,16 +44,6 @@ fn no_link_test_is_skipped() {
         .map(|why| NEEDS_NETNS.iter().map(|t| (*t, why.clone())).collect())
         .unwrap_or_default();
     no_test_is_skipped(&skipped);
-}
-
-/// A `selftrig run --link` launcher; if the test fails while it runs, its
-/// process group is killed and what that left (namespaces, veths) removed.
-fn link_launcher(args: &[&str]) -> Child {
-    spawn_selftrig(args).on_drop(|| {
-        if let Ok(Some(line)) = remove_leftovers() {
-            eprintln!("{line}");
-        }
-    })
 }
 
 /// [`link_launcher`] run to the end.

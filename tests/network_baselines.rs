@@ -93,7 +93,7 @@ fn bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight() {
     let _turn = wall_clock_turn();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().to_str().unwrap();
-    let out = spawn_selftrig(&[
+    let out = link_launcher(&[
         "bench",
         "link",
         "--out",
@@ -106,11 +106,6 @@ fn bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight() {
         "--duration",
         "3",
     ])
-    .on_drop(|| {
-        if let Ok(Some(line)) = selftrig_runtime::link::netns::remove_leftovers() {
-            eprintln!("{line}");
-        }
-    })
     .wait(DEFAULT_LIMIT);
     let stdout = ok(&out);
     assert!(stdout.contains("unlimited added"), "{stdout}");
@@ -147,8 +142,8 @@ fn bench_link_flies_a_delay_tolerant_periodic_and_judges_every_flight() {
 
 /// `--vehicles`: N vehicles share one link, N doubling; each N is flown on
 /// the unlimited link too and judged vehicle by vehicle against it. At
-/// 500 kbit/s periodic every tick cannot fly two (one takes ~200 kB/s), so
-/// the ramp must stop, and say why.
+/// 500 kbit/s (62.5 kB/s each way) periodic every tick cannot fly 4 (one
+/// vehicle sends about 105 kB/s up), so the ramp must stop, and say why.
 #[test]
 fn bench_link_vehicles_ramps_until_a_flight_fails_and_judges_each_vehicle() {
     if skipped(NEEDS_NETNS[1], cannot_netns()) {
@@ -157,7 +152,7 @@ fn bench_link_vehicles_ramps_until_a_flight_fails_and_judges_each_vehicle() {
     let _turn = wall_clock_turn();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().to_str().unwrap();
-    let out = spawn_selftrig(&[
+    let out = link_launcher(&[
         "bench",
         "link",
         "--out",
@@ -172,11 +167,6 @@ fn bench_link_vehicles_ramps_until_a_flight_fails_and_judges_each_vehicle() {
         "--duration",
         "3",
     ])
-    .on_drop(|| {
-        if let Ok(Some(line)) = selftrig_runtime::link::netns::remove_leftovers() {
-            eprintln!("{line}");
-        }
-    })
     .wait(DEFAULT_LIMIT);
     let stdout = ok(&out);
     let counts = read_json(&dir.path().join("vehicles.json"));

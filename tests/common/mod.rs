@@ -51,6 +51,17 @@ pub fn spawn_selftrig(args: &[&str]) -> Child {
     Child::spawn(cmd, &format!("selftrig {}", args.join(" ")))
 }
 
+/// [`spawn_selftrig`] for a command that builds a shaped link (`run --link`,
+/// `bench link`): if the test fails while it runs, its process group is
+/// killed and what that left (namespaces, veths) removed.
+pub fn link_launcher(args: &[&str]) -> Child {
+    spawn_selftrig(args).on_drop(|| {
+        if let Ok(Some(line)) = selftrig_runtime::link::netns::remove_leftovers() {
+            eprintln!("{line}");
+        }
+    })
+}
+
 /// The run's one-line error: stderr must hold exactly one line starting
 /// `error` and it must contain `needle`.
 pub fn assert_one_line_error(out: &Output, needle: &str) {

@@ -177,7 +177,7 @@ fn ramp(
 ) -> Result<(VehicleCount, Option<GraphSummary>), CliError> {
     let mut tried = Vec::new();
     let mut single = None;
-    let mut at_most: Option<(usize, Row)> = None;
+    let first_row = rows.len();
     let vehicles = most(bench.a.max_vehicles, |n| -> Result<bool, CliError> {
         let loops = LoopSpec::new(n as u64, Some(seed)).map_err(|e| CliError::Usage(e.to_string()))?;
         let unlimited = bench.fly_loops(LinkRate::Unlimited, choice, None, loops)?;
@@ -189,22 +189,22 @@ fn ramp(
         if n == 1 {
             single = Some((u.clone(), unlimited.summary.clone()));
         }
-        rows.push(u);
-        rows.push(limited.row.clone());
-        let flies = verdict.flies();
         if !bench.a.json {
             println!("  {} x{n} at {rate}: {}", limited.row.policy, verdict.cell());
         }
-        if flies && at_most.as_ref().is_none_or(|(m, _)| n > *m) {
-            at_most = Some((n, limited.row));
-        }
+        let flies = verdict.flies();
+        rows.push(u);
+        rows.push(limited.row);
         tried.push((n, verdict));
         Ok(flies)
     })?;
     let (one, summary) = single.expect("the ramp flies one vehicle first");
     let duration_s = bench.scenario.duration_s;
     let per_s = |b: u64| b as f64 / duration_s;
-    let best = at_most.filter(|(n, _)| *n == vehicles).map(|(_, r)| r);
+    // The limited-link flight of the count that flew (none for 0).
+    let best = rows[first_row..]
+        .iter()
+        .find(|r| r.rate_bps.is_some() && r.vehicles == vehicles && r.verdict.flies());
     Ok((
         VehicleCount {
             policy: one.policy.clone(),
@@ -212,8 +212,8 @@ fn ramp(
             unlimited_rms_mm: one.perturbed_pos_rms_mm,
             vehicles,
             tried,
-            bytes_per_s_to_ground: best.as_ref().map(|r| per_s(r.bytes_to_ground)),
-            bytes_per_s_to_vehicle: best.as_ref().map(|r| per_s(r.bytes_to_vehicle)),
+            bytes_per_s_to_ground: best.map(|r| per_s(r.bytes_to_ground)),
+            bytes_per_s_to_vehicle: best.map(|r| per_s(r.bytes_to_vehicle)),
             baseline: None,
             baseline_vehicles: None,
             ratio_to_baseline: None,
