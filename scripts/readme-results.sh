@@ -98,8 +98,9 @@ run eval "$OUT/eval.txt" eval --seeds test --tol-grid 0.5,1,2,4,8,16 --oracle --
 # Loops per graph: capacity per policy, ratio to periodic (its figure is
 # copied to docs/img/ for the README). Three interleaved ramps (the median
 # and the spread are printed) of periodic sampling, the paper's policy and
-# the recommended one, about 10 minutes on the development VM.
-run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --policy self-triggered --policy adaptive --out "$OUT/capacity"
+# the recommended one, each with and without --spread 0.2, about 40
+# minutes on the development VM.
+run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --out "$OUT/capacity"
 mkdir -p docs/img
 cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 

@@ -129,8 +129,12 @@ fn eight_loops_in_wall_clock_complete_with_per_loop_summaries() {
     }
     assert_eq!(n(&s["samples"]), total);
     assert_eq!(n(&s["messages"]["sample"]), total + refused);
-    // One plant publishing every loop's registers every tick.
-    assert_eq!(n(&s["messages"]["registers_uncounted"]), 8 * 1000);
+    // One plant publishing a loop's registers only when its read is due
+    // (or overdue): at least once a sample, never for every loop every
+    // tick, since adaptive holds longer than a tick.
+    let registers = n(&s["messages"]["registers_uncounted"]);
+    assert!(registers >= total, "{registers} registers for {total} samples");
+    assert!(registers < 8 * 1000, "{registers} registers: every loop every tick");
 }
 
 #[test]
@@ -177,5 +181,55 @@ fn killed_controller_with_four_loops_restarts_and_every_loop_recovers() {
         // (A failsafe span released after the kill is the restarted
         // controller's command reaching this loop's plant: control resumed.)
         assert!(l["bounded"].as_bool().unwrap(), "loop {i}: {}", l["all"]);
+    }
+}
+
+/// `--spread`: among loops that share the controller, each gives up at most
+/// that share of a hold to read on a tick few others read at. In sim clock
+/// (deterministic) the 32 loops' first reads fall on 8 ticks, so calm loops
+/// holding M_max read in 8 crowds; spread, the worst tick serves fewer of
+/// them, for a bounded number of extra samples, and every loop still flies.
+#[test]
+fn spread_holds_read_on_fewer_loops_a_tick_for_a_bounded_cost_in_samples() {
+    let tmp = tempfile::tempdir().unwrap();
+    let flown = |name: &str, extra: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut args = vec![
+            "--clock",
+            "sim",
+            "--scenario",
+            "gusty-hover",
+            "--policy",
+            "self-triggered",
+            "--duration",
+            "3",
+            "--loops",
+            "32",
+            "--loops-seed",
+            "1",
+            "--no-record",
+        ];
+        args.extend_from_slice(extra);
+        let s = run_graph(&dir, &args);
+        let load = read_json(&dir.join("controller.json"))["samples_per_tick"].clone();
+        (s, load, dir)
+    };
+    let (alone, alone_load, _) = flown("as-decided", &[]);
+    let (spread, spread_load, dir) = flown("spread", &["--spread", "0.2"]);
+    assert_eq!(spread["label"], "self-triggered-spread0.2");
+    let worst = |l: &Value| n(&l["max"]);
+    assert!(
+        worst(&spread_load) < worst(&alone_load),
+        "spread: {spread_load}; as decided: {alone_load}"
+    );
+    // A hold shortened by at most a fifth: at most a quarter more samples
+    // (the gusts' one-tick holds are never shortened).
+    let (a, b) = (n(&alone["samples"]), n(&spread["samples"]));
+    assert!(b * 4 <= a * 5, "{b} samples spread, {a} as decided");
+    // The holds it gave: M_max or at most a fifth less, or short ones as decided.
+    let m_max = 50;
+    for (i, l) in loop_summaries(&dir, 32).iter().enumerate() {
+        assert!(l["bounded"].as_bool().unwrap(), "loop {i}: {}", l["all"]);
+        assert!(n(&l["max_interval_ticks"]) <= m_max, "loop {i}");
     }
 }

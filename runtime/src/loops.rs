@@ -7,7 +7,7 @@
 //! serves N sensor streams and the controller process runs N control laws,
 //! each event-driven over all its inputs. So all loops share the scenario's
 //! tick and duration; with a seed ([`LoopSpec::seed`]) each loop gets its own
-//! phase of the scenario's gust schedule and its own start.
+//! phase of the scenario's gust schedule and its own first read.
 //!
 //! ```
 //! use selftrig_runtime::loops::LoopSpec;
@@ -19,7 +19,6 @@
 //! let b = spec.scenario_of(&base, 2);
 //! assert_ne!(a.gusts[0].start_s, b.gusts[0].start_s);
 //! assert_eq!(spec.scenario_of(&base, 1).gusts[0].start_s, a.gusts[0].start_s);
-//! assert_ne!(a.plant.initial_position, b.plant.initial_position);
 //! assert_eq!(spec.dir(std::path::Path::new("runs/x"), 3), std::path::Path::new("runs/x/loop3"));
 //! ```
 
@@ -32,11 +31,6 @@ use std::path::{Path, PathBuf};
 /// the services' names are sized for it; capacity runs stop far below).
 pub const MAX_LOOPS: u32 = 256;
 
-/// How far from the reference's start a seeded loop's vehicle may start, m
-/// per axis: enough to give each loop its own initial transient, hence its
-/// own sampling phase; gone within the settle time (the gains' time
-/// constant is about 0.4 s).
-pub const START_OFFSET_M: f64 = 0.002;
 /// A seeded loop's gust strength, as a factor of the scenario's: uniform in this range.
 pub const GUST_SCALE: (f64, f64) = (0.8, 1.2);
 
@@ -51,7 +45,7 @@ pub const FIRST_READ_MARGIN_TICKS: u64 = 2;
 pub struct LoopSpec {
     count: u32,
     /// With a seed, loop i flies its own phase of the scenario's gust
-    /// schedule and starts slightly off the reference
+    /// schedule and reads first at its own tick
     /// ([`LoopSpec::scenario_of`]), drawn from seed `seed + i`; without one
     /// every loop flies the scenario as it is.
     pub seed: Option<u64>,
@@ -100,12 +94,15 @@ impl LoopSpec {
     ///   left out, never moved, so none is stacked on another (a shortened
     ///   run keeps a different stretch of the schedule in each loop); each
     ///   gust scaled within [`GUST_SCALE`];
-    /// - its own start: the vehicle starts up to [`START_OFFSET_M`] per axis
-    ///   away from the reference's start;
     /// - its own first read (`graph.first_read_s`, whole ticks up to
     ///   [`FIRST_READ_MARGIN_TICKS`] before the failsafe grace ends), so
     ///   loops do not sample in phase: vehicles that share a computer were
     ///   not all switched on in the same tick.
+    ///
+    /// Every loop starts on its reference, as the scenario says: a start
+    /// off it would give every loop the same transient in the same first
+    /// second (the paper's trigger samples every tick through it), the
+    /// synchronised load the phases above are there to remove.
     pub fn scenario_of(&self, base: &Scenario, i: usize) -> Scenario {
         let mut s = base.clone();
         let Some(seed) = self.seed else { return s };
@@ -135,12 +132,6 @@ impl LoopSpec {
             s.gusts.push(moved);
         }
         s.gusts.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
-        let start = base.plant.initial_position.unwrap_or_else(|| {
-            let y = base.trajectory().eval(0.0).y;
-            [y[3], y[4], y[5]]
-        });
-        s.plant.initial_position =
-            Some([0, 1, 2].map(|j| round4(start[j] + rng.uniform(-START_OFFSET_M, START_OFFSET_M))));
         // Its own first read: a whole tick in [0, grace - FIRST_READ_MARGIN_TICKS].
         let dt = base.control.dt_s;
         let last = ((base.graph.failsafe_grace_s / dt).ceil() as u64).saturating_sub(FIRST_READ_MARGIN_TICKS + 1);

@@ -39,6 +39,10 @@ use selftrig_scheduler::{
 };
 use serde::{Deserialize, Serialize};
 
+/// The largest [`PolicySpec::spread_share`]: a hold shortened by more than
+/// half would spread loops at the price of more samples than it saves.
+pub const MAX_SPREAD_SHARE: f64 = 0.5;
+
 /// A fully resolved policy choice. Every kind carries every parameter; each
 /// kind reads only its own (`reference`, `lambda`, `rule` for the paper's
 /// test; `tol_*` and `drift_memory_s` for drift-rate; `v_floor` for
@@ -76,6 +80,14 @@ pub struct PolicySpec {
     /// baseline (`periodic:1:horizon=5`). Any policy may use it.
     #[serde(default)]
     pub horizon_ticks: usize,
+    /// Share of a hold a loop may give up so that its next read falls on a
+    /// tick few other loops of the same controller read at (0: the hold as
+    /// the policy decides it; beyond the paper, see
+    /// [`ReadBook`](crate::nodes::ReadBook)). Any shorter hold is as safe;
+    /// it costs at most this share more samples and keeps loops that share
+    /// a computer out of phase.
+    #[serde(default)]
+    pub spread_share: f64,
 }
 
 /// Optional overrides, as the CLI collects them.
@@ -103,6 +115,8 @@ pub struct PolicyOverrides {
     pub v_floor: Option<f64>,
     /// `--horizon`.
     pub horizon_ticks: Option<usize>,
+    /// `--spread`.
+    pub spread_share: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -160,6 +174,7 @@ impl PolicySpec {
             drift_memory_s: o.drift_memory_s.unwrap_or(t.drift_memory_s),
             v_floor: o.v_floor.unwrap_or(t.v_floor),
             horizon_ticks: o.horizon_ticks.unwrap_or(0),
+            spread_share: o.spread_share.unwrap_or(0.0),
         };
         let mut spec = spec;
         if spec.kind == PolicyKind::Adaptive && t.policy != PolicyKind::Adaptive {
@@ -211,6 +226,13 @@ impl PolicySpec {
         positive("--tol-att", self.tol_att_rad)?;
         non_negative("--drift-memory", self.drift_memory_s)?;
         non_negative("--v-floor", self.v_floor)?;
+        if !(0.0..=MAX_SPREAD_SHARE).contains(&self.spread_share) {
+            return Err(PolicyError::BadParameter {
+                name: "--spread",
+                value: self.spread_share,
+                need: "a share in 0..=0.5 of the hold",
+            });
+        }
         match (self.reference, self.lambda) {
             (ReferenceKind::Exp, None) => Err(PolicyError::MissingLambda),
             (_, Some(l)) if !(l.is_finite() && l > 0.0) => Err(PolicyError::BadLambda(l)),
@@ -246,9 +268,14 @@ impl PolicySpec {
             PolicyKind::Periodic => format!("periodic-{}", self.interval_ticks),
             k => k.name().to_string(),
         };
-        match self.horizon_ticks {
+        let name = match self.horizon_ticks {
             0 => name,
             h => format!("{name}-h{h}"),
+        };
+        if self.spread_share > 0.0 {
+            format!("{name}-spread{}", self.spread_share)
+        } else {
+            name
         }
     }
 

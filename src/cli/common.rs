@@ -93,6 +93,13 @@ pub struct PolicyOpts {
     /// network still has ticks to play [default: 0].
     #[arg(long, value_name = "TICKS")]
     pub horizon: Option<usize>,
+    /// Share of a hold (0-0.5) a loop may give up so that its next read
+    /// falls on the tick the fewest other loops of the graph read at: any
+    /// shorter hold is as safe, and loops that share a computer stay out of
+    /// phase. Costs at most that share more samples; matters with --loops
+    /// [default: 0, the hold as the policy decides it].
+    #[arg(long, value_name = "SHARE")]
+    pub spread: Option<f64>,
 }
 
 impl PolicyOpts {
@@ -109,6 +116,7 @@ impl PolicyOpts {
             drift_memory_s: self.drift_memory,
             v_floor: self.v_floor,
             horizon_ticks: self.horizon,
+            spread_share: self.spread,
         }
     }
 

@@ -1,11 +1,12 @@
 //! One policy of a list, with its parameters, as `bench link --policies`
 //! names them: `periodic:8`, `periodic:1:horizon=10`, `adaptive:tol=0.5mm`,
-//! `self-triggered:m-max=20`.
+//! `self-triggered:m-max=20`, `self-triggered:spread=0.2`.
 //!
 //! The grammar is `KIND[:TICKS][:KEY=VALUE]...`: `KIND` is a `--policy`
 //! value, a bare number is periodic's interval, and the keys are the CLI
 //! options of the same name (`interval`, `horizon`, `m-max`, `tol` for the
-//! position budget or tolerance, with a unit `mm`, `cm` or `m`). What a
+//! position budget or tolerance, with a unit `mm`, `cm` or `m`, `spread`
+//! for the share of a hold given up to keep loops out of phase). What a
 //! choice leaves out comes from the command's own options, then the scenario.
 
 use super::common::PolicyOpts;
@@ -22,6 +23,7 @@ pub struct PolicyChoice {
     pub horizon: Option<usize>,
     pub m_max: Option<usize>,
     pub tol_pos_m: Option<f64>,
+    pub spread: Option<f64>,
 }
 
 impl PolicyChoice {
@@ -33,6 +35,7 @@ impl PolicyChoice {
             horizon: None,
             m_max: None,
             tol_pos_m: None,
+            spread: None,
         }
     }
 
@@ -44,6 +47,7 @@ impl PolicyChoice {
         o.horizon = self.horizon.or(o.horizon);
         o.design.m_max = self.m_max.or(o.design.m_max);
         o.tol_pos = self.tol_pos_m.or(o.tol_pos);
+        o.spread = self.spread.or(o.spread);
         o
     }
 }
@@ -72,6 +76,17 @@ fn parse_length(key: &str, v: &str) -> Result<f64, String> {
     }
 }
 
+/// A share of a hold, `0..=MAX_SPREAD_SHARE`.
+fn parse_share(key: &str, v: &str) -> Result<f64, String> {
+    let max = selftrig_runtime::policy::MAX_SPREAD_SHARE;
+    match v.parse::<f64>() {
+        Ok(x) if (0.0..=max).contains(&x) => Ok(x),
+        _ => Err(format!(
+            "policy parameter {key}={v}: not a share in 0..={max} of the hold"
+        )),
+    }
+}
+
 impl FromStr for PolicyChoice {
     type Err = String;
 
@@ -90,16 +105,17 @@ impl FromStr for PolicyChoice {
                 }
                 None => {
                     return Err(format!(
-                        "policy `{s}`: `{p}` is not KEY=VALUE (keys: interval, horizon, m-max, tol)"
+                        "policy `{s}`: `{p}` is not KEY=VALUE (keys: interval, horizon, m-max, tol, spread)"
                     ))
                 }
                 Some(("interval", v)) => c.interval = Some(parse_count("interval", v)?),
                 Some(("horizon", v)) => c.horizon = Some(parse_count("horizon", v)?),
                 Some(("m-max", v)) => c.m_max = Some(parse_count("m-max", v)?),
                 Some(("tol", v)) => c.tol_pos_m = Some(parse_length("tol", v)?),
+                Some(("spread", v)) => c.spread = Some(parse_share("spread", v)?),
                 Some((k, _)) => {
                     return Err(format!(
-                        "policy `{s}`: unknown parameter `{k}` (keys: interval, horizon, m-max, tol)"
+                        "policy `{s}`: unknown parameter `{k}` (keys: interval, horizon, m-max, tol, spread)"
                     ))
                 }
             }
@@ -126,6 +142,9 @@ impl fmt::Display for PolicyChoice {
         if let Some(t) = self.tol_pos_m {
             write!(f, ":tol={}mm", t * 1e3)?;
         }
+        if let Some(s) = self.spread {
+            write!(f, ":spread={s}")?;
+        }
         Ok(())
     }
 }
@@ -143,6 +162,8 @@ mod tests {
             "adaptive:tol=0.5mm",
             "self-triggered",
             "self-triggered:m-max=20",
+            "self-triggered:spread=0.2",
+            "adaptive:tol=0.5mm:spread=0.25",
         ] {
             let c: PolicyChoice = s.parse().unwrap();
             assert_eq!(c.to_string(), s);
@@ -166,6 +187,9 @@ mod tests {
             ("adaptive:4", "is not KEY=VALUE"),
             ("self-triggered:interval=4", "only periodic"),
             ("periodic:99999999999999999999999", "not a whole number"),
+            ("self-triggered:spread=0.9", "not a share in 0..=0.5"),
+            ("self-triggered:spread=-0.1", "not a share"),
+            ("self-triggered:spread=NaN", "not a share"),
         ] {
             let e = s.parse::<PolicyChoice>().unwrap_err();
             assert!(e.contains(says), "{s}: {e}");

@@ -6,7 +6,7 @@ use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Sample};
-use crate::nodes::{ControllerNode, Rejection};
+use crate::nodes::{ControllerNode, ReadBook, Rejection};
 use crate::rt::RtApplied;
 use crate::rundir;
 use crate::scenario::Scenario;
@@ -46,7 +46,8 @@ impl Lane {
     /// Answer sample `s` with one command, written in place in shared
     /// memory (a refused sample, but a duplicate, with a command that
     /// carries only the next read), announced on `bell` (rung once for the
-    /// wake-up's commands, see [`Doorbell::published`]).
+    /// wake-up's commands, see [`Doorbell::published`]). Its next read is
+    /// booked in `book`, which every loop of the process shares.
     fn on_sample(
         &mut self,
         s: Sample,
@@ -54,6 +55,7 @@ impl Lane {
         wall: bool,
         per_tick: &mut [u32],
         bell: &mut Doorbell,
+        book: &mut ReadBook,
     ) -> Result<(), IpcError> {
         if serve_injected_stall() {
             self.events.note(EventKind::InjectedStall);
@@ -68,13 +70,13 @@ impl Lane {
         let outcome = if drop_command {
             // Fault injection: compute as usual but do not publish the command.
             let mut scratch = Command::default();
-            let o = controller.on_sample(&s, arrival, Some(now_ns), &mut scratch);
+            let o = controller.on_sample_sharing(&s, arrival, Some(now_ns), &mut scratch, book);
             next_tick = scratch.next_tick;
             o
         } else {
             // A duplicate is not answered (nothing waits for it): nothing sent.
             let sent = self.commands.try_send(|c| {
-                let o = controller.on_sample(&s, arrival, Some(now_ns), c);
+                let o = controller.on_sample_sharing(&s, arrival, Some(now_ns), c, book);
                 if o.as_ref().is_err_and(|r| !r.answered()) {
                     return Err(o);
                 }
@@ -205,6 +207,9 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         .collect::<Result<Vec<_>, IpcError>>()?;
     // Samples answered per tick, over every loop (the load's burstiness).
     let mut per_tick = vec![0u32; base.ticks() as usize];
+    // Every loop's next read, so that a loop may read where few others do
+    // (`--spread`; without it the book only counts).
+    let mut book = ReadBook::new();
     // One doorbell per stream for every loop: a wake-up serves the samples
     // of every loop, and its commands are announced with one ring (or one
     // per COALESCE_NS). The plant's command receiver always blocks on it
@@ -265,7 +270,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
             }
             while let Some(s) = lane.samples.try_next()? {
                 let was_finished = lane.finished;
-                lane.on_sample(s, t0, wall, &mut per_tick, &mut commands_out)?;
+                lane.on_sample(s, t0, wall, &mut per_tick, &mut commands_out, &mut book)?;
                 if lane.finished && !was_finished {
                     unfinished -= 1;
                 }

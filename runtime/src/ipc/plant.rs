@@ -514,22 +514,27 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
                 receiver.handoff.give_back(c);
             }
             // The registers of every vehicle whose read is due at k (as its
-            // last command said), then one notification for all of them:
-            // one wake-up of the sampler serves every loop due at k, and
-            // it reads them while the plant integrates the others. A read
-            // off that schedule (the sampler resynchronising a loop after
-            // a lost answer) finds its registers at the next ring, one
-            // tick late (counted as a missed tick): a second ring for it
-            // would wake the sampler twice a tick.
+            // last command said) or overdue (no command since its read),
+            // then one notification for all of them: one wake-up of the
+            // sampler serves every loop due at k, and it reads them while
+            // the plant integrates the others. A vehicle nobody reads at k
+            // publishes nothing, as a sensor that is not polled: a
+            // self-triggered loop costs the plant its physics alone between
+            // its reads. A read off the schedule the plant knows (the
+            // sampler resynchronising a loop after a lost answer) is
+            // overdue, so it finds its registers at the next ring, one tick
+            // late (counted as a missed tick): a second ring for it would
+            // wake the sampler twice a tick.
             for due_first in [true, false] {
                 for l in lanes.iter_mut() {
-                    if (l.plant.next_read() <= k) != due_first {
+                    let due = l.plant.next_read() <= k;
+                    if due != due_first {
                         continue;
                     }
                     if k > 0 {
                         l.step();
                     }
-                    if k < ticks {
+                    if due && k < ticks {
                         l.publish()?;
                     }
                 }

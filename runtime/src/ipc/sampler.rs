@@ -254,17 +254,46 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             .chain([samples_out.readers()])
             .collect()
     })?;
+    // Every lane is built before READY: its histograms are large, and
+    // under mlockall each page is faulted in as it is allocated; after
+    // START that took tens of ms at 192 loops, with the controller, on the
+    // same CPU at the same priority, waiting behind it past t0.
+    let mut lanes: Vec<Lane> = ports
+        .into_iter()
+        .zip(first_reads)
+        .map(|((registers, commands, samples), first_read)| Lane {
+            registers,
+            commands,
+            samples,
+            sampler: SamplerNode::first_due_at(first_read),
+            end_tick: scenario.ticks(),
+            waiting: Waiting::Read,
+            due_since_ns: 0,
+            last_regs: None,
+            hop: LatencyHist::new("controller_to_sampler"),
+            lateness: LatencyHist::new("sampler_wakeup_lateness"),
+            late_wakeups: 0,
+            deadline_misses: 0,
+            resyncs: 0,
+            missed_ticks: 0,
+            events: EventLog::new(0),
+            done: false,
+        })
+        .collect();
     say(&FromNode::Ready);
     let t0 = await_start()?;
-    // Every peer's ports exist now (all said READY): connect before t0
-    // (iceoryx2 would on each port's first use, in the first ticks).
-    for (registers, commands, samples) in &ports {
-        registers.connect()?;
-        commands.connect()?;
-        samples.connect()?;
+    let epoch = EPOCH.load(Ordering::Acquire);
+    for lane in lanes.iter_mut() {
+        // Every peer's ports exist now (all said READY): connect before t0
+        // (iceoryx2 would on each port's first use, in the first ticks).
+        lane.registers.connect()?;
+        lane.commands.connect()?;
+        lane.samples.connect()?;
+        lane.sampler = std::mem::take(&mut lane.sampler).in_epoch(epoch as u32);
+        lane.events.start(t0);
+        lane.due_since_ns = now_ns();
     }
     let mut flight = FlightCpu::start();
-    let epoch = EPOCH.load(Ordering::Acquire);
     let wall = cfg.clock == Clock::Wall;
     let time = Timing {
         wall,
@@ -284,28 +313,6 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         }
         .as_nanos() as u64,
     };
-    let mut lanes: Vec<Lane> = ports
-        .into_iter()
-        .zip(first_reads)
-        .map(|((registers, commands, samples), first_read)| Lane {
-            registers,
-            commands,
-            samples,
-            sampler: SamplerNode::first_due_at(first_read).in_epoch(epoch as u32),
-            end_tick: scenario.ticks(),
-            waiting: Waiting::Read,
-            due_since_ns: now_ns(),
-            last_regs: None,
-            hop: LatencyHist::new("controller_to_sampler"),
-            lateness: LatencyHist::new("sampler_wakeup_lateness"),
-            late_wakeups: 0,
-            deadline_misses: 0,
-            resyncs: 0,
-            missed_ticks: 0,
-            events: EventLog::new(t0),
-            done: false,
-        })
-        .collect();
     // Due reads, earliest first: one entry per loop waiting to read.
     let mut due: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::with_capacity(n);
     // Reads due now, waiting for their registers.

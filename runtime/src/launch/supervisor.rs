@@ -191,6 +191,17 @@ fn starved(pid: u32, cpu_at_beat: u64, silent_ns: u64) -> bool {
 /// How the supervisor names a node it killed for missing heartbeats.
 const HUNG: &str = "hung";
 
+/// How far ahead of START a local graph's t0 is set: time for every node to
+/// see START and be waiting for t0.
+const START_LEAD_NS: u64 = 20_000_000;
+
+/// More lead per loop: every node connects each loop's ports after START
+/// (iceoryx2 connects lazily; the peers' ports exist only then), which
+/// costs the controller 60-100 us a loop on the development VM (11-18 ms
+/// at 192 loops). Without it every loop of a 192-loop graph went to the
+/// failsafe in its first 20 ms.
+const START_LEAD_PER_LOOP_NS: u64 = 150_000;
+
 /// Failures of one node further apart than this do not grow its restart backoff.
 const BACKOFF_RESET_S: f64 = 10.0;
 
@@ -393,8 +404,11 @@ impl<'a> Supervisor<'a> {
             }
         }
         // Real time starts a little ahead so every node is waiting when it
-        // does; a two-machine ground starts when its vehicle does.
-        let lead = self.link.as_ref().map_or(20_000_000, |l| l.start_lead_ns());
+        // does, every loop's ports connected (about 60-100 us a loop for
+        // the controller on the development VM); a two-machine ground
+        // starts when its vehicle does.
+        let lead = self.link.as_ref().map_or(START_LEAD_NS, |l| l.start_lead_ns())
+            + spec.loops.count() as u64 * START_LEAD_PER_LOOP_NS;
         let peer_t0 = match self.link.as_mut() {
             Some(l) => l.peer_start()?,
             None => None,

@@ -1,6 +1,6 @@
 //! [`ControllerNode`]: INDI plus the self-trigger, answering each Sample.
 
-use super::{ActivationOutcome, Rejection};
+use super::{ActivationOutcome, ReadBook, Rejection};
 use crate::integrity::{SeqVerdict, StreamIntegrity};
 use crate::messages::{Command, Sample, LAYOUT_VERSION, MAX_HORIZON};
 use crate::policy::PolicySpec;
@@ -18,6 +18,11 @@ pub struct ControllerNode {
     policy: Box<dyn TriggerPolicy>,
     /// Shortest commanded horizon, ticks ([`PolicySpec::horizon_ticks`]).
     min_horizon: u32,
+    /// Share of a hold it may give up to read where other loops do not
+    /// ([`PolicySpec::spread_share`], [`ReadBook`]).
+    spread: f64,
+    /// The next read its last command booked in a shared [`ReadBook`].
+    booked: Option<u64>,
     horizon: [Forces; MAX_HORIZON],
     epoch: u32,
     seq: u64,
@@ -46,6 +51,8 @@ impl ControllerNode {
             indi,
             policy: policy.build(scenario)?,
             min_horizon: policy.horizon_ticks as u32,
+            spread: policy.spread_share,
+            booked: None,
             horizon: [Forces::zeros(); MAX_HORIZON],
             epoch,
             seq: 0,
@@ -86,10 +93,39 @@ impl ControllerNode {
         clock: Option<fn() -> u64>,
         cmd: &mut Command,
     ) -> Result<ActivationOutcome, Rejection> {
+        self.answer(s, now_ns, clock, cmd, None)
+    }
+
+    /// [`on_sample`](Self::on_sample) for one loop among those one
+    /// controller serves: its next read is booked in `book`, which every
+    /// loop shares, and with a spread share its hold is shortened (by at
+    /// most that share) to the tick the fewest loops have booked.
+    pub fn on_sample_sharing(
+        &mut self,
+        s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
+        cmd: &mut Command,
+        book: &mut ReadBook,
+    ) -> Result<ActivationOutcome, Rejection> {
+        self.answer(s, now_ns, clock, cmd, Some(book))
+    }
+
+    fn answer(
+        &mut self,
+        s: &Sample,
+        now_ns: u64,
+        clock: Option<fn() -> u64>,
+        cmd: &mut Command,
+        mut book: Option<&mut ReadBook>,
+    ) -> Result<ActivationOutcome, Rejection> {
         if self.integrity.check(s.epoch, s.seq) == SeqVerdict::Duplicate {
             return Err(Rejection::Duplicate);
         }
-        let verdict = self.activate(s, now_ns, clock, cmd);
+        if let (Some(book), Some(tick)) = (book.as_deref_mut(), self.booked.take()) {
+            book.unbook(tick);
+        }
+        let verdict = self.activate(s, now_ns, clock, cmd, book.as_deref());
         match &verdict {
             Err(Rejection::NonFinite) => self.integrity.non_finite += 1,
             Err(Rejection::Stale { .. }) => self.integrity.stale += 1,
@@ -103,6 +139,10 @@ impl ControllerNode {
             cmd.next_tick = s.tick + 1;
         }
         self.integrity.consume(s.epoch, s.seq, verdict.is_ok());
+        if let Some(book) = book {
+            book.book(cmd.next_tick);
+            self.booked = Some(cmd.next_tick);
+        }
         verdict
     }
 
@@ -130,6 +170,7 @@ impl ControllerNode {
         now_ns: u64,
         clock: Option<fn() -> u64>,
         cmd: &mut Command,
+        book: Option<&ReadBook>,
     ) -> Result<ActivationOutcome, Rejection> {
         if !s.is_finite() {
             return Err(Rejection::NonFinite);
@@ -150,6 +191,12 @@ impl ControllerNode {
         let d = self.policy.decide(&input);
         let decision_ns = clock.map(|c| c().saturating_sub(t_decide)).unwrap_or(0);
         let m = d.m.clamp(1, MAX_HORIZON as u32);
+        // Any shorter hold is safe too: among loops that share this
+        // controller, give up a little of it to read where few others do.
+        let m = match book {
+            Some(book) if self.spread > 0.0 => book.choose(s.tick, m, self.spread),
+            _ => m,
+        };
         // The hold decides the next sample; the command may reach further
         // (a delay-tolerant horizon), and its first m ticks are the same.
         let ticks = m.max(self.min_horizon);

@@ -52,10 +52,12 @@
 
 mod controller;
 mod plant;
+mod read_book;
 mod sampler;
 
 pub use controller::ControllerNode;
 pub use plant::PlantNode;
+pub use read_book::ReadBook;
 pub use sampler::SamplerNode;
 
 use selftrig_controller::ControlError;

@@ -5,13 +5,15 @@
 mod plot;
 
 use super::super::common::CliError;
+use super::super::common::PolicyOpts;
 use super::super::run::{probe_machine, rt_requests_for, RtArgs};
+use crate::cli::policy_choice::PolicyChoice;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use selftrig_runtime::ipc::{Clock, NodeReport, TickLoad, WaitMode};
 use selftrig_runtime::launch::{launch, LaunchSpec};
 use selftrig_runtime::loops::{LoopSpec, MAX_LOOPS};
-use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
+use selftrig_runtime::policy::PolicySpec;
 use selftrig_runtime::probe::MachineFloor;
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use selftrig_runtime::summary::GraphSummary;
@@ -62,8 +64,15 @@ clock at START and at the end of its last tick: start-up and writing the
 records are left out), per loop and per sample, and the samples answered
 per tick (p50 / p99 / max over the flight's ticks: how bursty the load is).
 Every loop flies its own variant of the scenario (--loops-seed, default 1:
-its own phase of the gust schedule, gusts scaled, and its own start a few
-mm off the reference), so that loops do not all sample at the same ticks.
+its own phase of the gust schedule, gusts scaled, and its own first read),
+so that loops do not all sample at the same ticks; all start on their
+reference. Loops still drift into phase: a late wake-up serves every loop
+due during it in one tick, and calm loops then hold M_max from that tick.
+A policy with :spread=SHARE gives up at most that share of each hold to
+read on the tick the fewest loops have booked (`selftrig run --spread`):
+the default set measures the paper's trigger and adaptive with and
+without it, and the table shows what it costs in samples per loop-second
+and what it buys in samples per tick.
 From every step, a cost model is fitted per process (least squares):
 CPU per tick = fixed + per loop-tick x N + per sample x samples per tick;
 and per policy, fixed + per loop x N. The plant process
@@ -71,6 +80,16 @@ simulates every vehicle every tick whatever the policy (the physical world,
 on its own CPU), so it bounds every policy's capacity alike; the report says
 which condition broke each step. Writes capacity.json and capacity.{png,svg}
 (p99 latency, CPU, CPU per loop vs N) into --out.";
+
+/// The policies measured beside periodic 2 ms when none is named: the
+/// paper's trigger and `adaptive`, each as it is and with a fifth of a
+/// hold given up to keep the loops out of phase (`--spread`).
+pub const DEFAULT_POLICIES: [&str; 4] = [
+    "self-triggered",
+    "self-triggered:spread=0.2",
+    "adaptive",
+    "adaptive:spread=0.2",
+];
 
 /// The tolerance of condition 3, as a share of loop-ticks: short hiccups
 /// of a CPU between two of its watch probe's wake-ups (2 ms apart) go
@@ -136,11 +155,13 @@ pub struct CapacityArgs {
     /// Scenario every loop flies a variant of.
     #[arg(long, default_value = "gusty-hover")]
     pub scenario: String,
-    /// Policies (repeatable); periodic sampling every tick is always
-    /// measured first, as the baseline of the ratio [default: periodic,
-    /// self-triggered, adaptive].
-    #[arg(long = "policy", value_enum)]
-    pub policies: Vec<PolicyKind>,
+    /// Policies (repeatable), with parameters as `bench link --policies`
+    /// takes them (`self-triggered:spread=0.2`, `adaptive:tol=0.5mm`,
+    /// `periodic:4`); periodic sampling every tick is always measured
+    /// first, as the baseline of the ratio [default: self-triggered,
+    /// self-triggered:spread=0.2, adaptive, adaptive:spread=0.2].
+    #[arg(long = "policy", value_name = "POLICY")]
+    pub policies: Vec<PolicyChoice>,
     /// Seconds of each step's run.
     #[arg(long, value_name = "S", default_value_t = 4.0)]
     pub step_s: f64,
@@ -299,13 +320,14 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
     check(&a)?;
     let mut scenario = Scenario::load(&a.scenario)?;
     super::super::common::apply_run_overrides(&mut scenario, None, Some(a.step_s))?;
-    let mut kinds = vec![PolicyKind::Periodic];
     let asked = if a.policies.is_empty() {
-        vec![PolicyKind::SelfTriggered, PolicyKind::Adaptive]
+        DEFAULT_POLICIES
+            .iter()
+            .map(|p| p.parse().expect("the default policies parse"))
+            .collect()
     } else {
         a.policies.clone()
     };
-    kinds.extend(asked.into_iter().filter(|k| *k != PolicyKind::Periodic));
     let rt = rt_requests_for(&a.rt, &scenario.graph, Clock::Wall, WaitMode::Block)?;
     let out = a
         .out
@@ -323,20 +345,17 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
     bar.set_style(ProgressStyle::with_template("{spinner} {elapsed_precise} {msg}").expect("static template"));
     bar.enable_steady_tick(Duration::from_millis(200));
     let started = Instant::now();
-    let mut specs = Vec::new();
-    for &kind in &kinds {
-        let base = PolicySpec::resolve(
-            &scenario,
-            &PolicyOverrides {
-                kind: Some(kind),
-                ..Default::default()
-            },
-        )?;
-        specs.push(if kind == PolicyKind::Periodic {
-            base.periodic(1)
-        } else {
-            base
-        });
+    let baseline = PolicyChoice {
+        interval: Some(1),
+        ..PolicyChoice::of(PolicyKind::Periodic)
+    };
+    let mut specs: Vec<PolicySpec> = Vec::new();
+    for choice in std::iter::once(&baseline).chain(&asked) {
+        let spec = choice.apply(&PolicyOpts::default()).resolve(&scenario)?;
+        // (the baseline, or a policy named twice, is measured once)
+        if !specs.iter().any(|s| s.label() == spec.label()) {
+            specs.push(spec);
+        }
     }
     // ramp_caps[policy][ramp], steps[policy]
     let mut ramp_caps = vec![Vec::new(); specs.len()];
@@ -756,14 +775,14 @@ fn cost_model(name: &str, pick: Pick, steps: &[&Step], scenario: &Scenario) -> O
 fn print_table(r: &Capacity) {
     println!("{}", r.machine.describe());
     println!(
-        "scenario {} (loop i: its own gust phase and start, seed S+i), steps of {:.0} s in real time, {} ramps \
+        "scenario {} (loop i: its own gust phase and first read, seed S+i), steps of {:.0} s in real time, {} ramps \
          per policy, interleaved",
         r.scenario, r.step_s, r.ramps
     );
     println!("criterion: {}", r.criterion);
     println!();
     println!(
-        "{:<16} {:>4} {:>5} {:>5} {:>4} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>10} {:>11} {:>7} {:>7}  broke",
+        "{:<24} {:>4} {:>5} {:>5} {:>4} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>10} {:>11} {:>8} {:>7} {:>7}  broke",
         "policy",
         "ramp",
         "loops",
@@ -777,6 +796,7 @@ fn print_table(r: &Capacity) {
         "ctl us/smp",
         "plt us/lptk",
         "smp/tick",
+        "smp/lp/s",
         "late %",
         "stall %",
     );
@@ -784,8 +804,8 @@ fn print_table(r: &Capacity) {
         for s in &p.steps {
             let load = s.samples_per_tick;
             println!(
-                "{:<16} {:>4} {:>5} {:>5} {:>4} {:>8.0} {:>8.0} {:>8.0} {:>7.0}% {:>9.2} {:>10.1} {:>11.2} {:>11} {:>7.3} \
-                 {:>7.3}  {}",
+                "{:<24} {:>4} {:>5} {:>5} {:>4} {:>8.0} {:>8.0} {:>8.0} {:>7.0}% {:>9.2} {:>10.1} {:>11.2} {:>11} {:>8.1} \
+                 {:>7.3} {:>7.3}  {}",
                 p.policy,
                 s.ramp + 1,
                 s.loops,
@@ -799,6 +819,7 @@ fn print_table(r: &Capacity) {
                 s.control_us_per_sample,
                 s.plant_us_per_loop_tick,
                 format!("{}/{}/{}", load.p50, load.p99, load.max),
+                s.samples as f64 / (s.loops as f64 * r.step_s),
                 s.late_share * 100.0,
                 s.floor_late_share * 100.0,
                 s.broke.join("; ")
@@ -808,7 +829,7 @@ fn print_table(r: &Capacity) {
     println!();
     println!(
         "(latencies in us; ctl = sampler + controller processes, plt = plant; CPU over the flight only; ms/lp = CPU \
-         ms per loop per second; us/smp = CPU us per sample answered; us/lptk = CPU us per loop-tick; smp/tick = \
+         ms per loop per second; us/smp = CPU us per sample answered; us/lptk = CPU us per loop-tick; smp/lp/s = samples per loop-second; smp/tick = \
          samples answered in one tick, p50/p99/max over the flight's ticks; runs: a run the machine stalled in is \
          repeated; stall % = the watch probes' wake-ups more than half a tick late during the step)"
     );
@@ -837,7 +858,7 @@ fn print_table(r: &Capacity) {
             .iter()
             .map(|f| format!("{} {:.1} + {:.2} N", f.process, f.fixed_us_per_tick, f.us_per_loop_tick))
             .collect();
-        println!("  {:<16} {}", p.policy, fits.join("   "));
+        println!("  {:<24} {}", p.policy, fits.join("   "));
     }
     println!();
     for p in &r.policies {
@@ -852,7 +873,7 @@ fn print_table(r: &Capacity) {
             p.ramp_capacities.iter().max().copied().unwrap_or(0),
         );
         println!(
-            "capacity {:<16} {:>4} loops (median of ramps {}; spread {lo}-{hi})   ratio to periodic-1: {} (per ramp: {})",
+            "capacity {:<24} {:>4} loops (median of ramps {}; spread {lo}-{hi})   ratio to periodic-1: {} (per ramp: {})",
             p.policy,
             p.capacity,
             ramps.join(", "),
