@@ -36,7 +36,7 @@ use crate::messages::MAX_HORIZON;
 /// read when it samples, within a few ticks of it).
 const RING: usize = (2 * MAX_HORIZON).next_power_of_two();
 
-/// How many loops have booked a read at each of the next [`RING`] ticks.
+/// How many loops have booked a read at each of the next 128 ticks (`RING`).
 /// Fixed size, allocation-free; pure (no clock: ticks are the loops' own).
 #[derive(Debug, Clone)]
 pub struct ReadBook {

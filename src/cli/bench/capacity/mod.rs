@@ -882,3 +882,31 @@ fn print_table(r: &Capacity) {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The default policies parse, resolve on the default scenario, and
+    /// each has its own label (its directory and its row).
+    #[test]
+    fn the_default_policies_parse_and_resolve_each_to_its_own_label() {
+        let scenario = Scenario::load("gusty-hover").unwrap();
+        let labels: Vec<String> = DEFAULT_POLICIES
+            .iter()
+            .map(|p| {
+                let choice: PolicyChoice = p.parse().unwrap();
+                choice.apply(&PolicyOpts::default()).resolve(&scenario).unwrap().label()
+            })
+            .collect();
+        assert_eq!(
+            labels,
+            [
+                "self-triggered",
+                "self-triggered-spread0.2",
+                "adaptive",
+                "adaptive-spread0.2"
+            ]
+        );
+    }
+}

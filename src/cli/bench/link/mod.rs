@@ -85,8 +85,9 @@ pub struct LinkBenchArgs {
     )]
     pub rates: Vec<LinkRate>,
     /// Policy specs, comma-separated: `KIND[:TICKS][:KEY=VALUE]...`, keys
-    /// interval, horizon, m-max, tol (e.g. periodic:8, periodic:1:horizon=10,
-    /// adaptive:tol=0.5mm).
+    /// interval, horizon, m-max, tol, spread (e.g. periodic:8,
+    /// periodic:1:horizon=10, adaptive:tol=0.5mm,
+    /// self-triggered:horizon=10:spread=0.2 with --vehicles).
     #[arg(long, value_delimiter = ',', default_value = DEFAULT_POLICIES)]
     pub policies: Vec<PolicyChoice>,
     /// Leave out periodic at the self-triggered flight's equal rate.
