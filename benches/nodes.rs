@@ -7,7 +7,7 @@
 //! time-varying mass and the disturbance are live).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use selftrig_controller::{Actuation, IndiController};
+use selftrig_controller::{Actuation, FeedforwardTable, IndiController};
 use selftrig_plant::{Forces, Plant, SensorReading};
 use selftrig_runtime::inproc::{self, Lockstep};
 use selftrig_runtime::messages::Command;
@@ -15,6 +15,7 @@ use selftrig_runtime::policy::{PolicyOverrides, PolicySpec};
 use selftrig_runtime::scenario::{PolicyKind, Scenario};
 use selftrig_scheduler::{DecisionInput, LinearDesign, Reference, Rule, SelfTriggered, TriggerPolicy, TriggerTable};
 use std::hint::black_box;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 const WARM_TICKS: u64 = 3500; // 7 s at 2 ms
@@ -71,6 +72,27 @@ fn controller(c: &mut Criterion) {
             let d = policy.decide(&input);
             black_box(d);
             ctrl.activate(r, &xi, 10, &mut horizon).unwrap()
+        })
+    });
+    // A 50-tick hold (M_max) solved tick by tick, against the same hold
+    // read from a feedforward table another loop of the trajectory filled
+    // (what each loop but the first pays in a graph of many).
+    let mut long = [Forces::zeros(); 50];
+    g.bench_function("activation/horizon-50-ticks/solved", |b| {
+        b.iter(|| {
+            let r = black_box(&reading);
+            let xi = ctrl.tracking_error(r);
+            ctrl.activate(r, &xi, 50, &mut long).unwrap()
+        })
+    });
+    let ticks = (WARM_TICKS + 100) as usize;
+    let table = Arc::new(FeedforwardTable::new(*ctrl.config(), *ctrl.trajectory(), ticks));
+    let mut shared = ctrl.clone().with_feedforward(table).unwrap();
+    g.bench_function("activation/horizon-50-ticks/shared-table", |b| {
+        b.iter(|| {
+            let r = black_box(&reading);
+            let xi = shared.tracking_error(r);
+            shared.activate(r, &xi, 50, &mut long).unwrap()
         })
     });
     g.finish();

@@ -35,6 +35,7 @@
 //! }
 //! ```
 
+use crate::feedforward::{FeedforwardMismatch, FeedforwardTable, Planned};
 use crate::reference::{ReferencePoint, Trajectory, TrajectoryError};
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector4};
 use selftrig_plant::quaternion::{self, rotation};
@@ -42,6 +43,7 @@ use selftrig_plant::{output_affine, output_gain, BodyParams, Forces, Output6, Se
 use std::cell::Cell;
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Arc;
 use thiserror::Error;
 
 /// How the force varies over the open-loop interval after a sample.
@@ -236,6 +238,10 @@ pub struct IndiController {
     /// bits: `tracking_error`, `unmodelled_accel` and `activate` of one
     /// reading share one evaluation.
     sample_ref: Cell<Option<(u64, ReferencePoint)>>,
+    /// The horizon's state-independent part, per tick, shared with every
+    /// controller of the same trajectory and settings (none: computed at
+    /// each activation).
+    feedforward: Option<Arc<FeedforwardTable>>,
 }
 
 impl IndiController {
@@ -288,7 +294,18 @@ impl IndiController {
             inertia_inv,
             prev_intent: None,
             sample_ref: Cell::new(None),
+            feedforward: None,
         })
+    }
+
+    /// The same controller taking each tick's reference and u_ff from
+    /// `table` (filling what it lacks), which other controllers of the same
+    /// trajectory and settings may share: the forces are the same bit for
+    /// bit, each tick's solve is done once for all of them.
+    pub fn with_feedforward(mut self, table: Arc<FeedforwardTable>) -> Result<Self, FeedforwardMismatch> {
+        table.fits(&self.cfg, &self.trajectory)?;
+        self.feedforward = Some(table);
+        Ok(self)
     }
 
     /// The settings it was built with.
@@ -417,7 +434,8 @@ impl IndiController {
                 (r_0.y_ddot, f0)
             }
             Actuation::Horizon => {
-                let u0 = self.feedforward_at(t_k + lead, &r_0)?;
+                let grid = tick_of(t_k, dt);
+                let u0 = self.planned(grid, 0, t_k, lead).u?;
                 out[0] = f0;
                 // The body-frame force f0 carries beyond the nominal
                 // feedforward (what the INDI found for the true mass, drag,
@@ -425,11 +443,8 @@ impl IndiController {
                 let excess_w = rotation(&r_0.q) * body_force(&(f0 - u0));
                 let mut last = r_0.y_ddot;
                 for (j, slot) in out[..ticks].iter_mut().enumerate().skip(1) {
-                    // Index times from the sample time, not by accumulation,
-                    // so that tick j lands exactly where the plant is.
-                    let t = t_k + j as f64 * dt + lead;
-                    let r = self.trajectory.eval(t);
-                    let u = self.feedforward_at(t, &r)?;
+                    let r = self.planned(grid, j as u64, t_k, lead);
+                    let u = r.u?;
                     *slot = if self.cfg.mid_tick {
                         // Keep that excess fixed in the world frame while the
                         // body turns with the reference: rotating only the
@@ -519,6 +534,30 @@ impl IndiController {
     }
 
     /// The reference attitude at `t` is far enough from a half turn for u_ff.
+    /// The reference and u_ff `j` ticks after the sample at `t_k` (tick
+    /// `grid` when it lies on the tick grid), `lead` into that tick: from
+    /// the shared table when there is one, else computed.
+    fn planned(&self, grid: Option<u64>, j: u64, t_k: f64, lead: f64) -> Planned {
+        // Times are indexed, not accumulated, so that tick j lands exactly
+        // where the plant is (whose clock is its tick times dt).
+        let t = match grid {
+            Some(k) => (k + j) as f64 * self.cfg.dt + lead,
+            None => t_k + j as f64 * self.cfg.dt + lead,
+        };
+        let plan = || {
+            let r = self.trajectory.eval(t);
+            Planned {
+                q: r.q,
+                y_ddot: r.y_ddot,
+                u: self.feedforward_at(t, &r),
+            }
+        };
+        match (grid, &self.feedforward) {
+            (Some(k), Some(table)) => table.get_or_plan(k + j, plan).unwrap_or_else(plan),
+            _ => plan(),
+        }
+    }
+
     fn reference_guard(&self, t: f64, r: &ReferencePoint) -> Result<(), ControlError> {
         let q0 = r.state.q[0];
         // A NaN passes here, but not unnoticed: the solve then yields NaN,
@@ -546,6 +585,14 @@ impl IndiController {
         let [k0, k1] = self.cfg.gains;
         Output6::from_fn(|c, _| k0 * xi[2 * c] + k1 * xi[2 * c + 1])
     }
+}
+
+/// The tick whose start is `t`, when `t` is exactly a whole number of
+/// ticks `dt` (the plant's clock: tick times dt); `None` off that grid.
+fn tick_of(t: f64, dt: f64) -> Option<u64> {
+    let k = (t / dt).round();
+    // (below 2^53 every whole number is exact)
+    ((0.0..9.0e15).contains(&k) && k * dt == t).then_some(k as u64)
 }
 
 /// The attitude `s` seconds after `x`, turning at its measured body rate:

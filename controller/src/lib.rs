@@ -1,6 +1,7 @@
 //! The controller of the self-triggered multirotor as a pure library: analytic
 //! reference trajectories ([`reference`](mod@reference)) and the incremental nonlinear
-//! dynamic inversion law with a per-tick force schedule ([`indi`]). No clocks,
+//! dynamic inversion law with a per-tick force schedule ([`indi`]), whose
+//! state-independent part many controllers may share ([`feedforward`]). No clocks,
 //! no I/O, no threads, and no allocation in an activation: the caller owns the
 //! output slice.
 //!
@@ -34,8 +35,10 @@
 
 #![warn(missing_docs)]
 
+pub mod feedforward;
 pub mod indi;
 pub mod reference;
 
+pub use feedforward::{FeedforwardMismatch, FeedforwardTable};
 pub use indi::{Activation, Actuation, ControlError, IndiConfig, IndiConfigError, IndiController};
 pub use reference::{AttitudeMotion, AxisMotion, ReferencePoint, Trajectory};

@@ -257,6 +257,12 @@ impl ParamSchedule {
             if t < g.start_s {
                 break;
             }
+            // A gust that has ended costs a comparison, not a division (this
+            // runs at every model evaluation, 16 a tick); the same forces:
+            // x >= d gives x / d >= 1, which the phase test refuses too.
+            if t - g.start_s >= g.duration_s {
+                continue;
+            }
             let phase = (t - g.start_s) / g.duration_s;
             if phase < 1.0 {
                 let s = (std::f64::consts::PI * phase).sin();

@@ -178,7 +178,9 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
     }
     // Every loop's controller is built before READY (its trigger table
     // takes a fraction of a millisecond: 100 loops built after the start
-    // would miss the first ticks).
+    // would miss the first ticks). The loops fly one trajectory (they
+    // differ in their gusts), so one feedforward table serves them all.
+    let feedforward = ControllerNode::feedforward_table(&base);
     let mut lanes = lanes
         .into_iter()
         .map(|(samples, commands, scenario)| {
@@ -188,7 +190,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 0
             };
             Ok(Lane {
-                controller: ControllerNode::with_epoch(&scenario, &cfg.policy, log_rows, 0)?,
+                controller: ControllerNode::sharing(&scenario, &cfg.policy, log_rows, 0, &feedforward)?,
                 samples,
                 commands,
                 dt_ns: (scenario.control.dt_s * 1e9).round() as u64,

@@ -7,9 +7,10 @@ use crate::policy::PolicySpec;
 use crate::record::{Log, SampleRow};
 use crate::scenario::Scenario;
 use crate::summary::{Sampling, SamplingAccumulator};
-use selftrig_controller::IndiController;
+use selftrig_controller::{FeedforwardMismatch, FeedforwardTable, IndiController};
 use selftrig_plant::Forces;
 use selftrig_scheduler::{DecisionInput, TriggerPolicy};
+use std::sync::Arc;
 
 /// The controller: INDI plus the self-trigger; wakes on a Sample, answers with
 /// one Command (the forces of the hold and the tick of the next read).
@@ -46,7 +47,39 @@ impl ControllerNode {
         capacity: usize,
         epoch: u32,
     ) -> Result<Self, crate::NodeError> {
+        Self::sharing(scenario, policy, capacity, epoch, &Self::feedforward_table(scenario))
+    }
+
+    /// An empty table of the horizon's state-independent part for every
+    /// tick `scenario` commands, to share among the controllers of loops
+    /// that fly its trajectory ([`sharing`](Self::sharing)).
+    pub fn feedforward_table(scenario: &Scenario) -> Arc<FeedforwardTable> {
+        let ticks = scenario.ticks() as usize + MAX_HORIZON;
+        Arc::new(FeedforwardTable::new(
+            scenario.indi_config(),
+            scenario.trajectory(),
+            ticks,
+        ))
+    }
+
+    /// [`with_epoch`](Self::with_epoch), taking each tick's feedforward
+    /// from `table`, which other loops' controllers share (each tick is
+    /// solved once for all of them). A table of another trajectory or
+    /// other settings is not used.
+    pub fn sharing(
+        scenario: &Scenario,
+        policy: &PolicySpec,
+        capacity: usize,
+        epoch: u32,
+        table: &Arc<FeedforwardTable>,
+    ) -> Result<Self, crate::NodeError> {
         let indi = IndiController::new(scenario.indi_config(), scenario.trajectory())?;
+        // (another trajectory's table: each activation solves its own
+        // horizon, the same forces at the cost of a solve a tick)
+        let indi = match indi.clone().with_feedforward(table.clone()) {
+            Ok(shared) => shared,
+            Err(FeedforwardMismatch) => indi,
+        };
         Ok(Self {
             indi,
             policy: policy.build(scenario)?,
