@@ -23,6 +23,8 @@ use super::{
 
 /// One control loop: its ports, its control law and what it measured.
 struct Lane {
+    /// Which loop of the graph (its bit on the doorbell's roll).
+    index: usize,
     samples: Subscription<Sample>,
     commands: Outbox<Command>,
     controller: ControllerNode,
@@ -85,7 +87,7 @@ impl Lane {
                 Ok(o)
             })?;
             if sent.is_ok() {
-                bell.published()?;
+                bell.published(self.index)?;
             }
             sent.unwrap_or_else(|o| o)
         };
@@ -183,13 +185,15 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
     let feedforward = ControllerNode::feedforward_table(&base);
     let mut lanes = lanes
         .into_iter()
-        .map(|(samples, commands, scenario)| {
+        .enumerate()
+        .map(|(index, (samples, commands, scenario))| {
             let log_rows = if cfg.record_trajectory {
                 scenario.ticks() as usize
             } else {
                 0
             };
             Ok(Lane {
+                index,
                 controller: ControllerNode::sharing(&scenario, &cfg.policy, log_rows, 0, &feedforward)?,
                 samples,
                 commands,
@@ -216,7 +220,7 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
     // of every loop, and its commands are announced with one ring (or one
     // per COALESCE_NS). The plant's command receiver always blocks on it
     // (it never busy-polls), so commands ring even with `--wait busy`.
-    let samples_in = Wake::of_stream(node, &cfg.run_id, "sample")?;
+    let mut samples_in = Wake::of_stream(node, &cfg.run_id, "sample")?;
     let mut commands_out = Doorbell::of_stream(node, &cfg.run_id, "command")?;
     await_readers(&["plant and sampler on command"], || {
         lanes
@@ -235,6 +239,8 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
         lane.samples.connect()?;
         lane.commands.connect()?;
     }
+    samples_in.connect()?;
+    commands_out.connect()?;
     let mut flight = FlightCpu::start();
     let wall = cfg.clock == Clock::Wall;
     let mut news = News::new(n);
@@ -255,17 +261,21 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
                 plant: None,
             }));
         }
-        match cfg.wait {
+        let heard = match cfg.wait {
             // Drained before the loops are looked at: a sample published
             // after the look rings again, and the next wait returns at once.
             WaitMode::Block => {
                 samples_in.timed_wait(WAIT_SLICE)?;
-                samples_in.drain()?;
+                Some(samples_in.drain()?)
             }
-            WaitMode::Busy => std::hint::spin_loop(),
-        }
-        // The loops whose next read may have come (see `News`).
-        let look = news.look();
+            WaitMode::Busy => {
+                std::hint::spin_loop();
+                None
+            }
+        };
+        // The loops the sampler's rings named, or whose next read may have
+        // come (see `News`).
+        let look = news.look(heard);
         for (i, lane) in lanes.iter_mut().enumerate() {
             if !news.includes(look, i) {
                 continue;

@@ -1,14 +1,72 @@
 //! Which loops' subscribers a woken node looks at. A doorbell rings once
-//! for many loops (`ports::Doorbell`), so a woken reader does not know which
-//! loops have a message; looking at all N costs N receives (a few hundred
-//! ns each) on every wake-up. But a loop's next message cannot come before
-//! the tick its last command named: the sampler reads no earlier than that
-//! tick, and its sample and the command answering it come after the read.
-//! So a wake-up looks only at the loops whose named tick has come, and at
-//! every loop every [`FULL_LOOK_NS`], for what that rule does not see (a
-//! restarted sampler reads at once; a loop's first message).
+//! for many loops (`ports::Doorbell`), and with each ring it publishes its
+//! [`Roll`]: the loops whose messages the ring announces. A woken reader
+//! looks at those loops alone, not at all N (a receive costs about a
+//! microsecond; most loops have nothing on most wake-ups).
+//!
+//! Where no roll is heard (a reader that spins instead of waiting, `--wait
+//! busy`), a loop's next message cannot come before the tick its last
+//! command named: the sampler reads no earlier than that tick, and its
+//! sample and the command answering it come after the read. So such a
+//! look takes the loops whose named tick has come. Either way, every loop
+//! is looked at every [`FULL_LOOK_NS`], for what neither rule sees (a roll
+//! lost to a full buffer, a restarted sampler's read off its schedule).
 
 use crate::clock::now_ns;
+use crate::loops::MAX_LOOPS;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Words of a [`Roll`]'s bit set: one bit per loop.
+const ROLL_WORDS: usize = (MAX_LOOPS as usize).div_ceil(64);
+
+/// The loops whose messages one ring of a doorbell announces, published
+/// beside the ring (`<stream>.roll`), numbered so that a reader sees when
+/// one was lost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub(crate) struct Roll {
+    /// Rolls the doorbell published before this one.
+    pub seq: u64,
+    loops: [u64; ROLL_WORDS],
+}
+
+impl Roll {
+    /// Loop `i` has a message (a loop past [`MAX_LOOPS`] cannot exist).
+    pub(crate) fn insert(&mut self, i: usize) {
+        if let Some(w) = self.loops.get_mut(i / 64) {
+            *w |= 1 << (i % 64);
+        }
+    }
+
+    pub(crate) fn contains(&self, i: usize) -> bool {
+        self.loops.get(i / 64).is_some_and(|w| w & (1 << (i % 64)) != 0)
+    }
+
+    pub(crate) fn is_empty(&self) -> bool {
+        self.loops.iter().all(|&w| w == 0)
+    }
+
+    /// The loops of `self` or `other`.
+    pub(crate) fn union(&mut self, other: &Roll) {
+        for (a, b) in self.loops.iter_mut().zip(&other.loops) {
+            *a |= b;
+        }
+    }
+
+    /// No loop (the sequence number stays).
+    pub(crate) fn clear(&mut self) {
+        self.loops = [0; ROLL_WORDS];
+    }
+}
+
+/// What the rolls a woken reader drained say.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Heard {
+    /// These loops have messages (and no others, as far as the rings go).
+    Loops(Roll),
+    /// A roll was lost (its number skipped): any loop may have a message.
+    Lost,
+}
 
 /// How often a woken reader looks at every loop whatever their named ticks.
 pub(super) const FULL_LOOK_NS: u64 = 10_000_000;
@@ -36,6 +94,8 @@ pub(super) enum Look {
     All,
     /// The loops whose named tick is at most this one.
     DueBy(u64),
+    /// The loops a roll named.
+    Rolled(Roll),
 }
 
 impl News {
@@ -58,17 +118,21 @@ impl News {
         self.named[i] = next_tick;
     }
 
-    /// What this wake-up looks at.
-    pub(super) fn look(&mut self) -> Look {
+    /// What this wake-up looks at, given what its doorbell's rolls said
+    /// (`None`: a reader that heard no rolls, spinning instead of waiting).
+    pub(super) fn look(&mut self, heard: Option<Heard>) -> Look {
         let Some((t0, dt)) = self.clock else {
             return Look::All;
         };
         let now = now_ns();
-        if now >= self.next_full_ns {
+        if now >= self.next_full_ns || heard == Some(Heard::Lost) {
             self.next_full_ns = now + FULL_LOOK_NS;
             return Look::All;
         }
-        Look::DueBy(now.saturating_sub(t0) / dt + EARLY_TICKS)
+        match heard {
+            Some(Heard::Loops(roll)) => Look::Rolled(roll),
+            _ => Look::DueBy(now.saturating_sub(t0) / dt + EARLY_TICKS),
+        }
     }
 
     /// Whether `look` includes loop `i`.
@@ -76,6 +140,7 @@ impl News {
         match look {
             Look::All => true,
             Look::DueBy(tick) => self.named[i] <= tick,
+            Look::Rolled(roll) => roll.contains(i),
         }
     }
 }
@@ -87,15 +152,19 @@ mod tests {
     #[test]
     fn a_loop_is_looked_at_once_its_named_tick_has_come() {
         let mut news = News::new(3);
-        assert_eq!(news.look(), Look::All, "before the start: every loop");
+        assert_eq!(news.look(None), Look::All, "before the start: every loop");
         // Tick 5 started 1 ms ago (2 ms ticks).
         let t0 = now_ns() - 11_000_000;
         news.start(t0, 2_000_000);
-        assert_eq!(news.look(), Look::All, "the first look after the start is a full one");
+        assert_eq!(
+            news.look(None),
+            Look::All,
+            "the first look after the start is a full one"
+        );
         news.named(0, 5);
         news.named(1, 6);
         news.named(2, 40);
-        let look = news.look();
+        let look = news.look(None);
         let Look::DueBy(tick) = look else {
             panic!("a full look again within {FULL_LOOK_NS} ns: {look:?}")
         };
@@ -104,5 +173,28 @@ mod tests {
         assert!(news.includes(look, 1), "tick 6 is {EARLY_TICKS} tick away at most");
         assert!(!news.includes(look, 2), "tick 40 has not come");
         assert!(news.includes(Look::All, 2));
+    }
+
+    #[test]
+    fn a_heard_roll_names_the_loops_looked_at_and_a_lost_one_every_loop() {
+        let mut news = News::new(200);
+        news.start(now_ns(), 2_000_000);
+        assert_eq!(news.look(None), Look::All, "the first look is a full one");
+        let mut roll = Roll::default();
+        assert!(roll.is_empty());
+        for i in [0, 63, 64, 199] {
+            roll.insert(i);
+        }
+        let look = news.look(Some(Heard::Loops(roll)));
+        assert_eq!(look, Look::Rolled(roll));
+        let looked: Vec<usize> = (0..200).filter(|&i| news.includes(look, i)).collect();
+        assert_eq!(looked, [0, 63, 64, 199]);
+        assert_eq!(news.look(Some(Heard::Lost)), Look::All);
+        let mut other = Roll::default();
+        other.insert(5);
+        other.union(&roll);
+        assert!(other.contains(5) && other.contains(199) && !other.contains(6));
+        other.clear();
+        assert!(other.is_empty());
     }
 }

@@ -110,7 +110,7 @@ impl CommandReceiver {
                     let wake = Wake::of_stream(&node, &run_id, "command")?;
                     Ok((node, subs, wake))
                 });
-                let (_node, mut subs, wake) = match opened {
+                let (_node, mut subs, mut wake) = match opened {
                     Ok(v) => {
                         let _ = ready_tx.send(Ok(()));
                         v
@@ -131,37 +131,39 @@ impl CommandReceiver {
                 // drained first: a command published after the look rings
                 // again.
                 // `full`: every loop, whatever its next read (at the end).
-                let mut take = |stats: &mut [ReceiverStats], interval: &mut LatencyHist, full: bool| {
-                    wake.drain()?;
-                    let t0 = started.load(Ordering::Acquire);
-                    if t0 != 0 {
-                        news.start(t0, dt_ns);
-                    }
-                    let look = if full { Look::All } else { news.look() };
-                    let mut got = 0;
-                    for (i, sub) in subs.iter_mut().enumerate() {
-                        if !news.includes(look, i) {
-                            continue;
+                let mut take =
+                    |wake: &mut Wake, stats: &mut [ReceiverStats], interval: &mut LatencyHist, full: bool| {
+                        let heard = wake.drain()?;
+                        let t0 = started.load(Ordering::Acquire);
+                        if t0 != 0 {
+                            news.start(t0, dt_ns);
                         }
-                        // Looked at in place: one copy, of the valid part.
-                        while let Some(next_read) = sub.try_with(|c| {
-                            let now = now_ns();
-                            stats[i].record_arrival(c, now);
-                            interval.record_between(c.sample_read_ns, now);
-                            if q.push(c, i, now) {
-                                stats[i].queue_overflows += 1;
+                        // The loops the controller's rings named (see `News`).
+                        let look = if full { Look::All } else { news.look(Some(heard)) };
+                        let mut got = 0;
+                        for (i, sub) in subs.iter_mut().enumerate() {
+                            if !news.includes(look, i) {
+                                continue;
                             }
-                            c.next_tick
-                        })? {
-                            news.named(i, next_read);
-                            got += 1;
+                            // Looked at in place: one copy, of the valid part.
+                            while let Some(next_read) = sub.try_with(|c| {
+                                let now = now_ns();
+                                stats[i].record_arrival(c, now);
+                                interval.record_between(c.sample_read_ns, now);
+                                if q.push(c, i, now) {
+                                    stats[i].queue_overflows += 1;
+                                }
+                                c.next_tick
+                            })? {
+                                news.named(i, next_read);
+                                got += 1;
+                            }
                         }
-                    }
-                    Ok::<usize, IpcError>(got)
-                };
+                        Ok::<usize, IpcError>(got)
+                    };
                 while !d.load(Ordering::Relaxed) && !stopped() {
                     wake.timed_wait(WAIT_SLICE)?;
-                    take(&mut stats, &mut interval, false)?;
+                    take(&mut wake, &mut stats, &mut interval, false)?;
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
                         say(&FromNode::Latency(IntervalLatency {
@@ -179,11 +181,11 @@ impl CommandReceiver {
                 // streams have been quiet for END_DRAIN, so every published
                 // command is accounted for (taken, stale or a gap), none
                 // silently left in a buffer.
-                take(&mut stats, &mut interval, true)?;
+                take(&mut wake, &mut stats, &mut interval, true)?;
                 let drain_until = now_ns() + END_DRAIN_MAX.as_nanos() as u64;
                 while now_ns() < drain_until {
                     wake.timed_wait(END_DRAIN)?;
-                    if take(&mut stats, &mut interval, true)? == 0 {
+                    if take(&mut wake, &mut stats, &mut interval, true)? == 0 {
                         break;
                     }
                 }

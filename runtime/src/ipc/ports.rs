@@ -18,6 +18,7 @@ use std::fmt::Debug;
 use std::time::Duration;
 
 use super::errors::{HandshakeError, OpenError, SendError, WaitError};
+use super::news::{Heard, Roll};
 use super::{stopped, IpcError, Svc, WaitMode, SERVICE_ROOT};
 
 /// Names of the run's services.
@@ -279,7 +280,21 @@ pub(crate) struct Doorbell {
     event: event::PortFactory<Svc>,
     /// When the oldest message published since the last ring was published.
     unrung_since_ns: Option<u64>,
+    /// The loops published for since the last ring, sent with it.
+    roll: Roll,
+    rolls: Publisher<Svc, Roll, ()>,
+    _roll_service: publish_subscribe::PortFactory<Svc, Roll, ()>,
 }
+
+/// The service a doorbell publishes its rolls on (see [`Roll`]).
+fn roll_service(stream_event: &str) -> String {
+    format!("{stream_event}.roll")
+}
+
+/// Rolls a reader's subscriber keeps: one a ring, rung at most every
+/// [`COALESCE_NS`]; one lost to a full buffer makes the next look a full
+/// one ([`Heard::Lost`]).
+const ROLL_BUFFER: usize = 64;
 
 /// The longest a published message waits for its doorbell while its
 /// publisher goes on publishing: a controller answering 40 loops in one
@@ -298,11 +313,30 @@ impl Doorbell {
                 service: service.to_string(),
                 source,
             })?;
+        let roll_name = roll_service(service);
+        let roll_service = pubsub::<Roll>(node, names, &roll_name)?;
+        let rolls = roll_service
+            .publisher_builder()
+            .create()
+            .map_err(|source| OpenError::Publisher {
+                service: roll_name,
+                source,
+            })?;
         Ok(Self {
             notifier,
             event,
             unrung_since_ns: None,
+            roll: Roll::default(),
+            rolls,
+            _roll_service: roll_service,
         })
+    }
+
+    /// Connect to every reader now (see [`Outbox::connect`]).
+    pub(crate) fn connect(&self) -> Result<(), HandshakeError> {
+        self.rolls
+            .update_connections()
+            .map_err(|e| HandshakeError::Connect("a doorbell's roll", e))
     }
 
     /// The doorbell of `stream` (`<stream>.ready`) in run `run_id`.
@@ -310,15 +344,31 @@ impl Doorbell {
         Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
     }
 
+    /// Ring, with the roll of the loops published for since the last ring
+    /// (none: a ring that names no loop, as the plant's "tick k is out").
     pub(crate) fn ring(&mut self) -> Result<(), SendError> {
         self.unrung_since_ns = None;
+        if !self.roll.is_empty() {
+            // (sent before the ring: a reader woken by it finds the roll)
+            let roll = self.roll;
+            self.rolls
+                .loan_uninit()
+                .map_err(SendError::Loan)?
+                .write_payload(roll)
+                .send()
+                .map_err(SendError::Send)?;
+            self.roll.clear();
+            self.roll.seq += 1;
+        }
         self.notifier.notify().map(|_| ()).map_err(SendError::Notify)
     }
 
-    /// A message for the doorbell's readers was published: ring now if the
-    /// oldest unrung one has waited [`COALESCE_NS`]; [`Doorbell::flush`]
-    /// rings for the rest when the wake-up's work is done.
-    pub(crate) fn published(&mut self) -> Result<(), SendError> {
+    /// A message of loop `lane` for the doorbell's readers was published:
+    /// ring now if the oldest unrung one has waited [`COALESCE_NS`];
+    /// [`Doorbell::flush`] rings for the rest when the wake-up's work is
+    /// done.
+    pub(crate) fn published(&mut self, lane: usize) -> Result<(), SendError> {
+        self.roll.insert(lane);
         let now = now_ns();
         match self.unrung_since_ns {
             None => {
@@ -365,17 +415,9 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         service: &str,
         wait: WaitMode,
     ) -> Result<Self, OpenError> {
-        let sub = Subscription::open(node, names, service)?;
-        let e = event_service(node, names, &ready_event(service))?;
         Ok(Self {
-            sub,
-            wake: Wake {
-                listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
-                    service: service.to_string(),
-                    source,
-                })?,
-                _event: e,
-            },
+            sub: Subscription::open(node, names, service)?,
+            wake: Wake::with_rolls(node, names, &ready_event(service), None)?,
             wait,
         })
     }
@@ -488,11 +530,56 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Subscription<T> {
 pub(crate) struct Wake {
     listener: Listener<Svc>,
     _event: event::PortFactory<Svc>,
+    /// A doorbell's listener hears its rolls ([`Wake::of_stream`]).
+    rolls: Option<RollReader>,
+}
+
+/// The subscriber of a doorbell's rolls.
+struct RollReader {
+    subscriber: Subscriber<Svc, Roll, ()>,
+    _service: publish_subscribe::PortFactory<Svc, Roll, ()>,
+    /// The number the next roll should carry (`None` before the first).
+    next: Option<u64>,
+}
+
+impl RollReader {
+    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+        let name = roll_service(service);
+        let roll_service = pubsub::<Roll>(node, names, &name)?;
+        let subscriber = roll_service
+            .subscriber_builder()
+            .buffer_size(ROLL_BUFFER)
+            .create()
+            .map_err(|source| OpenError::Subscriber { service: name, source })?;
+        Ok(Self {
+            subscriber,
+            _service: roll_service,
+            next: None,
+        })
+    }
+
+    /// Every roll pending: the loops they name, or lost.
+    fn drain(&mut self) -> Result<Heard, WaitError> {
+        let mut loops = Roll::default();
+        let mut lost = false;
+        while let Some(r) = self.subscriber.receive().map_err(WaitError::Receive)? {
+            let r = *r.payload();
+            lost |= self.next.unwrap_or(0) != r.seq;
+            self.next = Some(r.seq + 1);
+            loops.union(&r);
+        }
+        Ok(if lost { Heard::Lost } else { Heard::Loops(loops) })
+    }
 }
 
 impl Wake {
-    /// The listener of event service `service` alone (a [`Doorbell`]'s).
-    pub(super) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+    /// The listener of event service `service`, and of its rolls if any.
+    fn with_rolls(
+        node: &Node<Svc>,
+        names: &ServiceNames,
+        service: &str,
+        rolls: Option<RollReader>,
+    ) -> Result<Self, OpenError> {
         let e = event_service(node, names, service)?;
         Ok(Self {
             listener: e.listener_builder().create().map_err(|source| OpenError::Listener {
@@ -500,19 +587,43 @@ impl Wake {
                 source,
             })?,
             _event: e,
+            rolls,
         })
+    }
+
+    /// Connect to every writer now (see [`Outbox::connect`]).
+    pub(crate) fn connect(&self) -> Result<(), HandshakeError> {
+        match &self.rolls {
+            Some(r) => r
+                .subscriber
+                .update_connections()
+                .map_err(|e| HandshakeError::Connect("a doorbell's roll", e)),
+            None => Ok(()),
+        }
     }
 
     /// The listener of the doorbell of `stream` in run `run_id` (see
     /// [`Doorbell::of_stream`]).
     pub(crate) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
-        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
+        let (names, service) = (ServiceNames::new(run_id), ready_event(stream));
+        // The roll's subscriber exists before the listener: a writer that
+        // sees the listener (its readiness check) finds the subscriber too.
+        let rolls = RollReader::open(node, &names, &service)?;
+        Self::with_rolls(node, &names, &service, Some(rolls))
     }
 
     /// Consume every pending notification (a stale one would end the next
-    /// wait at once).
-    pub(super) fn drain(&self) -> Result<(), WaitError> {
-        self.listener.try_wait(|_| {}).map(|_| ()).map_err(WaitError::Listen)
+    /// wait at once), then every roll: the loops the rings named since the
+    /// last drain, or [`Heard::Lost`] when a roll's number was skipped.
+    /// (Notifications first: a roll sent after them comes with a ring of
+    /// its own, which ends the next wait.)
+    /// A listener without rolls knows nothing of loops: [`Heard::Lost`].
+    pub(crate) fn drain(&mut self) -> Result<Heard, WaitError> {
+        self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
+        match &mut self.rolls {
+            Some(r) => r.drain(),
+            None => Ok(Heard::Lost),
+        }
     }
 
     /// Block until notified or `timeout`.
@@ -560,5 +671,55 @@ pub(super) fn check_layout(layout: u32) -> Result<(), IpcError> {
         Ok(())
     } else {
         Err(IpcError::LayoutMismatch { got: layout })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A doorbell and its listener on a run of their own (real iceoryx2
+    /// shared memory, one process).
+    fn bell_and_wake(stream: &str) -> (Node<Svc>, Doorbell, Wake) {
+        let run_id = format!("roll-test-{}-{}", std::process::id(), now_ns());
+        let node = create_node(&format!("selftrig-{run_id}")).unwrap();
+        // The reader first, as in a graph: it exists before the writer rings.
+        let wake = Wake::of_stream(&node, &run_id, stream).unwrap();
+        let bell = Doorbell::of_stream(&node, &run_id, stream).unwrap();
+        (node, bell, wake)
+    }
+
+    #[test]
+    fn a_ring_carries_the_loops_published_for_and_a_skipped_roll_is_heard_as_lost() {
+        let (_node, mut bell, mut wake) = bell_and_wake("sample");
+        bell.published(3).unwrap();
+        bell.published(200).unwrap();
+        bell.flush().unwrap();
+        bell.published(7).unwrap();
+        bell.flush().unwrap();
+        let Heard::Loops(roll) = wake.drain().unwrap() else {
+            panic!("no roll was lost")
+        };
+        let named: Vec<usize> = (0..256).filter(|&i| roll.contains(i)).collect();
+        assert_eq!(named, [3, 7, 200], "the union of both rings' rolls");
+        assert_eq!(
+            wake.drain().unwrap(),
+            Heard::Loops(Roll::default()),
+            "drained: nothing more"
+        );
+        // A ring with nothing published (the plant's "tick k is out") sends no roll.
+        bell.ring().unwrap();
+        assert_eq!(wake.drain().unwrap(), Heard::Loops(Roll::default()));
+        // More rings than the reader keeps: the oldest rolls are dropped,
+        // and the reader knows it.
+        for i in 0..ROLL_BUFFER + 2 {
+            bell.published(i % 256).unwrap();
+            bell.flush().unwrap();
+        }
+        assert_eq!(wake.drain().unwrap(), Heard::Lost);
+        // Numbered on from there: the next drain is whole again.
+        bell.published(9).unwrap();
+        bell.flush().unwrap();
+        assert!(matches!(wake.drain().unwrap(), Heard::Loops(r) if r.contains(9) && !r.contains(3)));
     }
 }

@@ -107,7 +107,7 @@ impl Lane {
     /// boundary, and the plant may not be done yet); whether it read.
     /// Read this loop's registers if they are out, publish the sample and
     /// announce it on `bell` (rung after the pass, see [`serve_due`]).
-    fn try_read(&mut self, time: &Timing, bell: &mut Doorbell) -> Result<bool, IpcError> {
+    fn try_read(&mut self, lane: usize, time: &Timing, bell: &mut Doorbell) -> Result<bool, IpcError> {
         let Some(regs) = self.registers_ready()? else {
             if now_ns().saturating_sub(self.due_since_ns) > PATIENCE.as_nanos() as u64 {
                 return Err(WaitError::NothingFor(PATIENCE, "sensor registers").into());
@@ -140,7 +140,7 @@ impl Lane {
             m.sent_ns = now_ns();
         })?;
         if time.notify {
-            bell.published()?;
+            bell.published(lane)?;
         }
         self.waiting = Waiting::Answer {
             until_ns: now_ns() + time.resync_ns,
@@ -218,8 +218,9 @@ fn serve_due(
     let mut read_any = false;
     let mut j = 0;
     while j < awaiting.len() {
-        let lane = &mut lanes[awaiting[j]];
-        if lane.done || lane.waiting != Waiting::Read || lane.try_read(time, bell)? {
+        let i = awaiting[j];
+        let lane = &mut lanes[i];
+        if lane.done || lane.waiting != Waiting::Read || lane.try_read(i, time, bell)? {
             read_any = true;
             awaiting.swap_remove(j);
         } else {
@@ -245,7 +246,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         let samples = Outbox::<Sample>::open_unnotified(node, &names, "sample")?;
         ports.push((registers, commands, samples));
     }
-    let doorbell = Wake::of_stream(node, &cfg.run_id, "registers")?;
+    let mut doorbell = Wake::of_stream(node, &cfg.run_id, "registers")?;
     let mut samples_out = Doorbell::of_stream(node, &cfg.run_id, "sample")?;
     await_readers(&["controller on sample"], || {
         ports
@@ -293,6 +294,8 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         lane.events.start(t0);
         lane.due_since_ns = now_ns();
     }
+    doorbell.connect()?;
+    samples_out.connect()?;
     let mut flight = FlightCpu::start();
     let wall = cfg.clock == Clock::Wall;
     let time = Timing {

@@ -231,13 +231,15 @@ fn uplink<T: Forwarded + Copy>(
         .map(|lane| Subscription::<T>::open(&node, &local_names(cfg, lane), T::STREAM))
         .collect::<Result<Vec<_>, _>>()
         .map_err(ipc_err)?;
-    let bell = Wake::of_stream(&node, &cfg.local_run_id, T::STREAM).map_err(ipc_err)?;
+    let mut bell = Wake::of_stream(&node, &cfg.local_run_id, T::STREAM).map_err(ipc_err)?;
     opened.fetch_add(1, Ordering::AcqRel);
     let mut buf = [0u8; MAX_FRAME];
     let mut counts = BridgeStream::default();
     while !stop_requested() {
         bell.timed_wait(POLL).map_err(ipc_err)?;
-        // Every loop, woken or timed out: a ring covers many loops' messages.
+        // Every loop, woken or timed out, whatever the rolls say: a sampler
+        // that spins (`--wait busy`) rings for nobody.
+        bell.drain().map_err(ipc_err)?;
         for ((sub, publisher), key) in subs.iter_mut().zip(&publishers).zip(keys) {
             while let Some(m) = sub.try_next().map_err(ipc_err)? {
                 let now = now_ns();
@@ -352,7 +354,8 @@ fn downlink<T: Forwarded>(
         // content itself, as it would without the link.
         let fresh = matches!(l.integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
         l.integrity.consume(frame.epoch, frame.seq, fresh);
-        if l.outbox.send(|m| scratch.copy_to(m)).is_err() || bell.ring().is_err() {
+        let rung = |bell: &mut Doorbell| bell.published(lane).and_then(|()| bell.flush());
+        if l.outbox.send(|m| scratch.copy_to(m)).is_err() || rung(&mut bell).is_err() {
             counts.send_errors += 1;
         }
     }
