@@ -262,12 +262,10 @@ pub(super) fn run_controller(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) 
             }));
         }
         let heard = match cfg.wait {
-            // Drained before the loops are looked at: a sample published
-            // after the look rings again, and the next wait returns at once.
-            WaitMode::Block => {
-                samples_in.timed_wait(WAIT_SLICE)?;
-                Some(samples_in.drain()?)
-            }
+            // Drained (by the wait) before the loops are looked at: a sample
+            // published after the look rings again, and the next wait
+            // returns at once.
+            WaitMode::Block => Some(samples_in.timed_wait(WAIT_SLICE)?),
             WaitMode::Busy => {
                 std::hint::spin_loop();
                 None

@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use super::handoff::{Arrival, Handoff};
-use super::news::{Look, News};
+use super::news::{Heard, Look, News};
 use super::{
     await_readers, await_start, check_layout, create_node, percentiles, stopped, write_loop_reports, Clock, Doorbell,
     EventLog, FlightCpu, HandshakeError, Heartbeat, IpcError, NodeConfig, NodeReport, Outbox, ReportError, Role,
@@ -126,44 +126,43 @@ impl CommandReceiver {
                 // End-to-end latency of the last interval, for soak logs.
                 let mut interval = LatencyHist::new("e2e_interval");
                 let mut next_report = now_ns() + LATENCY_INTERVAL_NS;
-                // Take every loop's commands: stamp each arrival and hand it
-                // to the physics thread; how many came. The doorbell is
-                // drained first: a command published after the look rings
-                // again.
-                // `full`: every loop, whatever its next read (at the end).
-                let mut take =
-                    |wake: &mut Wake, stats: &mut [ReceiverStats], interval: &mut LatencyHist, full: bool| {
-                        let heard = wake.drain()?;
-                        let t0 = started.load(Ordering::Acquire);
-                        if t0 != 0 {
-                            news.start(t0, dt_ns);
+                // Take the commands of the loops `heard` names (what the
+                // doorbell's rolls said, drained with its notifications
+                // before the look: a command published after the look rings
+                // again): stamp each arrival and hand it to the physics
+                // thread; how many came.
+                // `full`: every loop, whatever its rolls (at the end).
+                let mut take = |heard: Heard, stats: &mut [ReceiverStats], interval: &mut LatencyHist, full: bool| {
+                    let t0 = started.load(Ordering::Acquire);
+                    if t0 != 0 {
+                        news.start(t0, dt_ns);
+                    }
+                    // The loops the controller's rings named (see `News`).
+                    let look = if full { Look::All } else { news.look(Some(heard)) };
+                    let mut got = 0;
+                    for (i, sub) in subs.iter_mut().enumerate() {
+                        if !news.includes(look, i) {
+                            continue;
                         }
-                        // The loops the controller's rings named (see `News`).
-                        let look = if full { Look::All } else { news.look(Some(heard)) };
-                        let mut got = 0;
-                        for (i, sub) in subs.iter_mut().enumerate() {
-                            if !news.includes(look, i) {
-                                continue;
+                        // Looked at in place: one copy, of the valid part.
+                        while let Some(next_read) = sub.try_with(|c| {
+                            let now = now_ns();
+                            stats[i].record_arrival(c, now);
+                            interval.record_between(c.sample_read_ns, now);
+                            if q.push(c, i, now) {
+                                stats[i].queue_overflows += 1;
                             }
-                            // Looked at in place: one copy, of the valid part.
-                            while let Some(next_read) = sub.try_with(|c| {
-                                let now = now_ns();
-                                stats[i].record_arrival(c, now);
-                                interval.record_between(c.sample_read_ns, now);
-                                if q.push(c, i, now) {
-                                    stats[i].queue_overflows += 1;
-                                }
-                                c.next_tick
-                            })? {
-                                news.named(i, next_read);
-                                got += 1;
-                            }
+                            c.next_tick
+                        })? {
+                            news.named(i, next_read);
+                            got += 1;
                         }
-                        Ok::<usize, IpcError>(got)
-                    };
+                    }
+                    Ok::<usize, IpcError>(got)
+                };
                 while !d.load(Ordering::Relaxed) && !stopped() {
-                    wake.timed_wait(WAIT_SLICE)?;
-                    take(&mut wake, &mut stats, &mut interval, false)?;
+                    let heard = wake.timed_wait(WAIT_SLICE)?;
+                    take(heard, &mut stats, &mut interval, false)?;
                     if now_ns() >= next_report {
                         let p = interval.percentiles();
                         say(&FromNode::Latency(IntervalLatency {
@@ -181,11 +180,11 @@ impl CommandReceiver {
                 // streams have been quiet for END_DRAIN, so every published
                 // command is accounted for (taken, stale or a gap), none
                 // silently left in a buffer.
-                take(&mut wake, &mut stats, &mut interval, true)?;
+                take(wake.drain()?, &mut stats, &mut interval, true)?;
                 let drain_until = now_ns() + END_DRAIN_MAX.as_nanos() as u64;
                 while now_ns() < drain_until {
-                    wake.timed_wait(END_DRAIN)?;
-                    if take(&mut wake, &mut stats, &mut interval, true)? == 0 {
+                    let heard = wake.timed_wait(END_DRAIN)?;
+                    if take(heard, &mut stats, &mut interval, true)? == 0 {
                         break;
                     }
                 }
@@ -339,7 +338,7 @@ impl Lane {
     /// latency later); whether it came. `wake` rings for any loop's
     /// commands: one that rang for another loop leaves this one's
     /// subscriber empty, and the caller asks again.
-    fn poll_command(&mut self, wake: &Wake, slice: Duration) -> Result<bool, IpcError> {
+    fn poll_command(&mut self, wake: &mut Wake, slice: Duration) -> Result<bool, IpcError> {
         if self.commands.is_none() {
             return Ok(true);
         }
@@ -385,7 +384,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         };
         ports.push((registers, commands));
     }
-    let (receiver, commands_in) = match cfg.clock {
+    let (receiver, mut commands_in) = match cfg.clock {
         Clock::Sim => (None, Some(Wake::of_stream(node, &cfg.run_id, "command")?)),
         Clock::Wall => (
             Some(CommandReceiver::spawn(
@@ -446,7 +445,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
             next_progress = tick + progress_every;
         }
     };
-    if let Some(commands_in) = &commands_in {
+    if let Some(commands_in) = &mut commands_in {
         // Lockstep: integrate every vehicle exactly to its next scheduled
         // sample, expose it, and wait for the command that answers it.
         let mut due = Vec::with_capacity(n);

@@ -440,9 +440,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             }
             match self.wait {
                 // Wake at least every 50 ms to notice a stop request.
-                WaitMode::Block => self
-                    .wake
-                    .timed_wait(Duration::from_nanos((deadline - now).min(50_000_000)))?,
+                WaitMode::Block => {
+                    self.wake
+                        .timed_wait(Duration::from_nanos((deadline - now).min(50_000_000)))?;
+                }
                 WaitMode::Busy => std::hint::spin_loop(),
             }
         }
@@ -618,20 +619,26 @@ impl Wake {
     /// (Notifications first: a roll sent after them comes with a ring of
     /// its own, which ends the next wait.)
     /// A listener without rolls knows nothing of loops: [`Heard::Lost`].
+    /// Needed after a sleep elsewhere; [`Wake::timed_wait`] drains itself.
     pub(crate) fn drain(&mut self) -> Result<Heard, WaitError> {
         self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
+        self.heard()
+    }
+
+    /// Block until notified or `timeout`, then take every notification
+    /// pending (iceoryx2's `timed_wait` collects them all once one has
+    /// come) and every roll, as [`Wake::drain`] does: no drain is needed
+    /// after it (each drain is three system calls, a few us on a VM).
+    pub(crate) fn timed_wait(&mut self, timeout: Duration) -> Result<Heard, WaitError> {
+        self.listener.timed_wait(|_| {}, timeout).map_err(WaitError::Listen)?;
+        self.heard()
+    }
+
+    fn heard(&mut self) -> Result<Heard, WaitError> {
         match &mut self.rolls {
             Some(r) => r.drain(),
             None => Ok(Heard::Lost),
         }
-    }
-
-    /// Block until notified or `timeout`.
-    pub(crate) fn timed_wait(&self, timeout: Duration) -> Result<(), WaitError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(WaitError::Listen)
     }
 }
 

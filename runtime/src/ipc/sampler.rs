@@ -332,6 +332,8 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
     let mut heartbeat = Heartbeat::new();
     let mut next_scan = now_ns() + RESYNC_SCAN_NS;
     let mut unfinished = n;
+    // The doorbell's rings are consumed (its wait just ended).
+    let mut drained = false;
     // A loop's read is scheduled: into the heap (real time) or due now (lockstep).
     let schedule = |i: usize,
                     lanes: &mut [Lane],
@@ -364,10 +366,12 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             }));
         }
         // Rings from before this look are stale: consumed first, so that a
-        // ring after the look wakes the wait below.
-        if cfg.wait == WaitMode::Block {
+        // ring after the look wakes the wait below (the doorbell's own wait
+        // consumed them already, if that is what just ended).
+        if cfg.wait == WaitMode::Block && !drained {
             doorbell.drain()?;
         }
+        drained = false;
         // Loops whose answer never came read again (scanned every
         // RESYNC_SCAN_NS, not on every wake).
         let now = now_ns();
@@ -438,6 +442,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             // every loop's reads and takes every answer: answers are
             // taken at the next tick, which is the earliest they can name.
             doorbell.timed_wait(WAIT_SLICE)?;
+            drained = true;
             continue;
         }
         // Nothing awaited: sleep to the next due read or resync scan

@@ -236,10 +236,9 @@ fn uplink<T: Forwarded + Copy>(
     let mut buf = [0u8; MAX_FRAME];
     let mut counts = BridgeStream::default();
     while !stop_requested() {
-        bell.timed_wait(POLL).map_err(ipc_err)?;
         // Every loop, woken or timed out, whatever the rolls say: a sampler
         // that spins (`--wait busy`) rings for nobody.
-        bell.drain().map_err(ipc_err)?;
+        bell.timed_wait(POLL).map_err(ipc_err)?;
         for ((sub, publisher), key) in subs.iter_mut().zip(&publishers).zip(keys) {
             while let Some(m) = sub.try_next().map_err(ipc_err)? {
                 let now = now_ns();
