@@ -27,9 +27,10 @@ use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// The most loops one graph may host (the per-process event multiplexer and
-/// the services' names are sized for it; capacity runs stop far below).
-pub const MAX_LOOPS: u32 = 256;
+/// The most loops one graph may host (the doorbells' rolls, a bit per
+/// loop, are sized for it; self-triggered capacity runs on the 2-core VM
+/// stop at 320-448).
+pub const MAX_LOOPS: u32 = 512;
 
 /// A seeded loop's gust strength, as a factor of the scenario's: uniform in this range.
 pub const GUST_SCALE: (f64, f64) = (0.8, 1.2);

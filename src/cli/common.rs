@@ -167,7 +167,7 @@ pub struct ControlArgs {
 /// `--loops N [--loops-seed S]`: several independent vehicles in one graph.
 #[derive(Debug, Clone, Copy, Default, Args)]
 pub struct LoopsArg {
-    /// Independent control loops (vehicles) the graph hosts, 1 to 256: the
+    /// Independent control loops (vehicles) the graph hosts, 1 to 512: the
     /// plant process simulates all of them, the sampler serves all their
     /// sensor streams, the controller runs all their control laws; records
     /// per loop in DIR/loop<i>/ and one summary.json over all [default: 1].
