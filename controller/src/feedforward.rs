@@ -165,6 +165,13 @@ mod tests {
     }
 
     #[test]
+    fn an_entry_is_small_enough_for_a_table_of_minutes() {
+        // (the runtime caps a table at 65,536 ticks, about 9 MB, on this size)
+        let entry = std::mem::size_of::<OnceLock<Planned>>();
+        assert!(entry <= 160, "{entry} B an entry");
+    }
+
+    #[test]
     fn ticks_past_the_table_and_readings_off_the_tick_grid_are_solved_directly() {
         let traj = Trajectory::paper_helix();
         let cfg = IndiConfig::default();

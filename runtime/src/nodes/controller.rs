@@ -12,6 +12,10 @@ use selftrig_plant::Forces;
 use selftrig_scheduler::{DecisionInput, TriggerPolicy};
 use std::sync::Arc;
 
+/// The most ticks a [`ControllerNode::feedforward_table`] covers: 131 s of
+/// 2 ms ticks, about 9 MB (an entry is about 150 B).
+pub const FEEDFORWARD_TABLE_TICKS: usize = 65_536;
+
 /// The controller: INDI plus the self-trigger; wakes on a Sample, answers with
 /// one Command (the forces of the hold and the tick of the next read).
 pub struct ControllerNode {
@@ -53,8 +57,10 @@ impl ControllerNode {
     /// An empty table of the horizon's state-independent part for every
     /// tick `scenario` commands, to share among the controllers of loops
     /// that fly its trajectory ([`sharing`](Self::sharing)).
+    /// It covers at most [`FEEDFORWARD_TABLE_TICKS`]: a soak of hours would
+    /// otherwise lock gigabytes; ticks past it are solved at each activation.
     pub fn feedforward_table(scenario: &Scenario) -> Arc<FeedforwardTable> {
-        let ticks = scenario.ticks() as usize + MAX_HORIZON;
+        let ticks = (scenario.ticks() as usize + MAX_HORIZON).min(FEEDFORWARD_TABLE_TICKS);
         Arc::new(FeedforwardTable::new(
             scenario.indi_config(),
             scenario.trajectory(),
@@ -283,5 +289,23 @@ impl ControllerNode {
     /// Samples the INDI law refused (near-singular attitude and the like).
     pub fn control_refusals(&self) -> u64 {
         self.control_refusals
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_feedforward_table_covers_the_run_up_to_its_cap() {
+        let mut scenario = Scenario::load("paper-helix").unwrap();
+        let short = ControllerNode::feedforward_table(&scenario);
+        assert_eq!(short.ticks(), scenario.ticks() as usize + MAX_HORIZON);
+        // A soak of hours: capped, not gigabytes.
+        scenario.duration_s = 4.0 * 3600.0;
+        assert_eq!(
+            ControllerNode::feedforward_table(&scenario).ticks(),
+            FEEDFORWARD_TABLE_TICKS
+        );
     }
 }

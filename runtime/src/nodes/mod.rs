@@ -55,7 +55,7 @@ mod plant;
 mod read_book;
 mod sampler;
 
-pub use controller::ControllerNode;
+pub use controller::{ControllerNode, FEEDFORWARD_TABLE_TICKS};
 pub use plant::PlantNode;
 pub use read_book::ReadBook;
 pub use sampler::SamplerNode;
