@@ -533,7 +533,6 @@ impl IndiController {
         r
     }
 
-    /// The reference attitude at `t` is far enough from a half turn for u_ff.
     /// The reference and u_ff `j` ticks after the sample at `t_k` (tick
     /// `grid` when it lies on the tick grid), `lead` into that tick: from
     /// the shared table when there is one, else computed.
@@ -558,6 +557,7 @@ impl IndiController {
         }
     }
 
+    /// The reference attitude at `t` is far enough from a half turn for u_ff.
     fn reference_guard(&self, t: f64, r: &ReferencePoint) -> Result<(), ControlError> {
         let q0 = r.state.q[0];
         // A NaN passes here, but not unnoticed: the solve then yields NaN,

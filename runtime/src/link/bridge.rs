@@ -353,8 +353,7 @@ fn downlink<T: Forwarded>(
         // content itself, as it would without the link.
         let fresh = matches!(l.integrity.check(frame.epoch, frame.seq), SeqVerdict::Fresh { .. });
         l.integrity.consume(frame.epoch, frame.seq, fresh);
-        let rung = |bell: &mut Doorbell| bell.published(lane).and_then(|()| bell.flush());
-        if l.outbox.send(|m| scratch.copy_to(m)).is_err() || rung(&mut bell).is_err() {
+        if l.outbox.send(|m| scratch.copy_to(m)).is_err() || bell.published(lane).and_then(|()| bell.flush()).is_err() {
             counts.send_errors += 1;
         }
     }
