@@ -412,7 +412,7 @@ pub(super) fn run_plant(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> Re
         })
         .collect();
     // One notification a tick for every loop's registers.
-    let mut doorbell = Doorbell::of_stream(node, &cfg.run_id, "registers")?;
+    let mut doorbell = Doorbell::of_ticks(node, &cfg.run_id, "registers")?;
     await_readers(&["sampler on registers"], || {
         lanes
             .iter()

@@ -282,8 +282,15 @@ pub(crate) struct Doorbell {
     unrung_since_ns: Option<u64>,
     /// The loops published for since the last ring, sent with it.
     roll: Roll,
-    rolls: Publisher<Svc, Roll, ()>,
-    _roll_service: publish_subscribe::PortFactory<Svc, Roll, ()>,
+    /// Where the rolls go; none for a doorbell whose ring names no loop
+    /// ([`Doorbell::of_ticks`]).
+    rolls: Option<RollWriter>,
+}
+
+/// The publisher of a doorbell's rolls (read by a [`RollReader`]).
+struct RollWriter {
+    publisher: Publisher<Svc, Roll, ()>,
+    _service: publish_subscribe::PortFactory<Svc, Roll, ()>,
 }
 
 /// The service a doorbell publishes its rolls on (see [`Roll`]).
@@ -304,7 +311,7 @@ const ROLL_BUFFER: usize = 64;
 pub(crate) const COALESCE_NS: u64 = 100_000;
 
 impl Doorbell {
-    pub(crate) fn open(node: &Node<Svc>, names: &ServiceNames, service: &str) -> Result<Self, OpenError> {
+    fn open(node: &Node<Svc>, names: &ServiceNames, service: &str, rolled: bool) -> Result<Self, OpenError> {
         let event = event_service(node, names, service)?;
         let notifier = event
             .notifier_builder()
@@ -313,45 +320,60 @@ impl Doorbell {
                 service: service.to_string(),
                 source,
             })?;
-        let roll_name = roll_service(service);
-        let roll_service = pubsub::<Roll>(node, names, &roll_name)?;
-        let rolls = roll_service
-            .publisher_builder()
-            .create()
-            .map_err(|source| OpenError::Publisher {
-                service: roll_name,
-                source,
-            })?;
+        let rolls = if rolled {
+            let name = roll_service(service);
+            let roll_service = pubsub::<Roll>(node, names, &name)?;
+            let publisher = roll_service
+                .publisher_builder()
+                .create()
+                .map_err(|source| OpenError::Publisher { service: name, source })?;
+            Some(RollWriter {
+                publisher,
+                _service: roll_service,
+            })
+        } else {
+            None
+        };
         Ok(Self {
             notifier,
             event,
             unrung_since_ns: None,
             roll: Roll::default(),
             rolls,
-            _roll_service: roll_service,
         })
     }
 
     /// Connect to every reader now (see [`Outbox::connect`]).
     pub(crate) fn connect(&self) -> Result<(), HandshakeError> {
-        self.rolls
-            .update_connections()
-            .map_err(|e| HandshakeError::Connect("a doorbell's roll", e))
+        match &self.rolls {
+            Some(w) => w
+                .publisher
+                .update_connections()
+                .map_err(|e| HandshakeError::Connect("a doorbell's roll", e)),
+            None => Ok(()),
+        }
     }
 
-    /// The doorbell of `stream` (`<stream>.ready`) in run `run_id`.
+    /// The doorbell of `stream` (`<stream>.ready`) in run `run_id`, each
+    /// ring with its roll (read by [`Wake::of_stream`]).
     pub(crate) fn of_stream(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
-        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream))
+        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream), true)
+    }
+
+    /// The doorbell of `stream` whose ring says "tick k is out" for every
+    /// loop (the plant's registers): no roll (heard by [`Wake::of_ticks`]).
+    pub(crate) fn of_ticks(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
+        Self::open(node, &ServiceNames::new(run_id), &ready_event(stream), false)
     }
 
     /// Ring, with the roll of the loops published for since the last ring
-    /// (none: a ring that names no loop, as the plant's "tick k is out").
+    /// (no roll when none was, or for [`Doorbell::of_ticks`]).
     pub(crate) fn ring(&mut self) -> Result<(), SendError> {
         self.unrung_since_ns = None;
-        if !self.roll.is_empty() {
+        if let (Some(w), false) = (&self.rolls, self.roll.is_empty()) {
             // (sent before the ring: a reader woken by it finds the roll)
             let roll = self.roll;
-            self.rolls
+            w.publisher
                 .loan_uninit()
                 .map_err(SendError::Loan)?
                 .write_payload(roll)
@@ -613,6 +635,12 @@ impl Wake {
         Self::with_rolls(node, &names, &service, Some(rolls))
     }
 
+    /// The listener of [`Doorbell::of_ticks`], which sends no rolls: what
+    /// it hears says nothing of loops ([`Heard::Lost`]).
+    pub(crate) fn of_ticks(node: &Node<Svc>, run_id: &str, stream: &str) -> Result<Self, OpenError> {
+        Self::with_rolls(node, &ServiceNames::new(run_id), &ready_event(stream), None)
+    }
+
     /// Consume every pending notification (a stale one would end the next
     /// wait at once), then every roll: the loops the rings named since the
     /// last drain, or [`Heard::Lost`] when a roll's number was skipped.
@@ -728,5 +756,21 @@ mod tests {
         bell.published(9).unwrap();
         bell.flush().unwrap();
         assert!(matches!(wake.drain().unwrap(), Heard::Loops(r) if r.contains(9) && !r.contains(3)));
+    }
+
+    #[test]
+    fn a_tick_doorbell_rings_without_a_roll_and_its_listener_knows_no_loops() {
+        let run_id = format!("roll-test-ticks-{}-{}", std::process::id(), now_ns());
+        let node = create_node(&format!("selftrig-{run_id}")).unwrap();
+        let mut wake = Wake::of_ticks(&node, &run_id, "registers").unwrap();
+        let mut bell = Doorbell::of_ticks(&node, &run_id, "registers").unwrap();
+        bell.ring().unwrap();
+        assert_eq!(wake.timed_wait(Duration::from_secs(1)).unwrap(), Heard::Lost);
+        let roll = ServiceNames::new(&run_id)
+            .name(&roll_service(&ready_event("registers")))
+            .unwrap();
+        let exists =
+            <Svc as iceoryx2::service::Service>::does_exist(&roll, &iox_config(), MessagingPattern::PublishSubscribe);
+        assert!(!exists.unwrap(), "no roll service for a tick doorbell");
     }
 }

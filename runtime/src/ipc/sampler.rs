@@ -246,7 +246,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         let samples = Outbox::<Sample>::open_unnotified(node, &names, "sample")?;
         ports.push((registers, commands, samples));
     }
-    let mut doorbell = Wake::of_stream(node, &cfg.run_id, "registers")?;
+    let mut doorbell = Wake::of_ticks(node, &cfg.run_id, "registers")?;
     let mut samples_out = Doorbell::of_stream(node, &cfg.run_id, "sample")?;
     await_readers(&["controller on sample"], || {
         ports
