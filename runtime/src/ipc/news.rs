@@ -8,9 +8,15 @@
 //! busy`), a loop's next message cannot come before the tick its last
 //! command named: the sampler reads no earlier than that tick, and its
 //! sample and the command answering it come after the read. So such a
-//! look takes the loops whose named tick has come. Either way, every loop
-//! is looked at every [`FULL_LOOK_NS`], for what neither rule sees (a roll
-//! lost to a full buffer, a restarted sampler's read off its schedule).
+//! look takes the loops whose named tick has come, and every loop is
+//! looked at every [`FULL_LOOK_NS`], for what that rule cannot see (a
+//! restarted sampler's read off its schedule). Rolls are numbered, so a
+//! reader that hears them sees a lost one (a full buffer, a restarted
+//! writer beginning again at 0) and looks at every loop at once; it looks
+//! at every loop anyway each [`ROLLED_FULL_LOOK_NS`], for a message no
+//! ring announced. (That look is an empty receive on every loop's
+//! subscriber, memory not touched since the last one: several
+//! microseconds a loop on the development VM.)
 
 use crate::clock::now_ns;
 use crate::loops::MAX_LOOPS;
@@ -68,8 +74,13 @@ pub(crate) enum Heard {
     Lost,
 }
 
-/// How often a woken reader looks at every loop whatever their named ticks.
+/// How often a woken reader that hears no rolls looks at every loop
+/// whatever their named ticks.
 pub(super) const FULL_LOOK_NS: u64 = 10_000_000;
+
+/// How often a woken reader that hears rolls looks at every loop whatever
+/// they said (a lost roll makes the next look a full one at once).
+pub(super) const ROLLED_FULL_LOOK_NS: u64 = 100_000_000;
 
 /// A loop is looked at from this many ticks before its named tick: the
 /// reader's clock may run behind the sampler's (a ground's estimate of a
@@ -126,7 +137,11 @@ impl News {
         };
         let now = now_ns();
         if now >= self.next_full_ns || heard == Some(Heard::Lost) {
-            self.next_full_ns = now + FULL_LOOK_NS;
+            let period = match heard {
+                Some(_) => ROLLED_FULL_LOOK_NS,
+                None => FULL_LOOK_NS,
+            };
+            self.next_full_ns = now + period;
             return Look::All;
         }
         match heard {
@@ -196,5 +211,25 @@ mod tests {
         assert!(other.contains(5) && other.contains(199) && !other.contains(6));
         other.clear();
         assert!(other.is_empty());
+    }
+
+    #[test]
+    fn a_reader_that_hears_rolls_looks_at_every_loop_less_often() {
+        let mut news = News::new(4);
+        let before = now_ns();
+        news.start(before, 2_000_000);
+        assert_eq!(news.look(Some(Heard::Lost)), Look::All);
+        assert!(
+            news.next_full_ns >= before + ROLLED_FULL_LOOK_NS,
+            "a rolled reader's next full look is {ROLLED_FULL_LOOK_NS} ns away"
+        );
+        let mut spinning = News::new(4);
+        spinning.start(before, 2_000_000);
+        assert_eq!(spinning.look(None), Look::All);
+        let after = now_ns();
+        assert!(
+            spinning.next_full_ns <= after + FULL_LOOK_NS,
+            "a reader without rolls looks at every loop each {FULL_LOOK_NS} ns"
+        );
     }
 }
