@@ -73,6 +73,11 @@ read on the tick the fewest loops have booked (`selftrig run --spread`):
 the default set measures the paper's trigger and adaptive with and
 without it, and the table shows what it costs in samples per loop-second
 and what it buys in samples per tick.
+Whenever the paper's trigger is in the set, periodic sampling at its
+equal rate joins it (unless --no-equal-rate): the interval, in whole
+ticks, of its first ramp's held steps (loop-ticks / samples). It samples
+as often as the trigger does, so its CPU per sample is what sampling that
+sparsely costs with no trigger to run.
 From every step, a cost model is fitted per process (least squares):
 CPU per tick = fixed + per loop-tick x N + per sample x samples per tick;
 and per policy, fixed + per loop x N. The plant process
@@ -180,6 +185,11 @@ pub struct CapacityArgs {
     /// Ramps per policy, interleaved; the capacity is their median.
     #[arg(long, value_name = "R", default_value_t = 3)]
     pub ramps: u32,
+    /// Leave out periodic at the paper's trigger's equal rate (its first
+    /// ramp's samples per loop-second), which otherwise joins the set
+    /// whenever `self-triggered` is in it.
+    #[arg(long)]
+    pub no_equal_rate: bool,
     #[command(flatten)]
     pub rt: RtArgs,
     /// Output directory (capacity.json, the plots, each step's run) [default: runs/capacity-<unix time>].
@@ -360,10 +370,13 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
     // ramp_caps[policy][ramp], steps[policy]
     let mut ramp_caps = vec![Vec::new(); specs.len()];
     let mut all_steps: Vec<Vec<Step>> = vec![Vec::new(); specs.len()];
+    // The paper's trigger, whose first ramp names the equal-rate interval.
+    let trigger = specs.iter().position(|s| s.kind == PolicyKind::SelfTriggered);
     // Ramps interleaved: a slow spell of the machine lands on every policy alike.
     for ramp in 0..a.ramps {
-        for (pi, policy) in specs.iter().enumerate() {
-            let policy = *policy;
+        let mut pi = 0;
+        while pi < specs.len() {
+            let policy = specs[pi];
             let measure = |n: usize, steps: &mut Vec<Step>| -> Result<bool, CliError> {
                 let mut attempts = 0;
                 let step = loop {
@@ -455,8 +468,26 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
                 }
             }
             steps.sort_by_key(|s| s.loops);
+            if ramp == 0 && Some(pi) == trigger && !a.no_equal_rate {
+                // Periodic at the trigger's own mean rate joins the set (after
+                // every asked policy, so the ramps stay interleaved): the
+                // same samples per loop-second, with no trigger to run.
+                if let Some(interval) = equal_rate_interval(&steps, scenario.ticks()) {
+                    let choice = PolicyChoice {
+                        interval: Some(interval),
+                        ..PolicyChoice::of(PolicyKind::Periodic)
+                    };
+                    let spec = choice.apply(&PolicyOpts::default()).resolve(&scenario)?;
+                    if !specs.iter().any(|s| s.label() == spec.label()) {
+                        specs.push(spec);
+                        ramp_caps.push(Vec::new());
+                        all_steps.push(Vec::new());
+                    }
+                }
+            }
             ramp_caps[pi].push(good);
             all_steps[pi].extend(steps);
+            pi += 1;
         }
     }
     bar.finish_and_clear();
@@ -666,6 +697,19 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
         worst_loop_pos_rms_mm: worst * 1e3,
         bounded: s.core.bounded,
     }
+}
+
+/// The periodic interval, in whole ticks, that samples as often as `steps`
+/// did (every loop-tick of the steps that held over their samples), if any
+/// held.
+fn equal_rate_interval(steps: &[Step], ticks_per_loop: u64) -> Option<usize> {
+    let held = steps.iter().filter(|s| s.held && s.samples > 0);
+    let (loop_ticks, samples) = held.fold((0u64, 0u64), |(lt, sm), s| {
+        (lt + s.loops as u64 * ticks_per_loop, sm + s.samples)
+    });
+    (samples > 0).then(|| {
+        ((loop_ticks as f64 / samples as f64).round() as usize).clamp(1, selftrig_runtime::messages::MAX_HORIZON)
+    })
 }
 
 /// The median of `xs` (the lower middle one for an even count; 0 for none).
@@ -886,6 +930,34 @@ fn print_table(r: &Capacity) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A step of `loops` loops answering `samples` samples over gusty-hover's 4 s.
+    fn step(loops: usize, samples: u64, held: bool) -> Step {
+        Step {
+            loops,
+            samples,
+            held,
+            ..failed_step(loops, MachineFloor::default(), String::new())
+        }
+    }
+
+    #[test]
+    fn the_equal_rate_interval_counts_the_held_steps_alone() {
+        // 2000 ticks a loop: 4 loops sampling 160 times each is every 12.5 ticks.
+        let steps = [
+            step(4, 4 * 160, true),
+            step(8, 8 * 140, true),
+            step(16, 16 * 2000, false),
+        ];
+        // (4 + 8) x 2000 loop-ticks over 640 + 1120 samples = 13.6
+        assert_eq!(equal_rate_interval(&steps, 2000), Some(14));
+        assert_eq!(equal_rate_interval(&steps[2..], 2000), None, "no step held");
+        assert_eq!(
+            equal_rate_interval(&[step(1, 1, true)], 2000),
+            Some(selftrig_runtime::messages::MAX_HORIZON),
+            "clamped to the longest horizon"
+        );
+    }
 
     /// The default policies parse, resolve on the default scenario, and
     /// each has its own label (its directory and its row).
