@@ -97,10 +97,12 @@ run eval "$OUT/eval.txt" eval --seeds test --tol-grid 0.5,1,2,4,8,16 --oracle --
 
 # Loops per graph: capacity per policy, ratio to periodic (its figure is
 # copied to docs/img/ for the README). Three interleaved ramps (the median
-# and the spread are printed) of periodic sampling, the paper's policy and
-# the recommended one, each with and without --spread 0.2, about 40
-# minutes on the development VM.
-run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --out "$OUT/capacity"
+# and the spread are printed), up to 512 loops, of periodic sampling every
+# tick, the paper's policy, the recommended one, and periodic at the paper
+# policy's equal rate (joined by the bench itself); the --spread variants
+# of the bench's default set are left out here for time (about 30 minutes
+# on the development VM).
+run capacity "$OUT/capacity.txt" bench capacity --ramps 3 --max-loops 512 --policy self-triggered --policy adaptive --out "$OUT/capacity"
 mkdir -p docs/img
 cp "$OUT/capacity/capacity.png" docs/img/capacity.png
 
