@@ -343,6 +343,15 @@ fn absurd_command_line_numbers_exit_2_naming_the_option() {
         (&["sim", "--policy", "drift-rate", "--tol-pos", "inf"], "--tol-pos"),
         (&["sim", "--policy", "drift-rate", "--tol-att", "nan"], "--tol-att"),
         (
+            &["sim", "--policy", "adaptive", "--watch-accel", "inf"],
+            "--watch-accel",
+        ),
+        (&["sim", "--policy", "adaptive", "--watch-accel=-1"], "--watch-accel"),
+        (
+            &["eval", "--seeds", "1", "--watch-accel", "0", "--quiet", "--out", out],
+            "--watch-accel",
+        ),
+        (
             &["run", "--inject", "stall:controller:1e30ms@1s", "--duration", "1"],
             "stall duration beyond 86400 s",
         ),

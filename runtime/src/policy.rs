@@ -34,6 +34,7 @@
 //! ```
 
 use crate::scenario::{PolicyKind, ReferenceKind, RuleKind, Scenario};
+use selftrig_scheduler::adaptive::Watchdog;
 use selftrig_scheduler::{
     AbsoluteFloor, Adaptive, DriftRate, LinearDesign, Periodic, Reference, SelfTriggered, TriggerPolicy, TriggerTable,
 };
@@ -88,6 +89,12 @@ pub struct PolicySpec {
     /// a computer out of phase.
     #[serde(default)]
     pub spread_share: f64,
+    /// Adaptive's watchdog from the largest acceleration to expect unseen,
+    /// m/s^2: quiet holds of `sqrt(2 tol_pos / a)`, up to M_max (`None`:
+    /// the onset-jerk rule, at most 20 ms; see
+    /// [`Watchdog`](selftrig_scheduler::adaptive::Watchdog)).
+    #[serde(default)]
+    pub watch_accel_mps2: Option<f64>,
 }
 
 /// Optional overrides, as the CLI collects them.
@@ -117,6 +124,8 @@ pub struct PolicyOverrides {
     pub horizon_ticks: Option<usize>,
     /// `--spread`.
     pub spread_share: Option<f64>,
+    /// `--watch-accel`.
+    pub watch_accel_mps2: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -175,6 +184,7 @@ impl PolicySpec {
             v_floor: o.v_floor.unwrap_or(t.v_floor),
             horizon_ticks: o.horizon_ticks.unwrap_or(0),
             spread_share: o.spread_share.unwrap_or(0.0),
+            watch_accel_mps2: o.watch_accel_mps2,
         };
         let mut spec = spec;
         if spec.kind == PolicyKind::Adaptive && t.policy != PolicyKind::Adaptive {
@@ -226,6 +236,9 @@ impl PolicySpec {
         positive("--tol-att", self.tol_att_rad)?;
         non_negative("--drift-memory", self.drift_memory_s)?;
         non_negative("--v-floor", self.v_floor)?;
+        if let Some(a) = self.watch_accel_mps2 {
+            positive("--watch-accel", a)?;
+        }
         if !(0.0..=MAX_SPREAD_SHARE).contains(&self.spread_share) {
             return Err(PolicyError::BadParameter {
                 name: "--spread",
@@ -272,6 +285,10 @@ impl PolicySpec {
             0 => name,
             h => format!("{name}-h{h}"),
         };
+        let name = match self.watch_accel_mps2 {
+            Some(a) if self.kind == PolicyKind::Adaptive => format!("{name}-watch{a}"),
+            _ => name,
+        };
         if self.spread_share > 0.0 {
             format!("{name}-spread{}", self.spread_share)
         } else {
@@ -295,11 +312,15 @@ impl PolicySpec {
                 format!("absolute-floor {reference} V<{:e} M{}", self.v_floor, self.m_max)
             }
             PolicyKind::DriftRate | PolicyKind::Adaptive => format!(
-                "{} {}mm/{}mrad M{}",
+                "{} {}mm/{}mrad M{}{}",
                 self.kind.name(),
                 self.tol_pos_m * 1e3,
                 self.tol_att_rad * 1e3,
-                self.m_max
+                self.m_max,
+                match self.watch_accel_mps2 {
+                    Some(a) if self.kind == PolicyKind::Adaptive => format!(" W{a}m/s2"),
+                    _ => String::new(),
+                }
             ),
         }
     }
@@ -325,7 +346,13 @@ impl PolicySpec {
                 self.tol_att_rad,
                 self.drift_memory_s,
             )?),
-            PolicyKind::Adaptive => Box::new(Adaptive::new(&design, self.m_max, self.tol_pos_m, self.tol_att_rad)?),
+            PolicyKind::Adaptive => Box::new(Adaptive::with_watchdog(
+                &design,
+                self.m_max,
+                self.tol_pos_m,
+                self.tol_att_rad,
+                self.watch_accel_mps2.map_or(Watchdog::Onset, Watchdog::Accel),
+            )?),
             PolicyKind::AbsoluteFloor => Box::new(AbsoluteFloor::new(
                 &design,
                 self.scheduler_reference(),

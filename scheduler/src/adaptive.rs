@@ -265,6 +265,22 @@ pub const DEFAULT_TOL_POS_M: f64 = 0.0005;
 /// The default attitude budget, rad (chosen with `DEFAULT_TOL_POS_M`).
 pub const DEFAULT_TOL_ATT_RAD: f64 = 0.00075;
 
+/// How long a quiet hold may be: the watchdog, which bounds every hold
+/// (nothing is seen between samples, so it is what an onset may cost).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Watchdog {
+    /// `(6 tol / ONSET_JERK)^(1/3)` for position and attitude, at most
+    /// [`MAX_WATCH_S`] and `m_max` (the default, frozen on training seeds).
+    #[default]
+    Onset,
+    /// `sqrt(2 tol_pos / a)`, at most `m_max`: an acceleration of `a`
+    /// m/s^2 that starts, unseen, at a sample moves the vehicle by
+    /// `a T^2 / 2`, the position budget, by the hold's end (issue 24's
+    /// section 4: with `a` a family's largest gust, holds longer than 20
+    /// ms in calm flight, which M_max above 10 then allows).
+    Accel(f64),
+}
+
 /// See the module doc.
 ///
 /// Reports `v = V(xi_k)` and `margin = 1 - (predicted error / budget)` of
@@ -327,6 +343,17 @@ impl Adaptive {
     /// `tol_pos` (m) and `tol_att` (rad) are the error budget, `m_max` the
     /// cap on the hold; `K_p = -k[0]` and `dT` come from `design`.
     pub fn new(design: &LinearDesign, m_max: usize, tol_pos: f64, tol_att: f64) -> Result<Self, DriftRateError> {
+        Self::with_watchdog(design, m_max, tol_pos, tol_att, Watchdog::Onset)
+    }
+
+    /// As [`Adaptive::new`], with the quiet hold of `watchdog`.
+    pub fn with_watchdog(
+        design: &LinearDesign,
+        m_max: usize,
+        tol_pos: f64,
+        tol_att: f64,
+        watchdog: Watchdog,
+    ) -> Result<Self, DriftRateError> {
         if !(1..=MAX_HORIZON).contains(&m_max) {
             return Err(DriftRateError::HorizonOutOfRange {
                 m_max,
@@ -344,10 +371,22 @@ impl Adaptive {
         }
         let k_p = -design.k()[0];
         let dt = design.dt();
-        let watch_s = (6.0 * tol_pos / ONSET_JERK)
-            .cbrt()
-            .min((6.0 * tol_att / ONSET_JERK).cbrt())
-            .min(MAX_WATCH_S);
+        let watch_s = match watchdog {
+            Watchdog::Onset => (6.0 * tol_pos / ONSET_JERK)
+                .cbrt()
+                .min((6.0 * tol_att / ONSET_JERK).cbrt())
+                .min(MAX_WATCH_S),
+            Watchdog::Accel(a) => {
+                if !(a.is_finite() && a > 0.0) {
+                    return Err(DriftRateError::InvalidParameter {
+                        name: "watch_accel",
+                        value: a,
+                        need: "positive and finite",
+                    });
+                }
+                (2.0 * tol_pos / a).sqrt()
+            }
+        };
         let watch = if watch_s / dt >= m_max as f64 {
             m_max as u32
         } else {
@@ -553,6 +592,27 @@ mod tests {
             t,
             xi: [0.0; 12],
             unmodelled_accel: u,
+        }
+    }
+
+    #[test]
+    fn an_acceleration_watchdog_holds_while_an_unseen_gust_stays_in_the_budget() {
+        let d = LinearDesign::default();
+        // 2 x 1 mm / 0.8 m/s^2 = (50 ms)^2: 25 ticks of 2 ms.
+        let w = |tol: f64, m_max| {
+            Adaptive::with_watchdog(&d, m_max, tol, tol * 1.5, Watchdog::Accel(0.8))
+                .unwrap()
+                .watchdog_ticks()
+        };
+        assert_eq!(w(0.001, 50), 25);
+        assert_eq!(w(0.004, 50), 50, "100 ms: 50 ticks");
+        assert_eq!(w(0.004, 25), 25, "at most M_max");
+        assert!(w(0.001, 50) > Adaptive::new(&d, 50, 0.001, 0.0015).unwrap().watchdog_ticks());
+        for a in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(
+                Adaptive::with_watchdog(&d, 50, 0.001, 0.0015, Watchdog::Accel(a)).is_err(),
+                "{a}"
+            );
         }
     }
 

@@ -100,6 +100,12 @@ pub struct PolicyOpts {
     /// [default: 0, the hold as the policy decides it].
     #[arg(long, value_name = "SHARE")]
     pub spread: Option<f64>,
+    /// --policy adaptive's watchdog from the largest acceleration to expect
+    /// unseen, m/s^2: quiet holds of sqrt(2 tol-pos / A), up to --m-max
+    /// (0.8 is the eval families' largest gust) [default: the onset-jerk
+    /// rule, at most 20 ms].
+    #[arg(long, value_name = "A")]
+    pub watch_accel: Option<f64>,
 }
 
 impl PolicyOpts {
@@ -117,6 +123,7 @@ impl PolicyOpts {
             v_floor: self.v_floor,
             horizon_ticks: self.horizon,
             spread_share: self.spread,
+            watch_accel_mps2: self.watch_accel,
         }
     }
 

@@ -59,6 +59,11 @@ pub struct EvalArgs {
     /// M_max of every non-periodic policy [default: 50 for adaptive, 10 for the others].
     #[arg(long)]
     pub m_max: Option<usize>,
+    /// Adaptive's watchdog from the largest acceleration to expect unseen,
+    /// m/s^2: quiet holds of sqrt(2 tol / A), up to M_max (0.8 is the
+    /// families' largest gust) [default: the onset-jerk rule, at most 20 ms].
+    #[arg(long, value_name = "A")]
+    pub watch_accel: Option<f64>,
     /// Longest periodic interval of the baseline curve, ticks.
     #[arg(long, default_value_t = 50)]
     pub max_interval: usize,
@@ -363,6 +368,7 @@ fn make_jobs(
                     m_max: Some(a.m_max.unwrap_or(own_m_max)),
                     tol_pos_m: tol.map(|t| t * 1e-3),
                     tol_att_rad: tol.map(|t| t * 1e-3 * ATT_PER_POS),
+                    watch_accel_mps2: a.watch_accel.filter(|_| kind == PolicyKind::Adaptive),
                     ..Default::default()
                 },
             )
