@@ -92,7 +92,7 @@ pub struct PolicySpec {
     /// Adaptive's watchdog from the largest acceleration to expect unseen,
     /// m/s^2: quiet holds of `sqrt(2 tol_pos / a)`, up to M_max (`None`:
     /// the onset-jerk rule, at most 20 ms; see
-    /// [`Watchdog`](selftrig_scheduler::adaptive::Watchdog)).
+    /// [`Watchdog`]).
     #[serde(default)]
     pub watch_accel_mps2: Option<f64>,
 }
