@@ -208,10 +208,12 @@ impl Lane {
 }
 
 /// Reads due now whose registers may be out: each is tried once; those
-/// still waiting stay in the list (no allocation: it keeps its capacity).
+/// still waiting stay in `awaiting`, those read join `answering` (no
+/// allocation: both keep their capacity); whether any read.
 fn serve_due(
     lanes: &mut [Lane],
     awaiting: &mut Vec<usize>,
+    answering: &mut Vec<usize>,
     time: &Timing,
     bell: &mut Doorbell,
 ) -> Result<bool, IpcError> {
@@ -220,9 +222,12 @@ fn serve_due(
     while j < awaiting.len() {
         let i = awaiting[j];
         let lane = &mut lanes[i];
-        if lane.done || lane.waiting != Waiting::Read || lane.try_read(i, time, bell)? {
+        if lane.done || lane.waiting != Waiting::Read {
+            awaiting.swap_remove(j);
+        } else if lane.try_read(i, time, bell)? {
             read_any = true;
             awaiting.swap_remove(j);
+            answering.push(i);
         } else {
             j += 1;
         }
@@ -320,6 +325,10 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
     let mut due: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::with_capacity(n);
     // Reads due now, waiting for their registers.
     let mut awaiting: Vec<usize> = Vec::with_capacity(n);
+    // Loops whose sample awaits its answer: a wake-up looks at these
+    // alone, not at every loop (a calm loop's lane stays untouched, and
+    // out of the cache, between its reads).
+    let mut answering: Vec<usize> = Vec::with_capacity(n);
     if wall {
         for (i, lane) in lanes.iter().enumerate() {
             due.push(Reverse((time.due_ns(lane.sampler.next_tick()), i)));
@@ -377,33 +386,43 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         let now = now_ns();
         if now >= next_scan {
             next_scan = now + RESYNC_SCAN_NS;
-            for i in 0..n {
+            let mut j = 0;
+            while j < answering.len() {
+                let i = answering[j];
                 let lane = &mut lanes[i];
-                if let (Waiting::Answer { until_ns }, false) = (lane.waiting, lane.done) {
-                    if lane.take_commands()? || now >= until_ns {
-                        if lane.waiting != Waiting::Read {
-                            lane.resync(&time);
-                        }
-                        schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
-                    } else {
-                        next_scan = next_scan.min(until_ns);
+                let Waiting::Answer { until_ns } = lane.waiting else {
+                    answering.swap_remove(j);
+                    continue;
+                };
+                if lane.done {
+                    answering.swap_remove(j);
+                } else if lane.take_commands()? || now >= until_ns {
+                    if lane.waiting != Waiting::Read {
+                        lane.resync(&time);
                     }
+                    answering.swap_remove(j);
+                    schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
+                } else {
+                    next_scan = next_scan.min(until_ns);
+                    j += 1;
                 }
             }
         }
         // The answers that came: each names its loop's next read.
-        let mut answers_awaited = false;
-        for i in 0..n {
+        let mut j = 0;
+        while j < answering.len() {
+            let i = answering[j];
             let lane = &mut lanes[i];
             if lane.done || lane.waiting == Waiting::Read {
-                continue;
-            }
-            if lane.take_commands()? {
+                answering.swap_remove(j);
+            } else if lane.take_commands()? {
+                answering.swap_remove(j);
                 schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
             } else {
-                answers_awaited = true;
+                j += 1;
             }
         }
+        let mut answers_awaited = !answering.is_empty();
         // Real time: every read now due, earliest first.
         while let Some(&Reverse((at, i))) = due.peek() {
             if at > now_ns() {
@@ -416,7 +435,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
                 awaiting.push(i);
             }
         }
-        if serve_due(&mut lanes, &mut awaiting, &time, &mut samples_out)? {
+        if serve_due(&mut lanes, &mut awaiting, &mut answering, &time, &mut samples_out)? {
             // (a sample sent now times out resync_ns from now at the earliest)
             next_scan = next_scan.min(now_ns() + time.resync_ns);
             answers_awaited = true;
