@@ -381,44 +381,34 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             doorbell.drain()?;
         }
         drained = false;
-        // Loops whose answer never came read again (scanned every
-        // RESYNC_SCAN_NS, not on every wake).
+        // The answers that came, each naming its loop's next read; on a
+        // resync scan (every RESYNC_SCAN_NS, not on every wake), the loops
+        // whose answer never came read again.
         let now = now_ns();
-        if now >= next_scan {
+        let scan = now >= next_scan;
+        if scan {
             next_scan = now + RESYNC_SCAN_NS;
-            let mut j = 0;
-            while j < answering.len() {
-                let i = answering[j];
-                let lane = &mut lanes[i];
-                let Waiting::Answer { until_ns } = lane.waiting else {
-                    answering.swap_remove(j);
-                    continue;
-                };
-                if lane.done {
-                    answering.swap_remove(j);
-                } else if lane.take_commands()? || now >= until_ns {
-                    if lane.waiting != Waiting::Read {
-                        lane.resync(&time);
-                    }
-                    answering.swap_remove(j);
-                    schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
-                } else {
-                    next_scan = next_scan.min(until_ns);
-                    j += 1;
-                }
-            }
         }
-        // The answers that came: each names its loop's next read.
         let mut j = 0;
         while j < answering.len() {
             let i = answering[j];
             let lane = &mut lanes[i];
-            if lane.done || lane.waiting == Waiting::Read {
+            let Waiting::Answer { until_ns } = lane.waiting else {
                 answering.swap_remove(j);
-            } else if lane.take_commands()? {
+                continue;
+            };
+            if lane.done {
+                answering.swap_remove(j);
+            } else if lane.take_commands()? || (scan && now >= until_ns) {
+                if lane.waiting != Waiting::Read {
+                    lane.resync(&time);
+                }
                 answering.swap_remove(j);
                 schedule(i, &mut lanes, &mut due, &mut awaiting, &mut unfinished);
             } else {
+                if scan {
+                    next_scan = next_scan.min(until_ns);
+                }
                 j += 1;
             }
         }
