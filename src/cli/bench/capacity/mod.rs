@@ -74,8 +74,9 @@ the default set measures the paper's trigger and adaptive with and
 without it, and the table shows what it costs in samples per loop-second
 and what it buys in samples per tick.
 Whenever the paper's trigger is in the set, periodic sampling at its
-equal rate joins it (unless --no-equal-rate): the interval, in whole
-ticks, of its first ramp's held steps (loop-ticks / samples). It samples
+equal rate joins it (unless --no-equal-rate): the median of its first
+ramp's held steps' equal-rate intervals (each the main job's: whole
+ticks per sample over the scored window). It samples
 as often as the trigger does, so its CPU per sample is what sampling that
 sparsely costs with no trigger to run.
 From every step, a cost model is fitted per process (least squares):
@@ -185,9 +186,9 @@ pub struct CapacityArgs {
     /// Ramps per policy, interleaved; the capacity is their median.
     #[arg(long, value_name = "R", default_value_t = 3)]
     pub ramps: u32,
-    /// Leave out periodic at the paper's trigger's equal rate (its first
-    /// ramp's samples per loop-second), which otherwise joins the set
-    /// whenever `self-triggered` is in it.
+    /// Leave out periodic at the paper's trigger's equal rate (the median
+    /// of its first ramp's held steps' equal rates), which otherwise joins
+    /// the set whenever `self-triggered` is in it.
     #[arg(long)]
     pub no_equal_rate: bool,
     #[command(flatten)]
@@ -231,6 +232,10 @@ pub struct Step {
     pub plant_us_per_loop_tick: f64,
     /// Samples the controller answered per tick, over the flight's ticks.
     pub samples_per_tick: TickLoad,
+    /// The periodic interval, in whole ticks, that samples as often as this
+    /// step's loops did over the scored window (the main job's equal rate;
+    /// 0 for a run that failed).
+    pub equal_rate_ticks: u64,
     /// Sampler + controller CPU as a share of one core.
     pub control_core_share: f64,
     /// Sampler + controller CPU per loop, ms per second of flight.
@@ -472,7 +477,7 @@ pub fn run_capacity(a: CapacityArgs) -> Result<ExitCode, CliError> {
                 // Periodic at the trigger's own mean rate joins the set (after
                 // every asked policy, so the ramps stay interleaved): the
                 // same samples per loop-second, with no trigger to run.
-                if let Some(interval) = equal_rate_interval(&steps, scenario.ticks()) {
+                if let Some(interval) = equal_rate_interval(&steps) {
                     let choice = PolicyChoice {
                         interval: Some(interval),
                         ..PolicyChoice::of(PolicyKind::Periodic)
@@ -586,6 +591,7 @@ fn failed_step(n: usize, floor: MachineFloor, why: String) -> Step {
         control_us_per_sample: f64::NAN,
         plant_us_per_loop_tick: f64::NAN,
         samples_per_tick: TickLoad::default(),
+        equal_rate_ticks: 0,
         control_core_share: f64::NAN,
         control_ms_per_loop_s: f64::NAN,
         plant_ms_per_loop_s: f64::NAN,
@@ -685,6 +691,7 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
         control_us_per_sample: control_cpu * 1e6 / s.core.samples.max(1) as f64,
         plant_us_per_loop_tick: f.cpu_s.plant * 1e6 / (n as f64 * ticks),
         samples_per_tick: load,
+        equal_rate_ticks: s.core.equal_rate_ticks(),
         control_core_share: control_cpu / flight_s,
         control_ms_per_loop_s: control_cpu * 1e3 / (n as f64 * flight_s),
         plant_ms_per_loop_s: f.cpu_s.plant * 1e3 / (n as f64 * flight_s),
@@ -700,16 +707,14 @@ pub fn step_of(n: usize, s: &GraphSummary, floor: MachineFloor, scenario: &Scena
 }
 
 /// The periodic interval, in whole ticks, that samples as often as `steps`
-/// did (every loop-tick of the steps that held over their samples), if any
-/// held.
-fn equal_rate_interval(steps: &[Step], ticks_per_loop: u64) -> Option<usize> {
-    let held = steps.iter().filter(|s| s.held && s.samples > 0);
-    let (loop_ticks, samples) = held.fold((0u64, 0u64), |(lt, sm), s| {
-        (lt + s.loops as u64 * ticks_per_loop, sm + s.samples)
-    });
-    (samples > 0).then(|| {
-        ((loop_ticks as f64 / samples as f64).round() as usize).clamp(1, selftrig_runtime::messages::MAX_HORIZON)
-    })
+/// did: the median of the held steps' equal rates, if any held.
+fn equal_rate_interval(steps: &[Step]) -> Option<usize> {
+    let held: Vec<usize> = steps
+        .iter()
+        .filter(|s| s.held && s.equal_rate_ticks > 0)
+        .map(|s| s.equal_rate_ticks as usize)
+        .collect();
+    (!held.is_empty()).then(|| median(&held))
 }
 
 /// The median of `xs` (the lower middle one for an even count; 0 for none).
@@ -931,31 +936,25 @@ fn print_table(r: &Capacity) {
 mod tests {
     use super::*;
 
-    /// A step of `loops` loops answering `samples` samples over gusty-hover's 4 s.
-    fn step(loops: usize, samples: u64, held: bool) -> Step {
+    /// A step whose loops sampled at the equal rate of `equal_rate_ticks`.
+    fn step(equal_rate_ticks: u64, held: bool) -> Step {
         Step {
-            loops,
-            samples,
+            equal_rate_ticks,
             held,
-            ..failed_step(loops, MachineFloor::default(), String::new())
+            ..failed_step(1, MachineFloor::default(), String::new())
         }
     }
 
     #[test]
     fn the_equal_rate_interval_counts_the_held_steps_alone() {
-        // 2000 ticks a loop: 4 loops sampling 160 times each is every 12.5 ticks.
-        let steps = [
-            step(4, 4 * 160, true),
-            step(8, 8 * 140, true),
-            step(16, 16 * 2000, false),
-        ];
-        // (4 + 8) x 2000 loop-ticks over 640 + 1120 samples = 13.6
-        assert_eq!(equal_rate_interval(&steps, 2000), Some(14));
-        assert_eq!(equal_rate_interval(&steps[2..], 2000), None, "no step held");
+        let steps = [step(50, true), step(12, true), step(13, true), step(1, false)];
+        assert_eq!(equal_rate_interval(&steps), Some(13), "the median of 50, 12, 13");
+        assert_eq!(equal_rate_interval(&steps[3..]), None, "no step held");
+        assert_eq!(equal_rate_interval(&[step(0, true)]), None, "a step without samples");
         assert_eq!(
-            equal_rate_interval(&[step(1, 1, true)], 2000),
+            equal_rate_interval(&[step(selftrig_runtime::messages::MAX_HORIZON as u64, true)]),
             Some(selftrig_runtime::messages::MAX_HORIZON),
-            "clamped to the longest horizon"
+            "the longest horizon passes through"
         );
     }
 
