@@ -285,15 +285,20 @@ impl PolicySpec {
             0 => name,
             h => format!("{name}-h{h}"),
         };
-        let name = match self.watch_accel_mps2 {
-            Some(a) if self.kind == PolicyKind::Adaptive => format!("{name}-watch{a}"),
-            _ => name,
+        let name = match self.adaptive_watch_accel() {
+            Some(a) => format!("{name}-watch{a}"),
+            None => name,
         };
         if self.spread_share > 0.0 {
             format!("{name}-spread{}", self.spread_share)
         } else {
             name
         }
+    }
+
+    /// The watchdog acceleration, where it applies (adaptive alone reads it).
+    fn adaptive_watch_accel(&self) -> Option<f64> {
+        self.watch_accel_mps2.filter(|_| self.kind == PolicyKind::Adaptive)
     }
 
     /// The label with the parameters that matter for its kind, e.g.
@@ -317,10 +322,8 @@ impl PolicySpec {
                 self.tol_pos_m * 1e3,
                 self.tol_att_rad * 1e3,
                 self.m_max,
-                match self.watch_accel_mps2 {
-                    Some(a) if self.kind == PolicyKind::Adaptive => format!(" W{a}m/s2"),
-                    _ => String::new(),
-                }
+                self.adaptive_watch_accel()
+                    .map_or(String::new(), |a| format!(" W{a}m/s2"))
             ),
         }
     }
@@ -467,6 +470,24 @@ mod tests {
             let e = PolicySpec::resolve(&s, &o).unwrap_err().to_string();
             assert!(e.contains(key), "{e}");
         }
+    }
+
+    #[test]
+    fn the_watchdog_acceleration_names_adaptive_alone() {
+        let o = PolicyOverrides {
+            kind: Some(PolicyKind::Adaptive),
+            watch_accel_mps2: Some(0.8),
+            ..Default::default()
+        };
+        let spec = PolicySpec::resolve(&helix(), &o).unwrap();
+        assert_eq!(spec.label(), "adaptive-watch0.8");
+        assert!(spec.setting().ends_with(" W0.8m/s2"), "{}", spec.setting());
+        let drift = PolicySpec {
+            kind: PolicyKind::DriftRate,
+            ..spec
+        };
+        assert_eq!(drift.label(), "drift-rate");
+        assert!(!drift.setting().contains('W'), "{}", drift.setting());
     }
 
     #[test]
