@@ -3,11 +3,14 @@
 //! median over seeds, and the median as a ratio to that of the best periodic
 //! policy of the set at equal tracking error (the periodic whose
 //! unlimited-link RMS is no worse than the policy's and whose median minimum
-//! rate is the lowest).
+//! rate is the lowest). Unless `--no-equal-error`, the set holds periodic at
+//! each policy's equal error ([`super::equal_error`]), found on the seed of
+//! the policy's median unlimited-link RMS.
 
 use super::row::{Row, Verdict};
 use super::{Bench, Flown};
 use crate::cli::common::CliError;
+use crate::cli::policy_choice::PolicyChoice;
 use selftrig_runtime::link::LinkRate;
 use selftrig_runtime::scenario::PolicyKind;
 use serde::Serialize;
@@ -157,6 +160,9 @@ pub fn run(bench: &Bench) -> Result<MinRateResult, CliError> {
         let choice = choices[i];
         let (mut per_seed, mut rms) = (Vec::new(), Vec::new());
         let mut label = String::new();
+        // Baselines derived from this policy's flights join right after it.
+        let mut derived = Vec::new();
+        let mut references = Vec::new();
         for seed in 0..a.seeds {
             let Flown {
                 row: reference,
@@ -164,13 +170,12 @@ pub fn run(bench: &Bench) -> Result<MinRateResult, CliError> {
             } = bench.fly(LinkRate::Unlimited, &choice, Some(seed))?;
             label = reference.policy.clone();
             if seed == 0 && choice.kind == PolicyKind::SelfTriggered {
-                if let Some(eq) = summary.as_ref().and_then(|s| bench.equal_rate_choice(&choices, s)) {
-                    choices.insert(i + 1, eq);
-                }
+                derived.extend(summary.as_ref().and_then(|s| bench.equal_rate_choice(&choices, s)));
             }
             let mut reference = reference;
             reference.verdict = Verdict::judge(&reference, Some(&reference.clone()));
             rms.push(reference.perturbed_pos_rms_mm);
+            references.push((seed, reference.clone()));
             let usable = reference.verdict.flies();
             rows.push(reference.clone());
             if !usable {
@@ -186,6 +191,16 @@ pub fn run(bench: &Bench) -> Result<MinRateResult, CliError> {
                 Ok(flies)
             })?;
             per_seed.push(min);
+        }
+        // Periodic at equal error, found on the seed of the median unlimited RMS.
+        references.sort_by(|x, y| x.1.perturbed_pos_rms_mm.total_cmp(&y.1.perturbed_pos_rms_mm));
+        if let Some((seed, median)) = references.get(references.len() / 2) {
+            let known: Vec<PolicyChoice> = choices.iter().chain(&derived).copied().collect();
+            let scenario = bench.scenario_of(Some(*seed))?;
+            derived.extend(bench.equal_error_choice(&known, &choice, &scenario, median)?);
+        }
+        for (j, c) in derived.into_iter().enumerate() {
+            choices.insert(i + 1 + j, c);
         }
         found.push(MinRate {
             policy: label,

@@ -7,6 +7,7 @@
 //! ratio to the best periodic baseline at equal tracking error. Table, CSV,
 //! JSON and a plot (`plot.rs`).
 
+mod equal_error;
 mod min_rate;
 mod plot;
 mod row;
@@ -46,7 +47,12 @@ periodic:1:horizon=10 (every tick, each command carrying 10 ticks of
 forces: a periodic controller built for a network), adaptive:tol=0.5mm,
 self-triggered:m-max=20. Unless --no-equal-rate, periodic at the
 self-triggered flight's equal rate (its mean interval on the unlimited link)
-joins the set.
+joins the set. With --vehicles and --min-rate, unless --no-equal-error,
+periodic at each other policy's equal error joins it too: the longest interval (up to 50
+ticks, the policy's horizon) whose in-process flight, delayed by the
+policy's unlimited-link median latency, tracks within that policy's
+unlimited-link RMS; each policy's ratio is to the periodic of the set with
+the most vehicles among those that track no worse than it.
 
 --min-rate instead bisects, per policy and seed, the lowest rate the policy
 flies on (--seeds gust draws of the scenario; paper-helix has no gusts, so
@@ -93,6 +99,9 @@ pub struct LinkBenchArgs {
     /// Leave out periodic at the self-triggered flight's equal rate.
     #[arg(long)]
     pub no_equal_rate: bool,
+    /// --vehicles, --min-rate: leave out periodic at each policy's equal error.
+    #[arg(long)]
+    pub no_equal_error: bool,
     /// Bisect each policy's lowest rate that flies instead of the table of --rates.
     #[arg(long)]
     pub min_rate: bool,
@@ -228,6 +237,29 @@ impl Bench<'_> {
             .iter()
             .any(|k| k.kind == PolicyKind::Periodic && k.interval.unwrap_or(1) == n && k.horizon.is_none());
         (!known).then_some(c)
+    }
+
+    /// Periodic at the equal error of `policy`, whose one vehicle flew
+    /// `scenario` on the unlimited link as `one` ([`equal_error`]), if no
+    /// periodic of the set samples that rarely with the same horizon.
+    fn equal_error_choice(
+        &self,
+        choices: &[PolicyChoice],
+        policy: &PolicyChoice,
+        scenario: &Scenario,
+        one: &Row,
+    ) -> Result<Option<PolicyChoice>, CliError> {
+        if self.a.no_equal_error || policy.kind == PolicyKind::Periodic || one.error.is_some() {
+            return Ok(None);
+        }
+        let curve = equal_error::periodic_curve(scenario, &self.a.closed_loop.policy, policy.horizon, one.e2e_p50_us)?;
+        let Some(k) = equal_error::longest_within(&curve, one.perturbed_pos_rms_mm * 1e-3) else {
+            return Ok(None);
+        };
+        let known = choices
+            .iter()
+            .any(|c| c.kind == PolicyKind::Periodic && c.interval.unwrap_or(1) == k && c.horizon == policy.horizon);
+        Ok((!known).then(|| equal_error::periodic(k, policy.horizon)))
     }
 }
 

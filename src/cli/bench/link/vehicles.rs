@@ -9,7 +9,9 @@
 //! CPU load, only the link's rate differs. Each policy's count is printed
 //! beside that of the best periodic policy at equal error: the periodic of
 //! the set with the most vehicles whose one vehicle's unlimited-link RMS is
-//! no worse than the policy's.
+//! no worse than the policy's. Unless `--no-equal-error`, the set holds
+//! periodic at each policy's equal error ([`super::equal_error`]): the
+//! periodic policies a user names may all track far better than the policy.
 
 use super::row::{Row, Verdict};
 use super::{Bench, Flown};
@@ -138,6 +140,30 @@ pub fn attach_baselines(counts: &mut [VehicleCount]) {
     }
 }
 
+/// The baseline's cell: its label, or, when no periodic tracks as well as
+/// the policy (it beats periodic sampling every tick), the most accurate
+/// periodic and its count, which it then dominates or not: no ratio, since
+/// no periodic interval is at its error.
+fn baseline_cell(c: &VehicleCount, counts: &[VehicleCount]) -> String {
+    if c.periodic {
+        return "-".into();
+    }
+    if let Some(b) = &c.baseline {
+        return b.clone();
+    }
+    match counts
+        .iter()
+        .filter(|q| q.periodic)
+        .min_by(|a, b| a.unlimited_rms_mm.total_cmp(&b.unlimited_rms_mm))
+    {
+        Some(q) => format!(
+            "none meets its error (the most accurate, {} at {:.3} mm, flies {})",
+            q.policy, q.unlimited_rms_mm, q.vehicles
+        ),
+        None => "none meets its error".into(),
+    }
+}
+
 pub fn table(counts: &[VehicleCount], rate: LinkRate) -> String {
     let mut t = format!(
         "| policy | 1 vehicle's unlimited RMS | vehicles that fly at {rate} | kB/s up / down there | flights (N: verdict) | best periodic at equal error | its vehicles | ratio |\n|---|---:|---:|---:|---|---|---:|---:|\n"
@@ -155,9 +181,7 @@ pub fn table(counts: &[VehicleCount], rate: LinkRate) -> String {
             c.vehicles,
             kbs,
             tried.join("; "),
-            c.baseline
-                .as_deref()
-                .unwrap_or(if c.periodic { "-" } else { "none meets its error" }),
+            baseline_cell(c, counts),
             c.baseline_vehicles.map_or("-".into(), |v| v.to_string()),
             c.ratio_to_baseline.map_or("-".into(), |r| format!("{r:.2}")),
         ));
@@ -174,7 +198,7 @@ fn ramp(
     choice: &PolicyChoice,
     seed: u64,
     rows: &mut Vec<Row>,
-) -> Result<(VehicleCount, Option<GraphSummary>), CliError> {
+) -> Result<(VehicleCount, Option<(Row, GraphSummary)>), CliError> {
     let mut tried = Vec::new();
     let mut single = None;
     let first_row = rows.len();
@@ -218,7 +242,7 @@ fn ramp(
             baseline_vehicles: None,
             ratio_to_baseline: None,
         },
-        summary,
+        summary.map(|s| (one, s)),
     ))
 }
 
@@ -239,10 +263,20 @@ pub fn run(bench: &Bench, rate: LinkRate) -> Result<Vec<Row>, CliError> {
     let mut i = 0;
     while i < choices.len() {
         let (count, single) = ramp(bench, rate, &choices[i], seed, &mut rows)?;
+        // Baselines derived from this policy's one vehicle join right after it.
+        let mut derived = Vec::new();
         if choices[i].kind == PolicyKind::SelfTriggered {
-            if let Some(eq) = single.as_ref().and_then(|s| bench.equal_rate_choice(&choices, s)) {
-                choices.insert(i + 1, eq);
-            }
+            derived.extend(single.as_ref().and_then(|(_, s)| bench.equal_rate_choice(&choices, s)));
+        }
+        if let Some((one, _)) = &single {
+            let scenario = LoopSpec::new(1, Some(seed))
+                .map_err(|e| CliError::Usage(e.to_string()))?
+                .scenario_of(&bench.scenario, 0);
+            let known: Vec<PolicyChoice> = choices.iter().chain(&derived).cloned().collect();
+            derived.extend(bench.equal_error_choice(&known, &choices[i], &scenario, one)?);
+        }
+        for (j, c) in derived.into_iter().enumerate() {
+            choices.insert(i + 1 + j, c);
         }
         counts.push(count);
         i += 1;
@@ -326,6 +360,10 @@ mod tests {
         assert_eq!(c[3].baseline.as_deref(), Some("periodic-4-h10"));
         assert_eq!(c[3].ratio_to_baseline, Some(2.0));
         assert_eq!(c[4].baseline, None);
-        assert!(table(&c, LinkRate::Bps(1_000_000)).contains("none meets its error"));
+        let t = table(&c, LinkRate::Bps(1_000_000));
+        assert!(
+            t.contains("none meets its error (the most accurate, periodic-1 at 1.000 mm, flies 1)"),
+            "{t}"
+        );
     }
 }
