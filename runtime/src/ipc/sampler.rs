@@ -18,7 +18,7 @@ use crate::clock::now_ns;
 use crate::control::{say, EventKind, FromNode, Heartbeat as HeartbeatLine, Totals};
 use crate::latency::LatencyHist;
 use crate::messages::{Command, Registers, Sample};
-use crate::nodes::SamplerNode;
+use crate::nodes::{AnswerTimeout, SamplerNode};
 use crate::rt::RtApplied;
 use iceoryx2::prelude::*;
 use std::cmp::Reverse;
@@ -38,10 +38,10 @@ enum Waiting {
     /// Its next read (due at `sampler.next_tick()`); in the due heap (real
     /// time) or the list of reads awaiting registers.
     Read,
-    /// The command answering the sample it sent, until this instant (ns)
-    /// after which it reads again (a dead or restarted controller is
-    /// resynchronised by a fresh sample).
-    Answer { until_ns: u64 },
+    /// The command answering the sample it sent at `sent_ns`, until this
+    /// instant (ns) after which it reads again (a dead or restarted
+    /// controller is resynchronised by a fresh sample).
+    Answer { sent_ns: u64, until_ns: u64 },
 }
 
 /// How often lanes waiting for an answer are checked for a timeout at the
@@ -57,6 +57,9 @@ struct Lane {
     commands: Subscription<Command>,
     samples: Outbox<Sample>,
     sampler: SamplerNode,
+    /// How long its next answer may take ([`AnswerTimeout`]: the round
+    /// trip it measured, backed off after each timeout).
+    timeout: AnswerTimeout,
     end_tick: u64,
     waiting: Waiting,
     /// When its due read started waiting for registers (patience), ns.
@@ -142,8 +145,10 @@ impl Lane {
         if time.notify {
             bell.published(lane)?;
         }
+        let sent_ns = now_ns();
         self.waiting = Waiting::Answer {
-            until_ns: now_ns() + time.resync_ns,
+            sent_ns,
+            until_ns: sent_ns + self.timeout.timeout_ns(time.resync_ns),
         };
         Ok(true)
     }
@@ -154,17 +159,23 @@ impl Lane {
     /// read stay queued until it has sent again, and are then counted as
     /// stale answers.
     fn take_commands(&mut self) -> Result<bool, IpcError> {
-        if self.waiting == Waiting::Read {
+        let Waiting::Answer { sent_ns, .. } = self.waiting else {
             return Ok(false);
-        }
+        };
         let Lane {
-            commands, sampler, hop, ..
+            commands,
+            sampler,
+            hop,
+            timeout,
+            ..
         } = self;
         while let Some(answered) = commands.try_with(|c| {
             check_layout(c.layout)?;
             let answered = sampler.apply_command(c);
             if answered {
-                hop.record_between(c.sent_ns, now_ns());
+                let now = now_ns();
+                hop.record_between(c.sent_ns, now);
+                timeout.answered(now.saturating_sub(sent_ns));
             }
             Ok::<bool, IpcError>(answered)
         })? {
@@ -180,6 +191,7 @@ impl Lane {
     /// reading (lockstep).
     fn resync(&mut self, time: &Timing) {
         self.resyncs += 1;
+        self.timeout.timed_out();
         self.events.note(EventKind::ScheduleTimeout);
         let current_tick = time.wall.then(|| now_ns().saturating_sub(time.t0) / time.dt_ns);
         self.sampler.on_schedule_timeout(current_tick);
@@ -272,6 +284,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
             commands,
             samples,
             sampler: SamplerNode::first_due_at(first_read),
+            timeout: AnswerTimeout::new(),
             end_tick: scenario.ticks(),
             waiting: Waiting::Read,
             due_since_ns: 0,
@@ -308,11 +321,13 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         notify: cfg.wait == WaitMode::Block,
         t0,
         dt_ns: (scenario.control.dt_s * 1e9).round() as u64,
-        // Within the failsafe grace: a lost command (which also carried the
-        // next read) is followed by a fresh sample, and its answer, before
-        // the plant's hold runs out (the grace counts from the sampled
-        // tick, where the previous horizon ended). Half the grace leaves
-        // the other half for the answer.
+        // The floor of each loop's answer timeout (`AnswerTimeout`, which
+        // follows the round trips it measures and backs off after each
+        // timeout). Within the failsafe grace: a lost command (which also
+        // carried the next read) is followed by a fresh sample, and its
+        // answer, before the plant's hold runs out (the grace counts from
+        // the sampled tick, where the previous horizon ended). Half the
+        // grace leaves the other half for the answer.
         resync_ns: match cfg.clock {
             Clock::Wall => {
                 Duration::from_secs_f64((scenario.graph.failsafe_grace_s * 0.5).max(2.0 * scenario.control.dt_s))
@@ -393,7 +408,7 @@ pub(super) fn run_sampler(cfg: &NodeConfig, node: &Node<Svc>, rt: RtApplied) -> 
         while j < answering.len() {
             let i = answering[j];
             let lane = &mut lanes[i];
-            let Waiting::Answer { until_ns } = lane.waiting else {
+            let Waiting::Answer { until_ns, .. } = lane.waiting else {
                 answering.swap_remove(j);
                 continue;
             };

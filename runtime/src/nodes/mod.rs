@@ -50,11 +50,13 @@
 //! assert_eq!(plant.command_integrity().accepted, samples);
 //! ```
 
+mod answer_timeout;
 mod controller;
 mod plant;
 mod read_book;
 mod sampler;
 
+pub use answer_timeout::AnswerTimeout;
 pub use controller::{ControllerNode, FEEDFORWARD_TABLE_TICKS};
 pub use plant::PlantNode;
 pub use read_book::ReadBook;
