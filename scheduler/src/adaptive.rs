@@ -252,6 +252,12 @@ pub const STEP_WINDOW_S: f64 = 0.02;
 /// The steady interval's debt, samples, below which no longer hold is
 /// added (rounding only: a debt is paid back in full).
 pub const DEBT_SLACK: f64 = 1e-6;
+/// Quiet holds (the watchdog's) in a row after which each is shortened by
+/// one tick until the samples fall on the watchdog's grid of ticks from
+/// t = 0, as a periodic schedule at that interval would sample (issue 24:
+/// the same samples in a scored window, a step on the grid seen at its
+/// tick; frozen on training seeds).
+pub const ALIGN_AFTER: u32 = 2;
 /// The hold while the estimate is unreliable, ticks (frozen on training seeds).
 pub const FALLBACK_TICKS: u32 = 1;
 /// An error at the sample beyond this many budgets marks the estimate
@@ -317,6 +323,8 @@ pub struct Adaptive {
     debt: f64,
     /// Since when the drift rule has allowed a longer hold than `lock`, s (NaN: not now).
     longer_since: f64,
+    /// Consecutive unlocked samples whose drift rule allowed the watchdog.
+    quiet_run: u32,
 }
 
 /// The held drift peak: raised to `pred` (and its time to `t`) when
@@ -332,6 +340,14 @@ fn hold_peak(peak: &mut f64, peak_t: &mut f64, pred: f64, fast: bool, keep: f64,
     } else {
         *peak *= keep;
     }
+}
+
+/// The hold that puts the next sample on the grid of `l` ticks from t = 0
+/// (1..=l ticks): a periodic schedule of interval `l` samples the same ticks.
+#[inline]
+fn on_grid(t: f64, dt: f64, l: u32) -> u32 {
+    let k = (t / dt).round() as u64;
+    l - (k % u64::from(l)) as u32
 }
 
 #[inline]
@@ -411,6 +427,7 @@ impl Adaptive {
             peak_t_att: f64::NAN,
             busy_since: f64::NAN,
             busy_n: 0,
+            quiet_run: 0,
             lock: 0,
             debt: 0.0,
             longer_since: f64::NAN,
@@ -518,7 +535,17 @@ impl TriggerPolicy for Adaptive {
             self.lock = 0;
             self.debt = 0.0;
             self.longer_since = f64::NAN;
-            m
+            self.quiet_run = if m == self.watch {
+                self.quiet_run.saturating_add(1)
+            } else {
+                0
+            };
+            // Quiet flight: drift onto the watchdog's grid one tick per hold.
+            if self.quiet_run > ALIGN_AFTER && m > 1 && on_grid(input.t, self.dt, m) != m {
+                m - 1
+            } else {
+                m
+            }
         } else {
             // A drift that keeps binding calls for periodic sampling: lock
             // the hold to a steady interval. The samples the drift rule
@@ -546,6 +573,7 @@ impl TriggerPolicy for Adaptive {
                     self.longer_since = f64::NAN;
                 }
             }
+            self.quiet_run = 0;
             if self.debt > DEBT_SLACK && self.lock < self.m_max {
                 self.lock + 1
             } else {
@@ -578,6 +606,7 @@ impl TriggerPolicy for Adaptive {
         self.lock = 0;
         self.debt = 0.0;
         self.longer_since = f64::NAN;
+        self.quiet_run = 0;
     }
 }
 
@@ -783,9 +812,10 @@ mod tests {
             }
         };
         let h = fly(&mut p, 0.0, 1.2, step);
-        // 0.3 m/s^3 alone allows 42 ticks: the watchdog's 10 within 10 samples of the step.
+        // 0.3 m/s^3 alone allows 42 ticks: the watchdog's 10 within 11 samples
+        // of the step (or one tick less while the quiet holds re-align, ALIGN_AFTER).
         let after: Vec<u32> = h.iter().filter(|&&(t, _)| t >= 1.0).map(|&(_, m)| m).collect();
-        assert!(after.iter().skip(10).all(|&m| m == p.watchdog_ticks()), "{after:?}");
+        assert!(after.iter().skip(11).all(|&m| m + 1 >= p.watchdog_ticks()), "{after:?}");
         // A half-sine gust of 0.25 s and 0.8 m/s^2 from 1 s: drift pi A / L cos(...).
         let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
         let gust = |t: f64| {
@@ -840,6 +870,31 @@ mod tests {
         assert!(later.iter().all(|&m| m == 7 || m == 8), "{later:?}");
         assert!(later.contains(&8), "{later:?}");
         assert!(at(13.0, 14.0).iter().all(|&m| m == p.watchdog_ticks()));
+    }
+
+    /// Quiet flight from an off-grid start: after ALIGN_AFTER watchdog
+    /// holds the policy shortens each by one tick (never more) until its
+    /// samples fall on multiples of the watchdog, then holds it exactly:
+    /// the ticks a periodic schedule at the watchdog samples.
+    #[test]
+    fn quiet_holds_drift_onto_the_watchdogs_grid_one_tick_at_a_time() {
+        let d = LinearDesign::default();
+        let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+        let w = p.watchdog_ticks();
+        let h = fly(&mut p, 0.006, 2.0, |_| 0.0); // tick 3: off the grid
+        let holds: Vec<u32> = h.iter().skip(1).map(|&(_, m)| m).collect();
+        assert!(holds.iter().all(|&m| m == w || m == w - 1), "{holds:?}");
+        let shortened = holds.iter().filter(|&&m| m == w - 1).count() as u32;
+        assert!(shortened >= 1 && shortened < w, "{holds:?}");
+        let late: Vec<u64> = h
+            .iter()
+            .filter(|&&(t, _)| t > 1.0)
+            .map(|&(t, _)| (t / 0.002).round() as u64)
+            .collect();
+        assert!(
+            !late.is_empty() && late.iter().all(|k| k % u64::from(w) == 0),
+            "{late:?}"
+        );
     }
 
     #[test]
