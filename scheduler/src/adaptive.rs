@@ -106,6 +106,53 @@
 //! every tick), the step seen 9 ticks late (0.50 at 4 mm, seeds 9 and 70),
 //! and a sample or two over periodic at 4 and 16 mm (0.98-0.99).
 //!
+//! # Quiet holds on the periodic grid (issue 24, section 1)
+//!
+//! What was left below 1 on training seeds 0-39 (`selftrig eval --policy
+//! adaptive --seeds 0..40 --tol-grid 0.5,1,2,4,8,16`, per-seed rows): on
+//! `mismatch-helix` and at 8-16 mm on `gusty-slow-helix`, a quiet flight at
+//! the 10-tick watchdog is periodic sampling every 10 ticks at another
+//! phase, and the window [onset, end] then holds one sample more than
+//! periodic 10's (696 against 695: 0.9986); on `gusty-drag-helix` at 4 mm
+//! (seed 9, 0.50) the watchdog's phase put its sample 9 ticks after the
+//! 6 s step, which lies on every periodic grid dividing 3000 ticks. So
+//! after [`ALIGN_AFTER`] watchdog holds in a row each quiet hold is one
+//! tick shorter until the samples fall on multiples of the watchdog from
+//! t = 0: the ticks periodic sampling at the watchdog takes. One tick at a
+//! time, not at once: a hold cut to 1-2 ticks makes the next drift
+//! estimate `|r| / elapsed` of a short hold, and on `gusty-paper-helix` at
+//! 16 mm (seeds 20 and 30) that locked the hold at 1 tick for seconds
+//! (0.66). Training seeds 0-39, median / minimum per budget 0.5 / 1 / 2 /
+//! 4 / 8 / 16 mm, before and after (the run of the dev variant, which
+//! differed only in not clearing the run of quiet holds while locked):
+//!
+//! | family | before | after |
+//! |---|---|---|
+//! | gusty-hover | 4.54 3.07 1.76 1.21 1.11 1.11 / 2.61 1.86 1.46 1.08 1.10 1.00 | 4.54 3.04 1.76 1.21 1.11 1.11 / 2.34 1.74 1.45 1.09 1.10 1.00 |
+//! | gusty-slow-helix | 4.60 2.58 1.71 1.21 1.11 1.00 / 1.81 1.78 1.26 0.99 0.998 0.998 | 4.37 2.42 1.69 1.21 1.10 1.00 / 2.10 1.78 1.25 1.07 0.9965 0.998 |
+//! | gusty-paper-helix | 1.00 everywhere / 1.00 everywhere | the same |
+//! | mismatch-helix | 1.07 1.05 1.00 1.11 1.11 1.11 / 0.998 everywhere | 1.07 1.11 1.11 1.11 1.11 1.00 / 1.00 1.00 0.9985 1.00 1.00 1.00 |
+//! | gusty-drag-helix | 1.00 1.10 1.25 1.00 1.00 1.00 / 1.00 0.51 1.00 0.50 0.997 0.978 | the same medians / 1.00 0.51 1.00 0.99 0.997 0.978 |
+//!
+//! The 0.5 and 1 mm medians of `gusty-slow-helix` fall because the ratio
+//! there is bimodal (about 4.6 where adaptive's RMS is below periodic
+//! 1's, about 2.4 where it is just above), and a few seeds moved across by
+//! a hair of RMS; the median sits between the modes. What this does not
+//! fix (diagnosed, not built): on `gusty-drag-helix` at 1 mm a lock set on
+//! the rotor drag before the onset (8 ticks on seed 37) holds through the
+//! step until the error passes four budgets, 170 ms, then steps down to 1
+//! tick and never lengthens again (it needs a longer hold allowed at every
+//! sample for 2 s); and after the step the *attitude* budget binds at 1-2
+//! ticks (drift 5-7 /s^3 of the quaternion's vector part) while the
+//! attitude error reached is a third of its budget and the score is
+//! position RMS. Both call for the error-budget servo of the issue (a lock
+//! that follows a stronger drift down at once and lengthens while the
+//! error reached stays well under the budget), which has to settle before
+//! the scored window: a lock that walks 1, 2, ..., 8 ticks through the
+//! window mixes intervals, and the error's square is convex in the
+//! interval (half a window at 1 tick and half at 10 needs about 4 times
+//! the samples of the one interval reaching the same RMS).
+//!
 //! The estimate is unreliable when the residual is not finite or when the
 //! error at the sample is already beyond the budget (a disturbance larger
 //! than the model of a drift explains, or a restart): then the policy falls
