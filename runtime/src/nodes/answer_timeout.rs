@@ -11,7 +11,8 @@
 //! doubles after each timeout, back to the round trip's own at the next
 //! answer in time. It is never shorter than the caller's floor (half the
 //! failsafe grace: a lost command on a healthy graph is still followed by
-//! a fresh sample within the grace) and never longer than [`MAX_NS`].
+//! a fresh sample within the grace) and never longer than
+//! [`AnswerTimeout::MAX_NS`].
 //!
 //! ```
 //! use selftrig_runtime::nodes::AnswerTimeout;
@@ -28,12 +29,7 @@
 //! assert_eq!(t.timeout_ns(floor), floor); // an answer in time resets it
 //! ```
 
-/// The longest wait for an answer, ns: past it the sampler reads again
-/// whatever the link does (a vehicle on its failsafe still tries a few
-/// times a second).
-pub const MAX_NS: u64 = 500_000_000;
-
-/// Doublings after consecutive timeouts, at most (`MAX_NS` caps it first
+/// Doublings after consecutive timeouts, at most (`AnswerTimeout::MAX_NS` caps it first
 /// from a 10 ms floor).
 const MAX_DOUBLINGS: u32 = 8;
 
@@ -48,6 +44,11 @@ pub struct AnswerTimeout {
 }
 
 impl AnswerTimeout {
+    /// The longest wait for an answer, ns: past it the sampler reads again
+    /// whatever the link does (a vehicle on its failsafe still tries a few
+    /// times a second).
+    pub const MAX_NS: u64 = 500_000_000;
+
     /// Nothing measured, no backoff.
     pub fn new() -> Self {
         Self::default()
@@ -71,12 +72,12 @@ impl AnswerTimeout {
 
     /// How long to wait for the next answer, ns: the round trip plus four
     /// deviations, at least `floor_ns`, doubled per timeout, at most
-    /// [`MAX_NS`] (or `floor_ns`, if that is longer).
+    /// [`Self::MAX_NS`] (or `floor_ns`, if that is longer).
     pub fn timeout_ns(&self, floor_ns: u64) -> u64 {
         let measured = self.estimate.map_or(0.0, |(srtt, var)| srtt + 4.0 * var);
         let base = measured.max(floor_ns as f64);
         let backed_off = base * f64::from(1u32 << self.doublings);
-        backed_off.min(MAX_NS.max(floor_ns) as f64) as u64
+        backed_off.min(Self::MAX_NS.max(floor_ns) as f64) as u64
     }
 }
 
@@ -110,10 +111,10 @@ mod tests {
         for _ in 0..20 {
             t.timed_out();
             let next = t.timeout_ns(FLOOR);
-            assert!(next >= last && next <= MAX_NS, "{last} -> {next}");
+            assert!(next >= last && next <= AnswerTimeout::MAX_NS, "{last} -> {next}");
             last = next;
         }
-        assert_eq!(last, MAX_NS);
+        assert_eq!(last, AnswerTimeout::MAX_NS);
         t.answered(100_000);
         assert_eq!(t.timeout_ns(FLOOR), FLOOR);
     }
