@@ -48,11 +48,12 @@ forces: a periodic controller built for a network), adaptive:tol=0.5mm,
 self-triggered:m-max=20. Unless --no-equal-rate, periodic at the
 self-triggered flight's equal rate (its mean interval on the unlimited link)
 joins the set. With --vehicles and --min-rate, unless --no-equal-error,
-periodic at each other policy's equal error joins it too: the longest interval (up to 50
-ticks, the policy's horizon) whose in-process flight, delayed by the
-policy's unlimited-link median latency, tracks within that policy's
-unlimited-link RMS; each policy's ratio is to the periodic of the set with
-the most vehicles among those that track no worse than it.
+periodic at each other policy's equal error joins it too: the longest
+interval (up to 50 ticks, with the policy's horizon) whose in-process
+flight, each command delayed by the policy's unlimited-link median
+latency, tracks within that policy's unlimited-link RMS. Each policy's
+ratio is to the best periodic of the set among those that track no worse
+than it (the most vehicles, or the lowest median minimum rate).
 
 --min-rate instead bisects, per policy and seed, the lowest rate the policy
 flies on (--seeds gust draws of the scenario; paper-helix has no gusts, so
