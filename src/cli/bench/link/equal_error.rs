@@ -17,7 +17,7 @@ use crate::cli::common::{CliError, PolicyOpts};
 use crate::cli::policy_choice::PolicyChoice;
 use selftrig_runtime::inproc;
 use selftrig_runtime::messages::MAX_HORIZON;
-use selftrig_runtime::scenario::{PolicyKind, Scenario};
+use selftrig_runtime::scenario::{PolicyKind, Scenario, MAX_COMMAND_LATENCY_US};
 
 /// Longest interval swept, ticks: the eval's periodic curve ends there too
 /// (and a command of that many ticks fits [`MAX_HORIZON`]).
@@ -45,7 +45,8 @@ pub fn periodic_curve(
     latency_us: f64,
 ) -> Result<Vec<(usize, f64)>, CliError> {
     let mut s = scenario.clone();
-    s.graph.command_latency_us = latency_us.clamp(0.0, f64::from(u32::MAX));
+    // (the modelled latency the plant's command queue is sized for)
+    s.graph.command_latency_us = latency_us.clamp(0.0, MAX_COMMAND_LATENCY_US);
     (1..=MAX_INTERVAL)
         .map(|k| {
             let spec = periodic(k, horizon).apply(base).resolve(&s)?;

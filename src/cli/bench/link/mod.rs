@@ -234,10 +234,7 @@ impl Bench<'_> {
             interval: Some(n),
             ..PolicyChoice::of(PolicyKind::Periodic)
         };
-        let known = choices
-            .iter()
-            .any(|k| k.kind == PolicyKind::Periodic && k.interval.unwrap_or(1) == n && k.horizon.is_none());
-        (!known).then_some(c)
+        (!names_periodic(choices, n, None)).then_some(c)
     }
 
     /// Periodic at the equal error of `policy`, whose one vehicle flew
@@ -257,11 +254,15 @@ impl Bench<'_> {
         let Some(k) = equal_error::longest_within(&curve, one.perturbed_pos_rms_mm * 1e-3) else {
             return Ok(None);
         };
-        let known = choices
-            .iter()
-            .any(|c| c.kind == PolicyKind::Periodic && c.interval.unwrap_or(1) == k && c.horizon == policy.horizon);
-        Ok((!known).then(|| equal_error::periodic(k, policy.horizon)))
+        Ok((!names_periodic(choices, k, policy.horizon)).then(|| equal_error::periodic(k, policy.horizon)))
     }
+}
+
+/// Whether `choices` already hold periodic every `interval` ticks with `horizon`.
+fn names_periodic(choices: &[PolicyChoice], interval: usize, horizon: Option<usize>) -> bool {
+    choices
+        .iter()
+        .any(|c| c.kind == PolicyKind::Periodic && c.interval.unwrap_or(1) == interval && c.horizon == horizon)
 }
 
 /// The verdict of every row against its policy's unlimited flight of the same seed.

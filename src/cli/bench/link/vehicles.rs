@@ -269,9 +269,8 @@ pub fn run(bench: &Bench, rate: LinkRate) -> Result<Vec<Row>, CliError> {
             derived.extend(single.as_ref().and_then(|(_, s)| bench.equal_rate_choice(&choices, s)));
         }
         if let Some((one, _)) = &single {
-            let scenario = LoopSpec::new(1, Some(seed))
-                .map_err(|e| CliError::Usage(e.to_string()))?
-                .scenario_of(&bench.scenario, 0);
+            // (the scenario its one vehicle flew: loop 0 of the loops seed)
+            let scenario = bench.scenario_of(Some(seed))?;
             let known: Vec<PolicyChoice> = choices.iter().chain(&derived).cloned().collect();
             derived.extend(bench.equal_error_choice(&known, &choices[i], &scenario, one)?);
         }
