@@ -120,6 +120,9 @@ pub enum WaitError {
     /// The listener could not wait for a notification.
     #[error("waiting for a notification")]
     Listen(#[source] ListenerWaitError),
+    /// Polling the listener's socket failed (not by a signal).
+    #[error("polling a notification socket")]
+    Poll(#[source] std::io::Error),
     /// Nothing came for this long while the run went on.
     #[error("nothing for {0:?} while waiting for {1}")]
     NothingFor(Duration, &'static str),

@@ -654,12 +654,48 @@ impl Wake {
     }
 
     /// Block until notified or `timeout`, then take every notification
-    /// pending (iceoryx2's `timed_wait` collects them all once one has
-    /// come) and every roll, as [`Wake::drain`] does: no drain is needed
-    /// after it (each drain is three system calls, a few us on a VM).
+    /// pending and every roll, as [`Wake::drain`] does: no drain is needed
+    /// after it.
+    ///
+    /// The wait is `ppoll` on the listener's socket, then iceoryx2's
+    /// non-blocking `try_wait`: the socket stays non-blocking. iceoryx2's
+    /// own `timed_wait` switches it to blocking and sets its receive
+    /// timeout (two `fcntl` and a `setsockopt`) before it blocks, and back
+    /// to non-blocking (two more `fcntl`) to empty it after: seven system
+    /// calls a wake-up, three of every process's a tick at 64 loops
+    /// (`perf stat -e raw_syscalls:sys_enter` on the nodes), against two.
+    /// `ppoll`'s timeout is also exact to the nanosecond (the socket's
+    /// receive timeout counts in scheduler ticks).
     pub(crate) fn timed_wait(&mut self, timeout: Duration) -> Result<Heard, WaitError> {
-        self.listener.timed_wait(|_| {}, timeout).map_err(WaitError::Listen)?;
+        self.await_readable(timeout)?;
+        self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
         self.heard()
+    }
+
+    /// Block until the listener's socket has a notification to read, or
+    /// `timeout`, or a signal (the caller then looks at its stop flag).
+    fn await_readable(&self, timeout: Duration) -> Result<(), WaitError> {
+        // SAFETY: the descriptor belongs to `self.listener`, which outlives
+        // this call; ppoll only reads it.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut poll = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let limit = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec and no signal mask.
+        let r = unsafe { libc::ppoll(&mut poll, 1, &limit, std::ptr::null()) };
+        if r < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() != Some(libc::EINTR) {
+                return Err(WaitError::Poll(e));
+            }
+        }
+        Ok(())
     }
 
     fn heard(&mut self) -> Result<Heard, WaitError> {
@@ -716,12 +752,18 @@ mod tests {
     /// A doorbell and its listener on a run of their own (real iceoryx2
     /// shared memory, one process).
     fn bell_and_wake(stream: &str) -> (Node<Svc>, Doorbell, Wake) {
+        let (node, bell, wake, _) = bell_and_wake_of(stream);
+        (node, bell, wake)
+    }
+
+    /// The same, and the run id they are under.
+    fn bell_and_wake_of(stream: &str) -> (Node<Svc>, Doorbell, Wake, String) {
         let run_id = format!("roll-test-{}-{}", std::process::id(), now_ns());
         let node = create_node(&format!("selftrig-{run_id}")).unwrap();
         // The reader first, as in a graph: it exists before the writer rings.
         let wake = Wake::of_stream(&node, &run_id, stream).unwrap();
         let bell = Doorbell::of_stream(&node, &run_id, stream).unwrap();
-        (node, bell, wake)
+        (node, bell, wake, run_id)
     }
 
     #[test]
@@ -756,6 +798,55 @@ mod tests {
         bell.published(9).unwrap();
         bell.flush().unwrap();
         assert!(matches!(wake.drain().unwrap(), Heard::Loops(r) if r.contains(9) && !r.contains(3)));
+    }
+
+    #[test]
+    fn a_wait_ends_on_a_ring_takes_every_ring_and_without_one_lasts_its_timeout() {
+        let (_node, mut bell, mut wake, run_id) = bell_and_wake_of("command");
+        // Rung three times before the wait: one wait takes them all, so the
+        // next wait blocks (a ring left over would end it at once).
+        for i in [1, 2, 3] {
+            bell.published(i).unwrap();
+            bell.flush().unwrap();
+        }
+        let Heard::Loops(roll) = wake.timed_wait(Duration::from_secs(5)).unwrap() else {
+            panic!("no roll was lost")
+        };
+        assert!((1..=3).all(|i| roll.contains(i)));
+        let timeout = Duration::from_millis(30);
+        let start = std::time::Instant::now();
+        assert_eq!(wake.timed_wait(timeout).unwrap(), Heard::Loops(Roll::default()));
+        // (at least: ppoll never ends early but on a signal; how much
+        // later the machine wakes it is not asserted)
+        assert!(start.elapsed() >= timeout, "waited {:?}", start.elapsed());
+        // A ring while it waits ends a long wait (from another thread: a
+        // process's ports stay on the thread that made them, so it rings
+        // through a node of its own).
+        let (go, ready) = std::sync::mpsc::channel();
+        let ringer = std::thread::spawn(move || {
+            let node = create_node(&format!("selftrig-ringer-{}", std::process::id())).unwrap();
+            let mut bell = Doorbell::of_stream(&node, &run_id, "command").unwrap();
+            go.send(()).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+            bell.published(5).unwrap();
+            bell.flush().unwrap();
+            // (kept until the ring is heard: a dropped writer's roll may go with it)
+            std::thread::sleep(Duration::from_millis(500));
+        });
+        ready.recv().unwrap();
+        wake.connect().unwrap();
+        let long = Duration::from_secs(30);
+        let start = std::time::Instant::now();
+        let heard = wake.timed_wait(long).unwrap();
+        assert!(start.elapsed() < long, "the ring ended the wait");
+        ringer.join().unwrap();
+        // (a second writer numbers its rolls from 0: the reader cannot
+        // tell its roll from a skipped one and says Lost, look at every loop)
+        assert!(
+            heard == Heard::Lost || matches!(heard, Heard::Loops(r) if r.contains(5)),
+            "{heard:?}"
+        );
+        drop(bell);
     }
 
     #[test]

@@ -28,7 +28,7 @@
 //! (controller_to_plant, always notified) and Schedule pong -> ping
 //! (controller_to_sampler). Nothing runs between receive and send. With
 //! `WaitMode::Block` a send is followed by `Notifier::notify` and a reader
-//! that finds nothing sleeps in `Listener::timed_wait` (slices of at most
+//! that finds nothing sleeps in `ppoll` on the listener's socket (slices of at most
 //! 50 ms); with `WaitMode::Busy` nothing is notified (but the Command) and
 //! the reader spins on `receive()`.
 //!
