@@ -153,6 +153,75 @@
 //! interval (half a window at 1 tick and half at 10 needs about 4 times
 //! the samples of the one interval reaching the same RMS).
 //!
+//! # A step under the lock yields (issue 24)
+//!
+//! The first of those two is fixed, without the servo: a lock yields to the drift rule when
+//! the rule asks for [`YIELD_FALL`] times less than the locked interval
+//! (a third or less) at a drift of [`STEP_JERK`] or more, a step's and not
+//! a gust's. The interval locked on the old drift (rotor drag before the
+//! onset) says nothing about the plant after the step; the drift rule
+//! takes the step's transient (its peak released as before) and a lock
+//! forms afresh once the new drift has bound for [`SUSTAIN_S`], its debt
+//! counted from the step. On `gusty-drag-helix` seed 37 at 1 mm the lock
+//! (holds of 8 ticks) yields at 6.012 s, the first sample after the step
+//! (drift 64 m/s^3 and 107 /s^3 of the quaternion's vector part in a dev
+//! build), instead of holding for 170 ms: 6994 samples at 0.925 mm, ratio
+//! 1.0009 against periodic 1 (0.51 before). What stays
+//! (not built): after the step the attitude budget binds at 1-2 ticks, so
+//! a lock set before the onset at 2-4 mm no longer holds through it, and
+//! the flight honours the attitude budget it used to exceed: mean over
+//! seeds 0-39 at 2 mm 6984 samples, 0.86 mm, 1.79 mrad (budget 3 mrad)
+//! against 1400, 2.02 mm, 7.11 mrad before; at 4 mm 3418, 1.18 mm, 3.48
+//! mrad (budget 6) against 1960, 2.20 mm, 7.59 mrad. Both are periodic at
+//! their interval (ratio about 1.00), so the 1 and 2 mm medians fall from
+//! 1.10 and 1.25 to 1.00. A lengthening that would spend the attitude
+//! budget has to jump to its interval, not walk (not built; an estimate
+//! from seed 37's periodic curve, 1.05 / 1.34 / 1.67 mm at 2 / 3 / 4
+//! ticks: a lock at 2 ticks for 2 s, 3 for 2 s and 4 for 9 s takes 2792
+//! samples for 1.54 mm RMS, which periodic 3 beats with 2167: 0.78).
+//!
+//! Training seeds 0-39 (`selftrig eval --seeds 0..40 --policy adaptive
+//! --tol-grid 0.5,1,2,4,8,16`, per-seed rows from `eval.csv`), median /
+//! minimum ratio at equal position RMS per budget 0.5 / 1 / 2 / 4 / 8 /
+//! 16 mm, `gusty-drag-helix` (each variant run on that family; the other
+//! four as noted):
+//!
+//! | variant | gusty-drag-helix | the other families |
+//! |---|---|---|
+//! | before (the quiet-holds row above) | 1.00 1.10 1.25 1.00 1.00 1.00 / 1.00 0.5066 1.00 0.9865 0.9970 0.9777 | |
+//! | locked holds drift onto the lock's grid from t = 0 (one tick longer while off it), no yield | 1.00 1.50 1.25 1.14 1.00 1.00 / the same minima (seed 10 at 1 mm 0.82, seed 6 0.98) | |
+//! | that, and a lock yields to any drift asking for a third of it | 1.00 everywhere / 1.00 1.00 1.00 0.9890 0.8111 0.9777 (a gust at 7.3 s unlocked seed 17 at 8 mm, relocked at 5) | |
+//! | the same, yielding one sample later, on a step's fall (the drift halved, [`STEP_FALL`]) | 1.00 everywhere / 1.00 1.00 1.00 0.9661 0.9579 0.9777 (gusts' falls, seeds 36 and 17) | |
+//! | the grid, yielding at a drift of [`STEP_JERK`] | 1.00 everywhere / 1.00 1.00 1.00 0.9865 0.9970 0.9777 | mismatch-helix 0.5 mm median 1.07 to 1.06, no minimum up |
+//! | **no grid, yielding at a drift of [`STEP_JERK`]** (15 and 60 the same) | the same | medians and minima unchanged; 7 `gusty-paper-helix` cells at 0.5 mm 1.013 to 1.000 |
+//!
+//! The bold row on all five families, seeds 0-39, before / after (the
+//! exact minima below 1; besides `gusty-drag-helix`, only 7 cells of
+//! `gusty-paper-helix` at 0.5 mm change, 1.013 to 1.000: a lock held
+//! through its step had sampled 6913 times for less RMS than periodic 1;
+//! yielding, it samples every tick, 6999):
+//!
+//! | family | before | after |
+//! |---|---|---|
+//! | gusty-hover | 4.54 3.04 1.76 1.21 1.11 1.11 / 2.34 1.74 1.45 1.09 1.10 1.00 | the same |
+//! | gusty-slow-helix | 4.37 2.42 1.69 1.21 1.10 1.00 / 2.10 1.78 1.25 1.07 0.9965 0.9977 | the same |
+//! | gusty-paper-helix | 1.00 everywhere / 1.00 everywhere | the same |
+//! | mismatch-helix | 1.07 1.11 1.11 1.11 1.11 1.00 / 1.00 1.00 0.9985 1.00 1.00 1.00 | the same |
+//! | gusty-drag-helix | 1.00 1.10 1.25 1.00 1.00 1.00 / 1.00 0.5066 1.00 0.9865 0.9970 0.9777 | 1.00 1.00 1.00 1.00 1.00 1.00 / 1.00 1.00 1.00 0.9865 0.9970 0.9777 |
+//!
+//! On all training seeds 0-99 (`--seeds train`), before / after the
+//! same: gusty-hover 4.55 2.79 1.75 1.21 1.11 1.11 / 1.63 1.74 1.40 1.09
+//! 1.10 1.00, gusty-slow-helix 4.20 2.34 1.66 1.20 1.10 1.00 / 1.89 1.42
+//! 1.20 0.9942 0.9942 0.9977, gusty-paper-helix 1.00 everywhere,
+//! mismatch-helix 1.06 1.11 1.11 1.11 1.11 1.00 / 0.9920 1.00 0.9985 1.00
+//! 1.00 1.00, all unchanged (20 `gusty-paper-helix` cells at 0.5 mm 1.013
+//! to 1.000); gusty-drag-helix 1.00 1.10 1.25 1.00 1.00 1.00 / 1.00
+//! 0.5061 1.00 0.9865 0.9964 0.9777 before, 1.00 1.00 1.00 1.00 1.00
+//! 1.00 / 1.00 1.00 1.00 0.9865 0.9964 0.9777 after (mean samples at 1 /
+//! 2 / 4 mm 5223 / 1568 / 2193 before, 5634 / 6989 / 3672 after; mean
+//! attitude RMS 2.76 / 6.95 / 7.34 mrad before, 2.31 / 1.79 / 3.31
+//! after, budgets 1.5 / 3 / 6).
+//!
 //! The estimate is unreliable when the residual is not finite or when the
 //! error at the sample is already beyond the budget (a disturbance larger
 //! than the model of a drift explains, or a restart): then the policy falls
@@ -305,6 +374,19 @@ pub const DEBT_SLACK: f64 = 1e-6;
 /// the same samples in a scored window, a step on the grid seen at its
 /// tick; frozen on training seeds).
 pub const ALIGN_AFTER: u32 = 2;
+/// A lock yields to the drift rule when the rule asks for at most
+/// `1 / YIELD_FALL` of the locked interval at a drift of [`STEP_JERK`] or
+/// more: a step under the lock (issue 24, chosen on training seeds).
+pub const YIELD_FALL: u32 = 3;
+/// The drift, m/s^3 (position) or /s^3 (quaternion vector part), from
+/// which a drift asking for a third of the lock is a step's and not a
+/// gust's: three times the steepest a gust of the families reaches (a
+/// half-sine's `pi A / L` is at most 10; up to 14 measured at a locked
+/// sample on seeds 17 and 36 of `gusty-drag-helix`), a fifth or less of the
+/// paper helix's step at the first sample after it (64-164 m/s^3 and
+/// 107-287 /s^3 there). 15 and 60 gave the same eval (issue 24, chosen
+/// on training seeds).
+pub const STEP_JERK: f64 = 30.0;
 /// The hold while the estimate is unreliable, ticks (frozen on training seeds).
 pub const FALLBACK_TICKS: u32 = 1;
 /// An error at the sample beyond this many budgets marks the estimate
@@ -486,6 +568,13 @@ impl Adaptive {
         self.watch
     }
 
+    /// The binding term's predicted error over a hold of `m` ticks, in budgets.
+    #[inline]
+    fn used(&self, m: u32) -> f64 {
+        let hold = f64::from(m) * self.dt;
+        (self.peak_pos * hold / self.budget_pos).max(self.peak_att * hold / self.budget_att)
+    }
+
     fn fallback(&mut self, v: f64) -> Decision {
         Decision {
             m: FALLBACK_TICKS.min(self.m_max),
@@ -600,6 +689,24 @@ impl TriggerPolicy for Adaptive {
             // a debt, paid back with holds one tick longer, so that the
             // flight as a whole needs no more samples than periodic
             // sampling at the interval.
+            if self.lock != 0 && m * YIELD_FALL <= self.lock && (jp >= STEP_JERK || jq >= STEP_JERK) {
+                // A step under the lock (the plant changed: the paper
+                // helix's mass and inertia at its onset): the interval
+                // locked on the old drift says nothing about the new one.
+                // The drift rule again, through the step's transient, and
+                // a lock formed afresh once the new drift has bound for
+                // SUSTAIN_S (its debt counted from here).
+                self.lock = 0;
+                self.debt = 0.0;
+                self.longer_since = f64::NAN;
+                self.busy_since = input.t;
+                self.busy_n = 1;
+                return Decision {
+                    m,
+                    v,
+                    margin: 1.0 - self.used(m),
+                };
+            }
             if self.lock == 0 {
                 self.lock = m;
                 let periodic = (input.t - self.busy_since) / (f64::from(m) * self.dt) + 1.0;
@@ -627,12 +734,10 @@ impl TriggerPolicy for Adaptive {
                 self.lock
             }
         };
-        let hold = f64::from(m) * self.dt;
-        let used = (self.peak_pos * hold / self.budget_pos).max(self.peak_att * hold / self.budget_att);
         Decision {
             m,
             v,
-            margin: 1.0 - used,
+            margin: 1.0 - self.used(m),
         }
     }
 
@@ -917,6 +1022,51 @@ mod tests {
         assert!(later.iter().all(|&m| m == 7 || m == 8), "{later:?}");
         assert!(later.contains(&8), "{later:?}");
         assert!(at(13.0, 14.0).iter().all(|&m| m == p.watchdog_ticks()));
+    }
+
+    /// A lock set on one drift (the rotor drag before the paper helix's
+    /// onset) yields to a step under it: the hold follows the drift rule
+    /// at the first sample after the step, instead of holding the old
+    /// interval until the error is beyond FALLBACK_AT budgets. A gust's
+    /// drift asking for as short a hold (below STEP_JERK) does not unlock.
+    #[test]
+    fn a_lock_yields_to_a_step_not_to_a_gust() {
+        let d = LinearDesign::default();
+        // 1.05 m/s^3 from the start: locked at 6 ticks at 1 mm (see
+        // the_lock_follows_a_weaker_drift_up_and_ends_with_it).
+        let locked_then = |extra: &dyn Fn(f64) -> f64| {
+            let mut p = Adaptive::new(&d, 50, 0.001, 0.0015).unwrap();
+            let h = fly(&mut p, 0.0, 4.5, |t| 1.05 + extra(t));
+            assert!(
+                h.iter()
+                    .filter(|&&(t, _)| (2.0..3.0).contains(&t))
+                    .all(|&(_, m)| m == 6),
+                "{h:?}"
+            );
+            h.into_iter().filter(|&(t, _)| t >= 3.0).collect::<Vec<_>>()
+        };
+        // A step at 3 s: a transient from 300 m/s^3 falling to 0.4 a tick.
+        let step = locked_then(&|t| {
+            if t < 3.0 {
+                0.0
+            } else {
+                300.0 * 0.4f64.powf((t - 3.0) / 0.002)
+            }
+        });
+        assert!(step[0].1 <= 2, "the first sample after the step: {step:?}");
+        // A gust from 3 s: a half-sine of 0.5 s and 0.8 m/s^2, drift up to 5 m/s^3.
+        let gust = locked_then(&|t| {
+            let x = (t - 3.0) / 0.5;
+            if (0.0..1.0).contains(&x) {
+                (std::f64::consts::PI * 0.8 / 0.5 * (std::f64::consts::PI * x).cos()).abs()
+            } else {
+                0.0
+            }
+        });
+        assert!(
+            gust.iter().filter(|&&(t, _)| t < 3.5).all(|&(_, m)| m >= 6),
+            "the lock holds through the gust: {gust:?}"
+        );
     }
 
     /// Quiet flight from an off-grid start: after ALIGN_AFTER watchdog
