@@ -14,12 +14,13 @@ use std::collections::HashMap;
 
 /// Every family's test seeds are disjoint from the training seeds and
 /// from the retired ones (1000-1019, 2000-2019, 3000-3019, 4000-4019,
-/// 5000-5019: looked at in earlier rounds); since issue 24's section 1
-/// changed `adaptive`, every family reports on the new 6000-6019.
+/// 5000-5019, 6000-6019: looked at in earlier rounds); since issue 24
+/// made a lock in `adaptive` yield to a step, every family reports on the
+/// new 7000-7019.
 #[test]
 fn seeds_split_into_training_and_test() {
     assert_eq!(TRAIN_SEEDS, 0..100);
-    assert_eq!(TEST_SEEDS, 6000..6020);
+    assert_eq!(TEST_SEEDS, 7000..7020);
     for f in Family::ALL {
         let test = f.test_seeds();
         assert_eq!(test, TEST_SEEDS, "{f}");

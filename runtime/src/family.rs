@@ -32,15 +32,16 @@ use std::str::FromStr;
 
 /// Seeds for choosing parameters and defaults.
 pub const TRAIN_SEEDS: Range<u64> = 0..100;
-/// Seeds for reporting results (6000 and up); the first 20 by default,
+/// Seeds for reporting results (7000 and up); the first 20 by default,
 /// the same for every family.
-pub const TEST_SEEDS: Range<u64> = 6000..6020;
+pub const TEST_SEEDS: Range<u64> = 7000..7020;
 /// Test seeds of earlier rounds, looked at while the families and the
 /// policy changed, so retired: 1000-1019, then 2000-2019 (and
 /// `gusty-drag-helix`'s 4000-4019) once issue 24 changed `adaptive`,
-/// then 5000-5019 once issue 24's section 1 changed it again.
+/// then 5000-5019 once issue 24's section 1 changed it again, then
+/// 6000-6019 once a step under a lock made it yield (issue 24).
 /// 3000-3019 were run by a lost attempt at `gusty-drag-helix`.
-pub const RETIRED_SEEDS: [Range<u64>; 5] = [1000..1020, 2000..2020, 3000..3020, 4000..4020, 5000..5020];
+pub const RETIRED_SEEDS: [Range<u64>; 6] = [1000..1020, 2000..2020, 3000..3020, 4000..4020, 5000..5020, 6000..6020];
 
 /// The ranges the generator draws from (each `(lo, hi)` uniform).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -482,7 +483,7 @@ mod tests {
         let header = generate_toml(Family::GustyHover, 7).unwrap();
         let first = header.lines().take(3).collect::<Vec<_>>().join(" ");
         assert!(
-            first.contains("(1000-1019, 2000-2019, 3000-3019, 4000-4019 and 5000-5019 are retired)"),
+            first.contains("(1000-1019, 2000-2019, 3000-3019, 4000-4019, 5000-5019 and 6000-6019 are retired)"),
             "{first}"
         );
     }
@@ -495,6 +496,7 @@ mod tests {
                 .chain(4000..4040)
                 .chain(5000..5040)
                 .chain(6000..6040)
+                .chain(7000..7040)
             {
                 let s = generate(f, seed).unwrap();
                 let p = &s.plant;

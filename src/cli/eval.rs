@@ -47,7 +47,7 @@ pub struct EvalArgs {
     /// Families to evaluate (repeatable) [default: all five].
     #[arg(long = "family", value_parser = parse_family)]
     pub families: Vec<Family>,
-    /// `test` (6000-6019 for every family; 1000-1019, 2000-2019, 3000-3019, 4000-4019 and 5000-5019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
+    /// `test` (7000-7019 for every family; 1000-1019, 2000-2019, 3000-3019, 4000-4019, 5000-5019 and 6000-6019 are retired), `train` (0-99), a range `A..B` (B excluded) or `A..=B`, or a list `1,4,9`.
     #[arg(long, default_value = "test")]
     pub seeds: String,
     /// Policies to evaluate (repeatable) [default: adaptive, drift-rate, self-triggered].
@@ -915,7 +915,7 @@ mod tests {
     #[test]
     fn seeds_parse() {
         assert_eq!(parse_seeds("test").unwrap().len(), 20);
-        assert_eq!(parse_seeds("test").unwrap()[0], 6000);
+        assert_eq!(parse_seeds("test").unwrap()[0], 7000);
         assert_eq!(parse_seeds("train").unwrap(), (0..100).collect::<Vec<_>>());
         assert_eq!(parse_seeds("3..6").unwrap(), vec![3, 4, 5]);
         assert_eq!(parse_seeds("3..=6").unwrap(), vec![3, 4, 5, 6]);

@@ -22,7 +22,7 @@ pub enum ScenarioCommand {
         name: String,
     },
     /// Write a random scenario of a family, the same for the same seed (ranges:
-    /// runtime/src/family.rs). Tune on seeds 0-99, report on 6000 and up (1000-1019, 2000-2019, 3000-3019, 4000-4019 and 5000-5019 are retired).
+    /// runtime/src/family.rs). Tune on seeds 0-99, report on 7000 and up (1000-1019, 2000-2019, 3000-3019, 4000-4019, 5000-5019 and 6000-6019 are retired).
     Generate {
         /// gusty-hover, gusty-slow-helix, gusty-paper-helix or mismatch-helix.
         #[arg(long, value_parser = parse_family)]
