@@ -568,6 +568,13 @@ impl Adaptive {
         self.watch
     }
 
+    /// End the lock: no locked interval, no debt, no lengthening pending.
+    fn unlock(&mut self) {
+        self.lock = 0;
+        self.debt = 0.0;
+        self.longer_since = f64::NAN;
+    }
+
     /// The binding term's predicted error over a hold of `m` ticks, in budgets.
     #[inline]
     fn used(&self, m: u32) -> f64 {
@@ -668,9 +675,7 @@ impl TriggerPolicy for Adaptive {
         let sustained = input.t - self.busy_since > SUSTAIN_S;
         let m = if !sustained {
             // Not (or no longer) a drift that keeps binding: the drift rule.
-            self.lock = 0;
-            self.debt = 0.0;
-            self.longer_since = f64::NAN;
+            self.unlock();
             self.quiet_run = if m == self.watch {
                 self.quiet_run.saturating_add(1)
             } else {
@@ -682,6 +687,17 @@ impl TriggerPolicy for Adaptive {
             } else {
                 m
             }
+        } else if self.lock != 0 && m * YIELD_FALL <= self.lock && (jp >= STEP_JERK || jq >= STEP_JERK) {
+            // A step under the lock (the plant changed: the paper helix's
+            // mass and inertia at its onset): the interval locked on the
+            // old drift says nothing about the new one. The drift rule
+            // again, through the step's transient, and a lock formed afresh
+            // once the new drift has bound for SUSTAIN_S (its debt counted
+            // from here).
+            self.unlock();
+            self.busy_since = input.t;
+            self.busy_n = 1;
+            m
         } else {
             // A drift that keeps binding calls for periodic sampling: lock
             // the hold to a steady interval. The samples the drift rule
@@ -689,24 +705,6 @@ impl TriggerPolicy for Adaptive {
             // a debt, paid back with holds one tick longer, so that the
             // flight as a whole needs no more samples than periodic
             // sampling at the interval.
-            if self.lock != 0 && m * YIELD_FALL <= self.lock && (jp >= STEP_JERK || jq >= STEP_JERK) {
-                // A step under the lock (the plant changed: the paper
-                // helix's mass and inertia at its onset): the interval
-                // locked on the old drift says nothing about the new one.
-                // The drift rule again, through the step's transient, and
-                // a lock formed afresh once the new drift has bound for
-                // SUSTAIN_S (its debt counted from here).
-                self.lock = 0;
-                self.debt = 0.0;
-                self.longer_since = f64::NAN;
-                self.busy_since = input.t;
-                self.busy_n = 1;
-                return Decision {
-                    m,
-                    v,
-                    margin: 1.0 - self.used(m),
-                };
-            }
             if self.lock == 0 {
                 self.lock = m;
                 let periodic = (input.t - self.busy_since) / (f64::from(m) * self.dt) + 1.0;
@@ -755,9 +753,7 @@ impl TriggerPolicy for Adaptive {
         self.peak_t_att = f64::NAN;
         self.busy_since = f64::NAN;
         self.busy_n = 0;
-        self.lock = 0;
-        self.debt = 0.0;
-        self.longer_since = f64::NAN;
+        self.unlock();
         self.quiet_run = 0;
     }
 }

@@ -662,10 +662,8 @@ impl Wake {
     /// own `timed_wait` switches it to blocking and sets its receive
     /// timeout (two `fcntl` and a `setsockopt`) before it blocks, and back
     /// to non-blocking (two more `fcntl`) to empty it after: seven system
-    /// calls a wake-up, three of every process's a tick at 64 loops
-    /// (`perf stat -e raw_syscalls:sys_enter` on the nodes), against two.
-    /// `ppoll`'s timeout is also exact to the nanosecond (the socket's
-    /// receive timeout counts in scheduler ticks).
+    /// calls a wake-up where two do (at 64 loops, 2.6-3.4x fewer per node,
+    /// `perf stat -e raw_syscalls:sys_enter`; docs/design.md).
     pub(crate) fn timed_wait(&mut self, timeout: Duration) -> Result<Heard, WaitError> {
         self.await_readable(timeout)?;
         self.listener.try_wait(|_| {}).map_err(WaitError::Listen)?;
@@ -819,9 +817,8 @@ mod tests {
         // (at least: ppoll never ends early but on a signal; how much
         // later the machine wakes it is not asserted)
         assert!(start.elapsed() >= timeout, "waited {:?}", start.elapsed());
-        // A ring while it waits ends a long wait (from another thread: a
-        // process's ports stay on the thread that made them, so it rings
-        // through a node of its own).
+        // A ring while it waits ends a long wait (from another thread,
+        // through a node of its own, as another process would ring).
         let (go, ready) = std::sync::mpsc::channel();
         let ringer = std::thread::spawn(move || {
             let node = create_node(&format!("selftrig-ringer-{}", std::process::id())).unwrap();
@@ -846,7 +843,6 @@ mod tests {
             heard == Heard::Lost || matches!(heard, Heard::Loops(r) if r.contains(5)),
             "{heard:?}"
         );
-        drop(bell);
     }
 
     #[test]
